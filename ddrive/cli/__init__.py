@@ -1,0 +1,69 @@
+"""The ``ddrive`` command line: a thin layer that parses, calls one library function, and formats.
+
+Heavy imports (torch, pyarrow, matplotlib) happen inside the commands, so ``ddrive --help``
+stays fast. ``ErrorBoundaryGroup`` is the one place where library errors become exit codes.
+"""
+
+from __future__ import annotations
+
+import errno
+import sys
+
+import click
+import typer
+from typer.core import TyperGroup
+
+from ddrive.errors import DDriveError
+
+
+def _fail(message: str, code: int) -> typer.Exit:
+    """Print a one-line error to stderr and return the Exit to raise."""
+    first_line = " ".join(message.split())
+    click.echo(f"error: {first_line}", err=True)
+    return typer.Exit(code)
+
+
+class ErrorBoundaryGroup(TyperGroup):
+    """Turns expected library errors into a one-line message and an exit code, never a traceback."""
+
+    def invoke(self, ctx: click.Context):  # type: ignore[override]
+        try:
+            return super().invoke(ctx)
+        except DDriveError as error:
+            raise _fail(str(error), error.exit_code) from None
+        except OSError as error:
+            if error.errno == errno.EPIPE:
+                raise typer.Exit(1) from None
+            where = f": {error.filename}" if error.filename else ""
+            raise _fail(f"{error.strerror or error}{where}", 1) from None
+        except KeyboardInterrupt:
+            raise _fail("interrupted", 130) from None
+
+
+app = typer.Typer(
+    cls=ErrorBoundaryGroup,
+    name="ddrive",
+    help="Teach a differential-drive robot to park at a goal pose with DDPG (Bernat et al., 2022).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _register_commands() -> None:
+    from ddrive.cli import env_cmd
+
+    app.add_typer(env_cmd.app, name="env")
+
+
+_register_commands()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app(prog_name="ddrive")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,79 @@
+"""``ddrive env``: look at the environment without training anything."""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(help="Explore the robot environment: roll out actions, see states and rewards.", no_args_is_help=True)
+
+
+class InputChoice(str, Enum):
+    U = "U"
+    Omega = "Omega"
+
+
+class ProfileChoice(str, Enum):
+    bounded = "bounded"
+    paper = "paper"
+
+
+@app.command()
+def rollout(
+    action: Annotated[str, typer.Option(help="The constant action 'a0,a1' in the input type's units: [ω rad/s, v m/s] for U, [ω_R, ω_L] rad/s for Omega.")] = "0.5,0.2",
+    input_type: Annotated[InputChoice, typer.Option("--input", help="Input type: U (yaw rate, speed) or Omega (wheel speeds).")] = InputChoice.U,
+    cost: Annotated[str, typer.Option(help="Goal cost c1…c8 (SPEC §2) used for the reward.")] = "c8",
+    delta: Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2 (d_s = 0.05·δ m, α_s = 30°·δ).")] = 0.8,
+    profile: Annotated[ProfileChoice, typer.Option(help="bounded clips actions to the limits; paper leaves them unbounded.")] = ProfileChoice.bounded,
+    steps: Annotated[int, typer.Option(help="Number of steps (1 to 800); the rollout stops early if the robot leaves the world.")] = 100,
+    start: Annotated[Optional[str], typer.Option(help="Start state 'θ,x,y' (rad, m, m). Default: drawn on the unit circle from --seed.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed for the start state when --start is not given.")] = 0,
+    every: Annotated[int, typer.Option(help="Show every N-th step in the table (0: about 20 rows). JSON output holds every step.")] = 0,
+    json_output: Annotated[bool, typer.Option("--json", help="Print the trajectory as one JSON object instead of a table.")] = False,
+) -> None:
+    """Roll out a constant action and print the trajectory and rewards."""
+    from ddrive.cli.common import parse_floats, print_json
+    from ddrive.demo import constant_action_rollout
+
+    start_state = parse_floats(start, 3, "--start") if start is not None else None
+    result = constant_action_rollout(
+        action=parse_floats(action, 2, "--action"),
+        input_type=input_type.value,
+        cost=cost,
+        delta=delta,
+        profile=profile.value,
+        steps=steps,
+        start=start_state,
+        seed=seed,
+    )
+    if json_output:
+        print_json(result.to_dict())
+        return
+    _print_rollout_table(result, every)
+
+
+def _print_rollout_table(result, every: int) -> None:
+    from rich.table import Table
+
+    from ddrive.cli.common import stdout_console
+
+    stride = every if every > 0 else max(1, len(result.rows) // 20)
+    table = Table(
+        title=f"{result.input_type}, {result.cost}, δ={result.delta}, {result.profile}: constant action {result.action}",
+        caption="θ in rad; x, y, d in m; ω in rad/s; v in m/s; r = reward of the step into the row's state",
+    )
+    for column in ("k", "θ", "x", "y", "ω", "v", "r", "d", "in Q_s"):
+        table.add_column(column, justify="right")
+    rows = result.rows
+    for row in rows:
+        if row["k"] % stride and row is not rows[-1]:
+            continue
+        omega = "" if row["omega"] is None else f"{row['omega']:.4f}"
+        speed = "" if row["v"] is None else f"{row['v']:.4f}"
+        reward = "" if row["reward"] is None else f"{row['reward']:.4f}"
+        table.add_row(str(row["k"]), f"{row['theta']:.4f}", f"{row['x']:.4f}", f"{row['y']:.4f}", omega, speed, reward, f"{row['d']:.4f}", "yes" if row["in_goal"] else "")
+    stdout_console.print(table)
+    ending = "left the world" if result.escaped else f"ran {result.steps} steps"
+    stdout_console.print(f"Return {result.total_reward:.4f} over {result.steps} steps; the robot {ending}.")

@@ -1,0 +1,204 @@
+"""The batched environment: P independent robots stepped at once with NumPy.
+
+Each robot has its own input type, cost, δ, profile, spawn, start states and episode
+counter. A robot whose episode ends (it left the world: terminated; or it reached the time
+limit: truncated) is reset in the same call, and its final state is returned beside the
+new start state, as Gymnasium's vector environments do. The start state of episode ``e`` of
+robot ``p`` is a pure function of the robot's seed and ``e`` (see ``ddrive.rng``), so a robot
+sees the same episodes whatever other robots share its batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ddrive import rng
+from ddrive.errors import ConfigError
+from ddrive.model import (
+    DEFAULT_PARAMS,
+    DiffDriveParams,
+    InputType,
+    Profile,
+    Spawn,
+    effective_limits,
+    euler_step,
+    outside_world,
+    start_states_from_uniforms,
+    wheels_to_body,
+)
+from ddrive.rewards import COSTS, c_out, check_cost, check_delta, in_goal
+
+SPAWN_STREAM = "spawn"
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """What one robot of a batch is: its input type, cost, δ, profile and spawn."""
+
+    input_type: InputType = InputType.U
+    cost: str = "c8"
+    delta: float = 0.8
+    profile: Profile = Profile.BOUNDED
+    spawn: Spawn = Spawn.CIRCLE
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "input_type", InputType.parse(self.input_type))
+        object.__setattr__(self, "cost", check_cost(self.cost))
+        object.__setattr__(self, "delta", check_delta(self.delta))
+        object.__setattr__(self, "profile", Profile.parse(self.profile))
+        object.__setattr__(self, "spawn", Spawn.parse(self.spawn))
+
+
+def check_actions(actions: np.ndarray, n_robots: int) -> np.ndarray:
+    """Actions as a float array (P, 2); a NaN or infinite action is a ConfigError."""
+    actions = np.asarray(actions, dtype=float)
+    if actions.shape != (n_robots, 2):
+        raise ConfigError(f"actions must have shape ({n_robots}, 2), got {actions.shape}")
+    finite = np.isfinite(actions)
+    if not finite.all():
+        robot, component = np.argwhere(~finite)[0]
+        raise ConfigError(
+            f"action {actions[robot, component]!r} of robot {robot} is not a finite number; "
+            "allowed: finite values (bounded actions are clipped to the limits)"
+        )
+    return actions
+
+
+@dataclass(frozen=True)
+class BatchStep:
+    """The result of one step of every robot. Arrays have a leading axis of length P."""
+
+    state: np.ndarray
+    """(P, 3) the state to act on next: the new start state where an episode ended."""
+    final_state: np.ndarray
+    """(P, 3) the state the step reached, before any reset (q_n for the reward and replay)."""
+    reward: np.ndarray
+    """(P,) r_n = −c_i − c_out."""
+    terminated: np.ndarray
+    """(P,) the robot reached or crossed the world boundary."""
+    truncated: np.ndarray
+    """(P,) the episode reached the time limit without terminating."""
+    applied_action: np.ndarray
+    """(P, 2) the action after clipping, in each robot's own units."""
+    omega_v: np.ndarray
+    """(P, 2) the applied action as [ω, v]."""
+    in_goal: np.ndarray
+    """(P,) final_state ∈ Q_s."""
+    episode_index: np.ndarray
+    """(P,) the index of the episode this step belonged to."""
+    episode_step: np.ndarray
+    """(P,) the step's index within that episode, from 1."""
+
+
+class BatchedDiffDrive:
+    """P robots stepped together; see the module docstring."""
+
+    def __init__(
+        self,
+        specs: Sequence[RobotSpec],
+        seeds: Sequence[int],
+        params: DiffDriveParams = DEFAULT_PARAMS,
+    ) -> None:
+        if len(specs) == 0 or len(specs) != len(seeds):
+            raise ConfigError(f"need one seed per robot and at least one robot; got {len(specs)} specs, {len(seeds)} seeds")
+        self.specs = tuple(specs)
+        self.params = params
+        self.n_robots = len(specs)
+        self._is_omega = np.array([s.input_type is InputType.OMEGA for s in specs])
+        self._all_omega = bool(self._is_omega.all())
+        self._any_omega = bool(self._is_omega.any())
+        self._limits = np.stack([effective_limits(s.input_type, s.profile, params) for s in specs])
+        self._any_bounded = bool(np.isfinite(self._limits).any())
+        self._delta = np.array([s.delta for s in specs])
+        homogeneous = bool((self._delta == self._delta[0]).all())
+        self._delta_arg: float | np.ndarray = float(self._delta[0]) if homogeneous else self._delta
+        self._cost_groups = self._group_by_cost()
+        self._spawn_keys = rng.stream_keys(seeds, SPAWN_STREAM)
+        self._spawn_kind = [s.spawn for s in specs]
+        self.episode_index = np.zeros(self.n_robots, dtype=np.int64)
+        self.episode_step = np.zeros(self.n_robots, dtype=np.int64)
+        self.state = self.start_states(np.arange(self.n_robots), self.episode_index)
+
+    def _group_by_cost(self) -> list[tuple[str, slice | np.ndarray, float | np.ndarray]]:
+        groups = []
+        names = [s.cost for s in self.specs]
+        for name in dict.fromkeys(names):
+            index = np.flatnonzero([n == name for n in names])
+            where: slice | np.ndarray = slice(None) if len(index) == self.n_robots else index
+            deltas = self._delta[index]
+            delta: float | np.ndarray = float(deltas[0]) if (deltas == deltas[0]).all() else deltas
+            groups.append((name, where, delta))
+        return groups
+
+    def start_states(self, robots: np.ndarray, episodes: np.ndarray) -> np.ndarray:
+        """The start states of the given episodes of the given robots, (len(robots), 3)."""
+        u = rng.uniforms(self._spawn_keys[robots], episodes, 3)
+        out = np.empty((len(robots), 3))
+        for kind in (Spawn.CIRCLE, Spawn.DISK):
+            mask = np.array([self._spawn_kind[r] is kind for r in robots], dtype=bool)
+            if mask.any():
+                out[mask] = start_states_from_uniforms(u[mask], kind, self.params)
+        return out
+
+    def reset(self, states: np.ndarray | None = None) -> np.ndarray:
+        """Restart every robot's episode counter; start from ``states`` (P, 3) if given."""
+        self.episode_index[:] = 0
+        self.episode_step[:] = 0
+        if states is None:
+            self.state = self.start_states(np.arange(self.n_robots), self.episode_index)
+        else:
+            states = np.array(states, dtype=float)
+            if states.shape != (self.n_robots, 3) or not np.isfinite(states).all():
+                raise ConfigError(f"start states must be finite, shape ({self.n_robots}, 3)")
+            self.state = states
+        return self.state.copy()
+
+    def set_state(self, state: np.ndarray, episode_index: np.ndarray, episode_step: np.ndarray) -> None:
+        """Restore a saved state (for resuming a run)."""
+        self.state = np.array(state, dtype=float)
+        self.episode_index = np.array(episode_index, dtype=np.int64)
+        self.episode_step = np.array(episode_step, dtype=np.int64)
+
+    def to_body(self, applied: np.ndarray) -> np.ndarray:
+        """Applied actions of every robot as [ω, v]."""
+        if self._all_omega:
+            return wheels_to_body(applied, self.params)
+        if self._any_omega:
+            return np.where(self._is_omega[:, None], wheels_to_body(applied, self.params), applied)
+        return applied
+
+    def step(self, actions: np.ndarray) -> BatchStep:
+        """Apply one action per robot, (P, 2) in each robot's own units."""
+        actions = check_actions(actions, self.n_robots)
+        applied = np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
+        omega_v = self.to_body(applied)
+        q_prev = self.state
+        q_next = euler_step(q_prev, omega_v, self.params.dt)
+        reward = self._reward(q_next, q_prev)
+        terminated = outside_world(q_next, self.params)
+        self.episode_step += 1
+        episode_index, episode_step = self.episode_index.copy(), self.episode_step.copy()
+        truncated = (self.episode_step >= self.params.max_episode_steps) & ~terminated
+        goal = in_goal(q_next, self._delta_arg)
+        state = q_next
+        done = terminated | truncated
+        if done.any():
+            robots = np.flatnonzero(done)
+            self.episode_index[robots] += 1
+            self.episode_step[robots] = 0
+            state = q_next.copy()
+            state[robots] = self.start_states(robots, self.episode_index[robots])
+        self.state = state
+        return BatchStep(state, q_next, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
+
+    def _reward(self, q_next: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
+        if len(self._cost_groups) == 1:
+            name, _, delta = self._cost_groups[0]
+            return -COSTS[name](q_next, q_prev, delta) - c_out(q_next, self.params)
+        cost = np.empty(self.n_robots)
+        for name, where, delta in self._cost_groups:
+            cost[where] = COSTS[name](q_next[where], q_prev[where], delta)
+        return -cost - c_out(q_next, self.params)

@@ -1,0 +1,45 @@
+"""The exceptions ddrive raises on purpose. The CLI turns each into a one-line message and an exit code."""
+
+from __future__ import annotations
+
+
+class DDriveError(Exception):
+    """Base class: an expected failure with a message meant for the user."""
+
+    exit_code = 1
+
+
+class ConfigError(DDriveError, ValueError):
+    """A bad value for a parameter: names the value and the allowed ones."""
+
+    exit_code = 2
+
+
+class NotFoundError(DDriveError, LookupError):
+    """A run, file or store that does not exist."""
+
+    exit_code = 3
+
+
+class CorruptArtifactError(DDriveError):
+    """An artifact whose checksum or format does not verify; it is never trusted."""
+
+    exit_code = 4
+
+
+class RunFailedError(DDriveError):
+    """Training stopped because the run diverged (NaN or inf)."""
+
+    exit_code = 5
+
+
+class BusyError(DDriveError):
+    """Another process holds the lock on a run."""
+
+    exit_code = 6
+
+
+def choice_error(what: str, value: object, allowed: object) -> ConfigError:
+    """A ConfigError that names the bad value and lists the allowed ones."""
+    allowed_text = ", ".join(repr(a) for a in allowed)  # type: ignore[union-attr]
+    return ConfigError(f"unknown {what} {value!r}; allowed: {allowed_text}")

@@ -1,0 +1,171 @@
+"""The Gymnasium environment ``ddrive/DiffDrive-v0``, built on the same pure functions as the batched one."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ddrive.env import check_actions
+from ddrive.errors import ConfigError
+from ddrive.model import (
+    DEFAULT_PARAMS,
+    DiffDriveParams,
+    InputType,
+    Profile,
+    Spawn,
+    distance,
+    effective_limits,
+    euler_step,
+    heading_error,
+    outside_world,
+    sample_start_states,
+    to_body,
+)
+from ddrive.rewards import check_cost, check_delta, in_goal, reward
+
+ENV_ID = "ddrive/DiffDrive-v0"
+
+
+class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
+    """A differential-drive robot that must park at the pose ``[θ, x, y] = [0, 0, 0]``.
+
+    Kinematics (SPEC §1): ``q_{n+1} = q_n + ΔT·G(q_n)·U_n`` with ``G(q) = [[1, 0], [0, cos θ], [0, sin θ]]``,
+    ``ΔT = 0.005 s``, θ wrapped to ``[−π, π)``; wheel speeds map to ``U = J Ω`` with
+    ``J = [[r/b, −r/b], [r/2, r/2]]``, ``r = 0.026 m``, ``b = 0.033 m``.
+
+    ## Action space
+
+    In the input type's own physical units. ``bounded`` (default): a ``Box`` over the limits,
+    and actions outside it are clipped. ``paper``: an unbounded ``Box``, nothing is clipped.
+
+    | input_type | index | action | unit | bounded limit |
+    |---|---|---|---|---|
+    | ``"U"`` | 0 | ω, yaw rate | rad/s | ±π |
+    | ``"U"`` | 1 | v, forward speed | m/s | ±1 |
+    | ``"Omega"`` | 0 | ω_R, right wheel speed | rad/s | ±1/r ≈ ±38.5 |
+    | ``"Omega"`` | 1 | ω_L, left wheel speed | rad/s | ±1/r ≈ ±38.5 |
+
+    ## Observation space
+
+    | index | observation | unit | range |
+    |---|---|---|---|
+    | 0 | θ, orientation | rad | [−π, π) |
+    | 1 | x, position | m | (−∞, ∞); the episode ends at \\|x\\| ≥ 2.5 |
+    | 2 | y, position | m | (−∞, ∞); the episode ends at \\|y\\| ≥ 2.5 |
+
+    float32. The environment integrates in float64 internally.
+
+    ## Rewards (SPEC §2)
+
+    ``r_n = −c_i(q_n, q_{n−1}) − c_out(q_n)``; ``c_out = 100`` on or beyond the world boundary.
+    ``c_s = −100`` inside ``Q_s = {d ≤ d_s, |θ| ≤ α_s}``, with ``d_s = 0.05·δ`` m, ``α_s = 30°·δ``.
+
+    | cost | definition |
+    |---|---|
+    | c1 | θ² + x² + y² + c_s |
+    | c2 | 0.7·d + 0.3·θ² + c_s |
+    | c3 | \\|θ\\| + 200·(\\|x\\| + \\|y\\|) + c_s |
+    | c4 | x² + y² − 100 if d < d_s, else x² + y² |
+    | c5 | −100 if d_n < d_s, else 100·(d_n − d_{n−1}) |
+    | c6 | −100 if d_n < d_s; +1 if d_n ≥ d_{n−1}; −1 otherwise |
+    | c7 | γ·d + (1 − γ)·θ² + c_s, γ = clip(d, 0, 1) |
+    | c8 | −50 if d_n < d_s and α_n ≥ α_s; −100 if d_n < d_s and α_n < α_s; else 80·Δd + 20·Δα |
+
+    ## Starting state
+
+    θ uniform in ``[−π, π)``; the position at 1 m from the goal at a uniform bearing
+    (``spawn="circle"``, the paper's), or uniform over the unit disc (``spawn="disk"``).
+    ``reset(options={"state": [θ, x, y]})`` starts from a given state.
+
+    ## Episode end
+
+    Terminated when the robot reaches or crosses ``|x| = 2.5`` or ``|y| = 2.5``;
+    truncated after 800 steps (a time limit, not a terminal state).
+
+    ## Arguments
+
+    ``input_type`` (``"U"``, ``"Omega"`` or ``"Ω"``; default ``"U"``), ``cost`` (``"c1"``…``"c8"``;
+    ``"c8"``), ``delta`` (0.8, 1.0 or 1.2; 0.8), ``profile`` (``"bounded"`` or ``"paper"``;
+    ``"bounded"``), ``spawn`` (``"circle"`` or ``"disk"``; ``"circle"``), ``params``
+    (a ``DiffDriveParams``).
+
+    ## Info
+
+    ``d`` and ``alpha`` (distance and \\|θ\\| of the new state), ``in_goal`` (it is in ``Q_s``),
+    ``omega_v`` (the applied action as ``[ω, v]``).
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        input_type: str = "U",
+        cost: str = "c8",
+        delta: float = 0.8,
+        profile: str = "bounded",
+        spawn: str = "circle",
+        params: DiffDriveParams = DEFAULT_PARAMS,
+    ) -> None:
+        self.input_type = InputType.parse(input_type)
+        self.cost = check_cost(cost)
+        self.delta = check_delta(delta)
+        self.profile = Profile.parse(profile)
+        self.spawn = Spawn.parse(spawn)
+        self.params = params
+        self._limits = effective_limits(self.input_type, self.profile, params)
+        self.action_space = spaces.Box(-self._limits.astype(np.float32), self._limits.astype(np.float32), dtype=np.float32)
+        high = np.array([np.pi, np.inf, np.inf], dtype=np.float32)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self._state = np.zeros(3)
+        self._steps = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        if options and "state" in options:
+            state = np.asarray(options["state"], dtype=float)
+            if state.shape != (3,) or not np.isfinite(state).all():
+                raise ConfigError(f"options['state'] must be 3 finite numbers [θ, x, y], got {options['state']!r}")
+            self._state = state.copy()
+        else:
+            self._state = sample_start_states(self.np_random, 1, self.spawn, self.params)[0]
+        self._steps = 0
+        return self._observation(), self._info(np.zeros(2))
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        applied = np.clip(check_actions(np.reshape(action, (1, 2)), 1)[0], -self._limits, self._limits)
+        omega_v = to_body(applied, self.input_type, self.params)
+        previous = self._state
+        self._state = euler_step(previous, omega_v, self.params.dt)
+        self._steps += 1
+        r = float(reward(self.cost, self._state, previous, self.delta, self.params))
+        terminated = bool(outside_world(self._state, self.params))
+        truncated = not terminated and self._steps >= self.params.max_episode_steps
+        return self._observation(), r, terminated, truncated, self._info(omega_v)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The current state [θ, x, y] in float64."""
+        return self._state.copy()
+
+    def _observation(self) -> np.ndarray:
+        return self._state.astype(np.float32)
+
+    def _info(self, omega_v: np.ndarray) -> dict[str, Any]:
+        return {
+            "d": float(distance(self._state)),
+            "alpha": float(heading_error(self._state)),
+            "in_goal": bool(in_goal(self._state, self.delta)),
+            "omega_v": np.asarray(omega_v, dtype=float),
+        }
+
+
+def register_envs() -> None:
+    """Register ``ddrive/DiffDrive-v0`` with Gymnasium (idempotent)."""
+    if ENV_ID not in gym.registry:
+        gym.register(id=ENV_ID, entry_point="ddrive.gym_env:DiffDriveEnv", max_episode_steps=None)
+
+
+register_envs()

@@ -1,0 +1,209 @@
+"""The differential-drive robot: parameters, input conversion, Euler step, spawning, world bounds.
+
+Pure NumPy functions over arrays whose last axis holds a state ``q = [θ, x, y]`` (3 values)
+or an input (2 values). Every function works on one state or on a batch. SPEC §1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from ddrive.errors import ConfigError, choice_error
+
+
+class InputType(str, Enum):
+    """The two control inputs of the robot."""
+
+    U = "U"  # [ω, v]: yaw rate (rad/s) and forward speed (m/s)
+    OMEGA = "Omega"  # [ω_R, ω_L]: right and left wheel speeds (rad/s)
+
+    @classmethod
+    def parse(cls, value: "str | InputType") -> "InputType":
+        """Accept ``U``, ``Omega``, ``omega`` or ``Ω``."""
+        if isinstance(value, InputType):
+            return value
+        text = str(value).strip()
+        aliases = {"u": cls.U, "omega": cls.OMEGA, "ω": cls.OMEGA}
+        if text.lower() in aliases:
+            return aliases[text.lower()]
+        raise choice_error("input type", value, ["U", "Omega", "Ω"])
+
+    @property
+    def action_names(self) -> tuple[str, str]:
+        return ("omega", "v") if self is InputType.U else ("omega_R", "omega_L")
+
+    @property
+    def action_units(self) -> tuple[str, str]:
+        return ("rad/s", "m/s") if self is InputType.U else ("rad/s", "rad/s")
+
+
+class Spawn(str, Enum):
+    """Where start positions are drawn. SPEC §1 Decision: ``circle`` is the paper's."""
+
+    CIRCLE = "circle"  # at distance 1 m from the goal, uniform bearing
+    DISK = "disk"  # uniform over the unit disc
+
+    @classmethod
+    def parse(cls, value: "str | Spawn") -> "Spawn":
+        try:
+            return cls(value)
+        except ValueError:
+            raise choice_error("spawn", value, [s.value for s in cls]) from None
+
+
+@dataclass(frozen=True)
+class DiffDriveParams:
+    """Physical and episode parameters (Mini Tracker MTV3, SPEC §1 and §3)."""
+
+    wheel_radius: float = 0.026
+    """r, the wheel radius (m)."""
+    half_track: float = 0.033
+    """b, half the platform width 2b = 0.066 m (m)."""
+    dt: float = 0.005
+    """ΔT, the Euler step (s)."""
+    x_max: float = 2.5
+    """Half the world's width: the world is |x| ≤ x_max (m)."""
+    y_max: float = 2.5
+    """Half the world's height: the world is |y| ≤ y_max (m)."""
+    max_episode_steps: int = 800
+    """Steps before an episode is truncated (time limit, not terminal)."""
+    spawn_radius: float = 1.0
+    """Radius of the start circle (m)."""
+    v_max: float = 1.0
+    """Bounded profile: |v| ≤ v_max (m/s)."""
+    omega_max: float = math.pi
+    """Bounded profile: |ω| ≤ omega_max (rad/s)."""
+    wheel_speed_max: float | None = None
+    """Bounded profile: |ω_R|, |ω_L| ≤ this (rad/s); None means 1/r."""
+
+    def __post_init__(self) -> None:
+        for name in ("wheel_radius", "half_track", "dt", "x_max", "y_max", "spawn_radius", "v_max", "omega_max"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.max_episode_steps < 1:
+            raise ConfigError(f"max_episode_steps must be >= 1, got {self.max_episode_steps!r}")
+        if self.wheel_speed_max is not None and not (math.isfinite(self.wheel_speed_max) and self.wheel_speed_max > 0):
+            raise ConfigError(f"wheel_speed_max must be a finite number > 0, got {self.wheel_speed_max!r}")
+
+    def action_limits(self, input_type: InputType) -> np.ndarray:
+        """The symmetric bound of each action component in its own units, shape (2,)."""
+        if InputType.parse(input_type) is InputType.U:
+            return np.array([self.omega_max, self.v_max])
+        wheel = self.wheel_speed_max if self.wheel_speed_max is not None else 1.0 / self.wheel_radius
+        return np.array([wheel, wheel])
+
+
+DEFAULT_PARAMS = DiffDriveParams()
+
+
+def wheels_to_body(omega_wheels: np.ndarray, params: DiffDriveParams = DEFAULT_PARAMS) -> np.ndarray:
+    """U = J Ω: ``[ω_R, ω_L]`` → ``[ω, v]`` with J = [[r/b, −r/b], [r/2, r/2]] as printed."""
+    omega_wheels = np.asarray(omega_wheels, dtype=float)
+    r, b = params.wheel_radius, params.half_track
+    right, left = omega_wheels[..., 0], omega_wheels[..., 1]
+    return np.stack([r / b * (right - left), r / 2 * (right + left)], axis=-1)
+
+
+def body_to_wheels(u: np.ndarray, params: DiffDriveParams = DEFAULT_PARAMS) -> np.ndarray:
+    """Ω = J⁻¹ U: ``[ω, v]`` → ``[ω_R, ω_L]``."""
+    u = np.asarray(u, dtype=float)
+    r, b = params.wheel_radius, params.half_track
+    omega, v = u[..., 0], u[..., 1]
+    return np.stack([(omega * b + 2 * v) / (2 * r), (2 * v - omega * b) / (2 * r)], axis=-1)
+
+
+def to_body(action: np.ndarray, input_type: InputType, params: DiffDriveParams = DEFAULT_PARAMS) -> np.ndarray:
+    """An action of either input type as ``[ω, v]``."""
+    if InputType.parse(input_type) is InputType.OMEGA:
+        return wheels_to_body(action, params)
+    return np.asarray(action, dtype=float)
+
+
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """θ wrapped to [−π, π)."""
+    wrapped = np.mod(np.asarray(theta) + np.pi, 2 * np.pi) - np.pi
+    # mod of a tiny negative number rounds up to 2π; fold that back into the interval.
+    return np.where(wrapped >= np.pi, wrapped - 2 * np.pi, wrapped)
+
+
+def euler_step(q: np.ndarray, u: np.ndarray, dt: float = DEFAULT_PARAMS.dt) -> np.ndarray:
+    """One forward-Euler step q_{n+1} = q_n + ΔT·G(q_n)·U_n, then θ wrapped to [−π, π).
+
+    ``u`` is ``[ω, v]``; G(q) = [[1, 0], [0, cos θ], [0, sin θ]].
+    """
+    q = np.asarray(q, dtype=float)
+    u = np.asarray(u, dtype=float)
+    theta, x, y = q[..., 0], q[..., 1], q[..., 2]
+    omega, v = u[..., 0], u[..., 1]
+    return np.stack(
+        [wrap_angle(theta + dt * omega), x + dt * np.cos(theta) * v, y + dt * np.sin(theta) * v],
+        axis=-1,
+    )
+
+
+def outside_world(q: np.ndarray, params: DiffDriveParams = DEFAULT_PARAMS) -> np.ndarray:
+    """True where q is on or beyond the boundary of Q_max = {|x| ≤ x_max, |y| ≤ y_max}."""
+    q = np.asarray(q, dtype=float)
+    return (np.abs(q[..., 1]) >= params.x_max) | (np.abs(q[..., 2]) >= params.y_max)
+
+
+def distance(q: np.ndarray) -> np.ndarray:
+    """d(q) = sqrt(x² + y²)."""
+    q = np.asarray(q, dtype=float)
+    return np.hypot(q[..., 1], q[..., 2])
+
+
+def heading_error(q: np.ndarray) -> np.ndarray:
+    """α(q) = |θ|."""
+    return np.abs(np.asarray(q, dtype=float)[..., 0])
+
+
+def start_states_from_uniforms(
+    uniforms: np.ndarray, spawn: Spawn = Spawn.CIRCLE, params: DiffDriveParams = DEFAULT_PARAMS
+) -> np.ndarray:
+    """Map uniforms in [0, 1) of shape (..., 3) to start states (..., 3).
+
+    θ is uniform in [−π, π); the bearing is uniform; the radius is ``spawn_radius`` on the
+    circle, or ``spawn_radius·sqrt(u)`` (uniform area) on the disk.
+    """
+    uniforms = np.asarray(uniforms, dtype=float)
+    theta = -np.pi + 2 * np.pi * uniforms[..., 0]
+    bearing = 2 * np.pi * uniforms[..., 1]
+    if Spawn.parse(spawn) is Spawn.CIRCLE:
+        radius = np.full_like(bearing, params.spawn_radius)
+    else:
+        radius = params.spawn_radius * np.sqrt(uniforms[..., 2])
+    return np.stack([theta, radius * np.cos(bearing), radius * np.sin(bearing)], axis=-1)
+
+
+def sample_start_states(
+    rng: np.random.Generator, n: int, spawn: Spawn = Spawn.CIRCLE, params: DiffDriveParams = DEFAULT_PARAMS
+) -> np.ndarray:
+    """Draw ``n`` start states (n, 3) from ``rng``."""
+    return start_states_from_uniforms(rng.random((n, 3)), spawn, params)
+
+
+class Profile(str, Enum):
+    """How actions are bounded. SPEC §3 Decision."""
+
+    BOUNDED = "bounded"  # actions clipped to the limits; the actor ends in a scaled tanh
+    PAPER = "paper"  # actions unbounded; the actor ends linear
+
+    @classmethod
+    def parse(cls, value: "str | Profile") -> "Profile":
+        try:
+            return cls(value)
+        except ValueError:
+            raise choice_error("profile", value, [p.value for p in cls]) from None
+
+
+def effective_limits(input_type: InputType, profile: Profile, params: DiffDriveParams = DEFAULT_PARAMS) -> np.ndarray:
+    """The action bound that is enforced: the limits for ``bounded``, infinity for ``paper``."""
+    if Profile.parse(profile) is Profile.PAPER:
+        return np.array([np.inf, np.inf])
+    return params.action_limits(input_type)

@@ -1,0 +1,59 @@
+"""Counter-based random streams: every draw is a pure function of (seed, stream, counter).
+
+A stream is the SplitMix64 sequence that starts at a 64-bit key derived from a seed and a
+stream name. Draw ``i`` of a stream is ``mix64(key + (i + 1)·φ)``, so a draw can be made for
+many independent streams at once, in one vectorised NumPy call, and a stream's position is a
+plain integer. That is what lets a member of a population draw exactly the numbers it would
+draw alone, and lets a resumed run continue a stream without saving generator state.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MUL1 = np.uint64(0xBF58476D1CE4E5B9)
+_MUL2 = np.uint64(0x94D049BB133111EB)
+_TWO_PI = 2.0 * np.pi
+
+
+def stream_key(seed: int, stream: str) -> np.uint64:
+    """The 64-bit key of the stream named ``stream`` of ``seed``."""
+    digest = hashlib.blake2b(f"ddrive/{int(seed)}/{stream}".encode(), digest_size=8).digest()
+    return np.uint64(int.from_bytes(digest, "little"))
+
+
+def stream_keys(seeds: "list[int] | np.ndarray", stream: str) -> np.ndarray:
+    """Keys of one named stream for many seeds, shape (len(seeds),) uint64."""
+    return np.array([stream_key(int(s), stream) for s in seeds], dtype=np.uint64)
+
+
+def _mix64(z: np.ndarray) -> np.ndarray:
+    z = (z ^ (z >> np.uint64(30))) * _MUL1
+    z = (z ^ (z >> np.uint64(27))) * _MUL2
+    return z ^ (z >> np.uint64(31))
+
+
+def uniforms(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarray:
+    """Uniforms in [0, 1), shape (len(keys), n): draws ``counters·n … counters·n + n − 1`` of each stream.
+
+    ``counters`` is one block index per stream (or one for all); block ``c`` of width ``n``
+    holds draws ``c·n`` to ``c·n + n − 1``, so different widths must use different streams.
+    """
+    keys = np.asarray(keys, dtype=np.uint64)
+    counters = np.broadcast_to(np.asarray(counters, dtype=np.uint64), keys.shape)
+    position = counters[:, None] * np.uint64(n) + np.arange(1, n + 1, dtype=np.uint64)[None, :]
+    with np.errstate(over="ignore"):
+        bits = _mix64(keys[:, None] + position * _GOLDEN)
+    return (bits >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+def normals(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarray:
+    """Standard normals, shape (len(keys), n), by Box–Muller on ``uniforms(keys, counters, 2·⌈n/2⌉)``."""
+    pairs = (n + 1) // 2
+    u = uniforms(keys, counters, 2 * pairs)
+    radius = np.sqrt(-2.0 * np.log1p(-u[:, :pairs]))
+    angle = _TWO_PI * u[:, pairs:]
+    return np.concatenate([radius * np.cos(angle), radius * np.sin(angle)], axis=1)[:, :n]

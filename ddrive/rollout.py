@@ -1,0 +1,85 @@
+"""Closed-loop rollouts of a policy from given start states, without auto-reset.
+
+One rollout function serves the ``ddrive env rollout`` demo, validation tests and the
+reference controllers: each test starts at its own state and runs until it leaves the
+world (escaped) or reaches ``max_steps``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ddrive.env import BatchedDiffDrive, RobotSpec
+from ddrive.errors import ConfigError
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams
+
+Policy = Callable[[np.ndarray], np.ndarray]
+"""Maps states (n, 3) to actions (n, 2) in each robot's own units."""
+
+
+@dataclass(frozen=True)
+class Trajectories:
+    """n tests of up to T steps. Entries after a test's end are NaN."""
+
+    states: np.ndarray
+    """(n, T + 1, 3): q_0 … q_N of each test."""
+    actions: np.ndarray
+    """(n, T, 2): the applied actions u_0 … u_{N−1} in the input type's own units."""
+    omega_v: np.ndarray
+    """(n, T, 2): the same actions as [ω, v]."""
+    rewards: np.ndarray
+    """(n, T): r_1 … r_N."""
+    lengths: np.ndarray
+    """(n,): N, the number of steps each test took."""
+    escaped: np.ndarray
+    """(n,): the test ended by leaving the world."""
+
+
+def rollout(
+    policy: Policy,
+    start_states: np.ndarray,
+    specs: Sequence[RobotSpec],
+    max_steps: int,
+    params: DiffDriveParams = DEFAULT_PARAMS,
+) -> Trajectories:
+    """Run ``policy`` from each start state (n, 3) under its spec for at most ``max_steps`` steps."""
+    start_states = np.asarray(start_states, dtype=float)
+    n = len(start_states)
+    if not 1 <= max_steps <= params.max_episode_steps:
+        raise ConfigError(f"steps must be between 1 and {params.max_episode_steps}, got {max_steps}")
+    env = BatchedDiffDrive(specs, seeds=[0] * n, params=params)
+    state = env.reset(start_states)
+    states = np.full((n, max_steps + 1, 3), np.nan)
+    actions = np.full((n, max_steps, 2), np.nan)
+    omega_v = np.full((n, max_steps, 2), np.nan)
+    rewards = np.full((n, max_steps), np.nan)
+    lengths = np.full(n, max_steps, dtype=np.int64)
+    escaped = np.zeros(n, dtype=bool)
+    running = np.ones(n, dtype=bool)
+    states[:, 0] = state
+    for k in range(max_steps):
+        out = env.step(policy(state))
+        live = running
+        states[live, k + 1] = out.final_state[live]
+        actions[live, k] = out.applied_action[live]
+        omega_v[live, k] = out.omega_v[live]
+        rewards[live, k] = out.reward[live]
+        ended = live & (out.terminated | out.truncated)
+        lengths[ended] = k + 1
+        escaped |= live & out.terminated
+        running = live & ~ended
+        if not running.any():
+            break
+        state = out.state
+    return Trajectories(states, actions, omega_v, rewards, lengths, escaped)
+
+
+def constant_policy(action: Sequence[float]) -> Policy:
+    """A policy that applies the same action from every state."""
+    fixed = np.asarray(action, dtype=float)
+    if fixed.shape != (2,):
+        raise ConfigError(f"a constant action needs 2 values, got {list(np.ravel(fixed))}")
+    return lambda states: np.broadcast_to(fixed, (len(states), 2))

@@ -1,0 +1,61 @@
+"""The ``ddrive env`` commands and the CLI's error boundary and start-up."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from typer.testing import CliRunner
+
+from ddrive.cli import app
+
+runner = CliRunner()
+
+
+def test_rollout_json_is_the_trajectory():
+    result = runner.invoke(app, ["env", "rollout", "--action", "0,0.5", "--start", "0,0.5,0", "--steps", "10", "--json", "--cost", "c3"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["steps"] == 10 and len(data["rows"]) == 11
+    last = data["rows"][-1]
+    assert last["x"] == pytest.approx(0.5 + 10 * 0.005 * 0.5) and last["y"] == 0.0
+    # c3 along the x axis with θ = 0: reward −200·x at each step k
+    assert [row["reward"] for row in data["rows"][1:]] == pytest.approx([-200 * (0.5 + 0.0025 * k) for k in range(1, 11)])
+
+
+def test_rollout_table_is_printed():
+    result = runner.invoke(app, ["env", "rollout", "--input", "Omega", "--action", "10,10", "--steps", "5"])
+    assert result.exit_code == 0, result.output
+    assert "Omega, c8" in result.stdout and "Return" in result.stdout
+
+
+def test_rollout_stops_when_leaving_the_world():
+    result = runner.invoke(app, ["env", "rollout", "--action", "0,1", "--start", "0,2.401,0", "--steps", "800", "--json"])
+    data = json.loads(result.stdout)
+    assert data["escaped"] and data["steps"] == 20  # 0.1 m at 5 mm per step
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--cost", "c9"], "unknown cost 'c9'"),
+        (["--delta", "0.7"], "unknown delta 0.7"),
+        (["--action", "nan,1"], "--action must be 2"),
+        (["--steps", "0"], "steps must be between 1 and 800"),
+        (["--start", "1,2"], "--start must be 3"),
+    ],
+)
+def test_bad_input_is_one_line_and_nonzero(args, message):
+    result = runner.invoke(app, ["env", "rollout", *args])
+    assert result.exit_code == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.output
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_help_is_fast_and_does_not_import_torch():
+    code = "import sys; from ddrive.cli import app; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+    help_run = subprocess.run([sys.executable, "-m", "ddrive", "--help"], capture_output=True, text=True)
+    assert help_run.returncode == 0 and "env" in help_run.stdout
