@@ -43,8 +43,11 @@ def uniforms(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarr
     holds draws ``c·n`` to ``c·n + n − 1``, so different widths must use different streams.
     """
     keys = np.asarray(keys, dtype=np.uint64)
-    counters = np.broadcast_to(np.asarray(counters, dtype=np.uint64), keys.shape)
-    position = counters[:, None] * np.uint64(n) + np.arange(1, n + 1, dtype=np.uint64)[None, :]
+    offsets = np.arange(1, n + 1, dtype=np.uint64)
+    if np.ndim(counters) == 0:
+        position = (np.uint64(int(counters) * n) + offsets)[None, :]
+    else:
+        position = np.asarray(counters, dtype=np.uint64)[:, None] * np.uint64(n) + offsets[None, :]
     with np.errstate(over="ignore"):
         bits = _mix64(keys[:, None] + position * _GOLDEN)
     return (bits >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)

@@ -52,8 +52,10 @@ app = typer.Typer(
 
 
 def _register_commands() -> None:
-    from ddrive.cli import env_cmd
+    from ddrive.cli import env_cmd, run_cmd
 
+    app.command(name="train")(run_cmd.train)
+    app.command(name="eval")(run_cmd.evaluate)
     app.add_typer(env_cmd.app, name="env")
 
 

@@ -38,3 +38,50 @@ def _jsonable(value: Any) -> Any:
     if hasattr(value, "value"):
         return value.value
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+class training_progress:
+    """A rich progress bar on stderr for training, started at the first update.
+
+    The context value is the progress callback that the library calls.
+    """
+
+    def __init__(self, label: str = "train") -> None:
+        self.label = label
+        self._progress = None
+        self._task = None
+
+    def __enter__(self):
+        return self.update
+
+    def _start(self) -> None:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self._progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(bar_width=20),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]}"),
+            TextColumn("{task.fields[episodes]}"),
+            TextColumn("{task.fields[reward]}"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=stderr_console,
+        )
+        self._progress.start()
+        self._task = self._progress.add_task(self.label, total=None, rate="", episodes="", reward="")
+
+    def update(self, p) -> None:
+        if self._progress is None:
+            self._start()
+        reward = "" if p.recent_mean_reward is None else f"r̄ {p.recent_mean_reward:.3g}"
+        runs = f"{p.runs} runs, " if p.runs > 1 else ""
+        self._progress.update(
+            self._task, completed=p.step, total=p.total, rate=f"{runs}{p.steps_per_second:,.0f} steps/s",
+            episodes=f"{p.episodes} ep.", reward=reward,
+        )
+
+    def __exit__(self, *exc) -> None:
+        if self._progress is not None:
+            self._progress.stop()

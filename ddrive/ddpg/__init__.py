@@ -1,0 +1,1 @@
+"""DDPG for a population of independent runs: stacked networks, replay, the trainer."""

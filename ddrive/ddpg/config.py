@@ -1,0 +1,151 @@
+"""The configuration of one learning run: one flat, frozen dataclass, saved whole with the run."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from ddrive.env import RobotSpec
+from ddrive.errors import ConfigError
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Spawn
+from ddrive.noise import DEFAULT_SIGMA, NoiseKind, NoiseParams
+from ddrive.rewards import check_cost, check_delta
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One learning process p = {input, cost, noise, δ} with its seed and every hyperparameter (SPEC §3, §4)."""
+
+    input_type: InputType = InputType.U
+    """U ([ω, v]) or Omega ([ω_R, ω_L])."""
+    cost: str = "c8"
+    """Goal cost c1…c8."""
+    noise: NoiseKind = NoiseKind.GAUSSIAN
+    """Exploration noise: gaussian or ou."""
+    delta: float = 0.8
+    """Goal-vicinity factor δ (0.8, 1.0, 1.2)."""
+    seed: int = 0
+    """Seed of every random stream of the run."""
+    steps: int = 160_000
+    """Training steps (environment steps, one gradient step each after warm-up)."""
+    profile: Profile = Profile.BOUNDED
+    """bounded: tanh actor scaled to the limits, clipped actions; paper: linear actor, no clipping."""
+    spawn: Spawn = Spawn.CIRCLE
+    """Start positions: on the unit circle (paper) or uniform over the unit disc."""
+    timeout_terminal: bool = False
+    """Treat the 800-step time limit as terminal in the critic target (keras-rl); default bootstraps."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.001
+    """Soft target update rate, both target networks, every gradient step."""
+    warmup_steps: int = 100
+    """Gradient steps start once the global step exceeds this."""
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    adam_epsilon: float = 1e-7
+    grad_clip_norm: float = 1.0
+    """Gradient norm bound per network over all its tensors together."""
+    batch_size: int = 32
+    memory_size: int = 100_000
+    actor_hidden: tuple[int, ...] = (16, 16, 16)
+    critic_hidden: tuple[int, ...] = (32, 32, 32)
+    noise_sigma: float | None = None
+    """σ of the noise; None means the paper's (1.0 Gaussian, 0.5 OU)."""
+    ou_theta: float = 3.0
+    ou_dt: float = 0.01
+    noise_anneal_steps: int = 800
+    """σ anneals linearly to 0 over this many global steps."""
+    robot: DiffDriveParams = field(default_factory=lambda: DEFAULT_PARAMS)
+
+    def __post_init__(self) -> None:
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
+        set_("input_type", InputType.parse(self.input_type))
+        set_("cost", check_cost(self.cost))
+        set_("noise", NoiseKind.parse(self.noise))
+        set_("delta", check_delta(self.delta))
+        set_("profile", Profile.parse(self.profile))
+        set_("spawn", Spawn.parse(self.spawn))
+        set_("actor_hidden", tuple(int(h) for h in self.actor_hidden))
+        set_("critic_hidden", tuple(int(h) for h in self.critic_hidden))
+        if isinstance(self.robot, dict):
+            set_("robot", DiffDriveParams(**self.robot))
+        self._validate()
+
+    def _validate(self) -> None:
+        _int_at_least("seed", self.seed, 0)
+        _int_at_least("steps", self.steps, 1)
+        _int_at_least("warmup_steps", self.warmup_steps, 0)
+        _int_at_least("batch_size", self.batch_size, 1)
+        _int_at_least("memory_size", self.memory_size, self.batch_size)
+        _int_at_least("noise_anneal_steps", self.noise_anneal_steps, 0)
+        for name in ("actor_lr", "critic_lr", "adam_epsilon", "grad_clip_norm", "tau", "ou_dt"):
+            _positive_finite(name, getattr(self, name))
+        if not (0.0 <= self.gamma <= 1.0):
+            raise ConfigError(f"gamma must be in [0, 1], got {self.gamma!r}")
+        if self.tau > 1.0:
+            raise ConfigError(f"tau must be in (0, 1], got {self.tau!r}")
+        if self.noise_sigma is not None and not (math.isfinite(self.noise_sigma) and self.noise_sigma >= 0):
+            raise ConfigError(f"noise_sigma must be a finite number >= 0, got {self.noise_sigma!r}")
+        if not math.isfinite(self.ou_theta) or self.ou_theta < 0:
+            raise ConfigError(f"ou_theta must be a finite number >= 0, got {self.ou_theta!r}")
+        for name in ("actor_hidden", "critic_hidden"):
+            if not getattr(self, name) or min(getattr(self, name)) < 1:
+                raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {getattr(self, name)!r}")
+
+    @property
+    def robot_spec(self) -> RobotSpec:
+        return RobotSpec(self.input_type, self.cost, self.delta, self.profile, self.spawn)
+
+    @property
+    def noise_params(self) -> NoiseParams:
+        sigma = DEFAULT_SIGMA[self.noise] if self.noise_sigma is None else self.noise_sigma
+        return NoiseParams(self.noise, sigma, self.ou_theta, 0.0, self.ou_dt, self.noise_anneal_steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict of every field (enums as their values)."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, DiffDriveParams):
+                value = asdict(value)
+            elif hasattr(value, "value"):
+                value = value.value
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown config fields {unknown}")
+        return cls(**data)
+
+    def config_hash(self) -> str:
+        """sha256 of the canonical JSON of the whole config."""
+        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+    @property
+    def run_id(self) -> str:
+        """Readable and unique: the factors, the seed and a short hash of the full config."""
+        return f"{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
+
+    def population_key(self) -> tuple:
+        """Runs that share this key can train in one population (same shapes, schedule and robot)."""
+        return (self.steps, self.warmup_steps, self.batch_size, self.memory_size, self.actor_hidden, self.critic_hidden, self.robot)
+
+
+def _int_at_least(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _positive_finite(name: str, value: Any) -> None:
+    if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")

@@ -1,0 +1,125 @@
+"""Stacked multilayer perceptrons: P independent networks held as one flat tensor [P, n_params].
+
+Each member's layers are ``W_l`` of shape [in, out] and ``b_l`` of shape [out] (Keras
+``Dense`` layout), laid out one after another in its row of the flat tensor. Forward and
+backward passes are written by hand with ``torch.baddbmm`` / ``torch.bmm`` over the member
+axis, so one call does the work of P networks and gradients land directly in a flat
+tensor that a flat Adam step and a per-member norm clip can use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import torch
+
+from ddrive import rng
+
+
+@dataclass(frozen=True)
+class MLPLayout:
+    """Layer sizes, e.g. (3, 16, 16, 16, 2): ReLU between layers, the output layer linear."""
+
+    sizes: tuple[int, ...]
+
+    @cached_property
+    def slices(self) -> list[tuple[slice, slice]]:
+        """For each layer, the columns of W and of b in the flat row."""
+        out, offset = [], 0
+        for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:]):
+            w = slice(offset, offset + fan_in * fan_out)
+            offset += fan_in * fan_out
+            out.append((w, slice(offset, offset + fan_out)))
+            offset += fan_out
+        return out
+
+    @property
+    def n_params(self) -> int:
+        return self.slices[-1][1].stop
+
+    @property
+    def n_layers(self) -> int:
+        return len(self.sizes) - 1
+
+    def layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Views (W [P, in, out], b [P, 1, out]) into a flat [P, n_params] tensor."""
+        p = flat.shape[0]
+        views = []
+        for (w, b), fan_in, fan_out in zip(self.slices, self.sizes[:-1], self.sizes[1:]):
+            views.append((flat[:, w].view(p, fan_in, fan_out), flat[:, b].view(p, 1, fan_out)))
+        return views
+
+    def glorot_uniform(self, seeds: list[int], stream: str) -> torch.Tensor:
+        """Keras' default init for each member from its own stream: W ~ U(±sqrt(6/(in+out))), b = 0."""
+        u = rng.uniforms(rng.stream_keys(seeds, stream), 0, self.n_params)
+        flat = np.zeros((len(seeds), self.n_params))
+        for (w, _), fan_in, fan_out in zip(self.slices, self.sizes[:-1], self.sizes[1:]):
+            limit = np.sqrt(6.0 / (fan_in + fan_out))
+            flat[:, w] = (2.0 * u[:, w] - 1.0) * limit
+        return torch.from_numpy(flat.astype(np.float32))
+
+    def to_named_arrays(self, flat_row: torch.Tensor, prefix: str = "") -> dict[str, np.ndarray]:
+        """One member's weights as {"l0.weight": [in, out], "l0.bias": [out], …}."""
+        out = {}
+        for i, ((w, b), fan_in, fan_out) in enumerate(zip(self.slices, self.sizes[:-1], self.sizes[1:])):
+            out[f"{prefix}l{i}.weight"] = flat_row[w].reshape(fan_in, fan_out).numpy().copy()
+            out[f"{prefix}l{i}.bias"] = flat_row[b].numpy().copy()
+        return out
+
+    def from_named_arrays(self, arrays: dict[str, np.ndarray], prefix: str = "") -> torch.Tensor:
+        """The inverse of ``to_named_arrays``: a flat row [n_params]."""
+        row = torch.empty(self.n_params)
+        for i, (w, b) in enumerate(self.slices):
+            row[w] = torch.as_tensor(arrays[f"{prefix}l{i}.weight"]).reshape(-1)
+            row[b] = torch.as_tensor(arrays[f"{prefix}l{i}.bias"]).reshape(-1)
+        return row
+
+
+@dataclass
+class ForwardCache:
+    """What the backward pass needs: each layer's input and each hidden pre-activation's ReLU output."""
+
+    inputs: list[torch.Tensor]
+
+
+Layers = list[tuple[torch.Tensor, torch.Tensor]]
+"""(W [P, in, out], b [P, 1, out]) views of a flat tensor, from ``MLPLayout.layers``."""
+
+
+def forward(layers: Layers, x: torch.Tensor, keep: bool = False) -> tuple[torch.Tensor, ForwardCache | None]:
+    """x [P, B, in] → linear output [P, B, out]; with ``keep`` also the cache for ``backward``."""
+    h = x
+    inputs = []
+    for i, (w, b) in enumerate(layers):
+        if keep:
+            inputs.append(h)
+        z = torch.baddbmm(b, h, w)
+        h = torch.relu(z) if i < len(layers) - 1 else z
+    return h, (ForwardCache(inputs) if keep else None)
+
+
+def backward(
+    layers: Layers, cache: ForwardCache, grad_out: torch.Tensor, want_params: bool = True, want_input: bool = False
+) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    """Gradients of a loss whose gradient w.r.t. the output is ``grad_out`` [P, B, out].
+
+    Returns (grad of the flat parameters [P, n_params] in the layout's order, or None;
+    grad of the input [P, B, in], or None).
+    """
+    p = grad_out.shape[0]
+    grads: list[torch.Tensor] = []
+    g = grad_out
+    for i in range(len(layers) - 1, -1, -1):
+        w, _ = layers[i]
+        h_in = cache.inputs[i]
+        if want_params:
+            grads.append(g.sum(dim=1).reshape(p, -1))
+            grads.append(torch.bmm(h_in.transpose(1, 2), g).reshape(p, -1))
+        if i > 0 or want_input:
+            g = torch.bmm(g, w.transpose(1, 2))
+            if i > 0:
+                g = torch.ops.aten.threshold_backward(g, h_in, 0)
+    grad_params = torch.cat(grads[::-1], dim=1) if want_params else None
+    return grad_params, (g if want_input else None)

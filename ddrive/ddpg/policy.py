@@ -1,0 +1,63 @@
+"""The actor as a policy: the output head (scaled tanh or linear) and a NumPy-in, NumPy-out wrapper."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from ddrive.ddpg.config import TrainConfig
+from ddrive.ddpg.networks import MLPLayout, forward
+from ddrive.ddpg.replay import ACTION_DIM, OBS_DIM
+from ddrive.model import Profile
+
+
+class ActorHead:
+    """The actor's output activation per member: ``limits·tanh(z)`` (bounded) or ``z`` (paper)."""
+
+    def __init__(self, configs: Sequence[TrainConfig]) -> None:
+        bounded = [c.profile is Profile.BOUNDED for c in configs]
+        limits = np.stack([c.robot.action_limits(c.input_type) if b else np.ones(ACTION_DIM) for c, b in zip(configs, bounded)])
+        self.scale = torch.from_numpy(limits.astype(np.float32))[:, None, :]
+        self.all_bounded, self.any_bounded = all(bounded), any(bounded)
+        self.bounded = torch.tensor(bounded)[:, None, None]
+
+    def __call__(self, z: torch.Tensor) -> torch.Tensor:
+        if self.all_bounded:
+            return self.scale * torch.tanh(z)
+        if not self.any_bounded:
+            return z
+        return torch.where(self.bounded, self.scale * torch.tanh(z), z)
+
+    def backward(self, z: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+        """d loss/dz from d loss/d action."""
+        if not self.any_bounded:
+            return grad
+        squashed = grad * self.scale * (1 - torch.tanh(z) ** 2)
+        return squashed if self.all_bounded else torch.where(self.bounded, squashed, grad)
+
+
+def actor_layout(config: TrainConfig) -> MLPLayout:
+    return MLPLayout((OBS_DIM, *config.actor_hidden, ACTION_DIM))
+
+
+def critic_layout(config: TrainConfig) -> MLPLayout:
+    return MLPLayout((OBS_DIM + ACTION_DIM, *config.critic_hidden, 1))
+
+
+class ActorPolicy:
+    """A trained actor: states (n, 3) float64 → physical actions (n, 2) float64, computed in float32."""
+
+    def __init__(self, config: TrainConfig, arrays: dict[str, np.ndarray]) -> None:
+        self.config = config
+        self.layout = actor_layout(config)
+        self.flat = self.layout.from_named_arrays(arrays)[None, :]
+        self.layers = self.layout.layers(self.flat)
+        self.head = ActorHead([config])
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            x = torch.from_numpy(np.asarray(states, dtype=np.float32))[None, :, :]
+            z, _ = forward(self.layers, x)
+            return self.head(z)[0].double().numpy()

@@ -1,0 +1,62 @@
+"""The replay memory of a population: one ring buffer [P, capacity, width] of float32 transitions."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from ddrive import rng
+
+OBS_DIM = 3
+ACTION_DIM = 2
+WIDTH = 2 * OBS_DIM + ACTION_DIM + 2  # obs, action, reward, next obs, done
+REPLAY_STREAM = "replay"
+
+
+class Batch(NamedTuple):
+    """A minibatch per member, each [P, B, k]."""
+
+    obs: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    next_obs: torch.Tensor
+    done: torch.Tensor
+
+
+class ReplayMemory:
+    """Uniform replay of the last ``capacity`` transitions of each member, filled in lockstep."""
+
+    def __init__(self, n_members: int, capacity: int, seeds: list[int]) -> None:
+        self.capacity = capacity
+        self.data = torch.zeros(n_members, capacity, WIDTH)
+        self.position = 0
+        self.size = 0
+        self._keys = rng.stream_keys(seeds, REPLAY_STREAM)
+        self._members = torch.arange(n_members)[:, None]
+
+    def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray, next_obs: np.ndarray, done: np.ndarray) -> None:
+        """Store one transition per member (arrays with a leading axis P)."""
+        row = np.concatenate([obs, action, reward[:, None], next_obs, done[:, None]], axis=1)
+        self.data[:, self.position] = torch.from_numpy(row.astype(np.float32))
+        self.position = (self.position + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample_indices(self, batch_size: int, step: int) -> torch.Tensor:
+        """Uniform indices [P, B] into the stored transitions, from each member's stream at ``step``."""
+        u = rng.uniforms(self._keys, step, batch_size)
+        return torch.from_numpy((u * self.size).astype(np.int64))
+
+    def sample(self, batch_size: int, step: int) -> Batch:
+        rows = self.data[self._members, self.sample_indices(batch_size, step)]
+        a, b, c = OBS_DIM, OBS_DIM + ACTION_DIM, OBS_DIM + ACTION_DIM + 1
+        return Batch(rows[..., :a], rows[..., a:b], rows[..., b:c], rows[..., c : c + OBS_DIM], rows[..., c + OBS_DIM :])
+
+    def member_rows(self, member: int) -> torch.Tensor:
+        """The stored rows of one member, oldest first is not guaranteed: raw ring order [size, WIDTH]."""
+        return self.data[member, : self.size].clone()
+
+    def load_member_rows(self, member: int, rows: torch.Tensor, position: int, size: int) -> None:
+        self.data[member, :size] = rows
+        self.position, self.size = position, size

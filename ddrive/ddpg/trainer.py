@@ -1,0 +1,251 @@
+"""The population trainer: P independent DDPG runs stepped together (SPEC §3).
+
+Every member has its own environment robot, noise, replay rows, networks, Adam moments and
+random streams; the member axis only batches the arithmetic. A single ``ddrive train`` is a
+population of one. The update follows keras-rl's DDPGAgent: one environment step, then,
+once the global step exceeds the warm-up, one critic step and one actor step on the same
+minibatch (the actor against the freshly updated critic), then soft target updates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from ddrive.ddpg.config import TrainConfig
+from ddrive.ddpg.networks import MLPLayout, backward, forward
+from ddrive.ddpg.policy import ActorHead, actor_layout, critic_layout
+from ddrive.ddpg.optim import AdamState, adam_step_, clip_grad_norm_
+from ddrive.ddpg.recorder import EpisodeRecorder
+from ddrive.ddpg.replay import OBS_DIM, ReplayMemory
+from ddrive.env import BatchedDiffDrive
+from ddrive.errors import ConfigError
+from ddrive.noise import BatchedNoise
+
+CHECKPOINT_FORMAT = 1
+
+
+def _column(values: Sequence[float], *shape: int) -> torch.Tensor:
+    return torch.tensor(np.asarray(values, dtype=np.float32)).reshape(len(values), *shape)
+
+
+@dataclass
+class Networks:
+    """Online and target parameters and Adam states, all flat [P, n], with cached layer views."""
+
+    actor_layout: MLPLayout
+    critic_layout: MLPLayout
+    actor: torch.Tensor
+    critic: torch.Tensor
+    actor_target: torch.Tensor
+    critic_target: torch.Tensor
+    actor_adam: AdamState
+    critic_adam: AdamState
+
+    def __post_init__(self) -> None:
+        # Views stay valid: every update below is in place.
+        self.actor_layers = self.actor_layout.layers(self.actor)
+        self.critic_layers = self.critic_layout.layers(self.critic)
+        self.actor_target_layers = self.actor_layout.layers(self.actor_target)
+        self.critic_target_layers = self.critic_layout.layers(self.critic_target)
+
+
+ProgressFn = Callable[["PopulationTrainer"], None]
+
+
+class PopulationTrainer:
+    """Trains P configs that share ``TrainConfig.population_key()`` in lockstep."""
+
+    def __init__(self, configs: Sequence[TrainConfig], log_every: int = 10) -> None:
+        if not configs:
+            raise ConfigError("a population needs at least one config")
+        keys = {c.population_key() for c in configs}
+        if len(keys) > 1:
+            raise ConfigError("configs of one population must share steps, warm-up, batch, memory, network sizes and robot")
+        self.configs = list(configs)
+        first = configs[0]
+        self.n_members = len(configs)
+        self.total_steps = first.steps
+        seeds = [c.seed for c in configs]
+        self.actor_layout = actor_layout(first)
+        self.critic_layout = critic_layout(first)
+        self.env = BatchedDiffDrive([c.robot_spec for c in configs], seeds, first.robot)
+        self.noise = BatchedNoise([c.noise_params for c in configs], seeds)
+        self.replay = ReplayMemory(self.n_members, first.memory_size, seeds)
+        self.recorder = EpisodeRecorder(self.n_members, log_every)
+        self.head = ActorHead(configs)
+        actor = self.actor_layout.glorot_uniform(seeds, "actor-init")
+        critic = self.critic_layout.glorot_uniform(seeds, "critic-init")
+        self.nets = Networks(
+            self.actor_layout, self.critic_layout, actor, critic, actor.clone(), critic.clone(), AdamState.zeros_like(actor), AdamState.zeros_like(critic)
+        )
+        self.gamma = _column([c.gamma for c in configs], 1, 1)
+        self.not_timeout_terminal = np.array([not c.timeout_terminal for c in configs])
+        self.tau = _column([c.tau for c in configs], 1)
+        self.actor_lr = _column([c.actor_lr for c in configs], 1)
+        self.critic_lr = _column([c.critic_lr for c in configs], 1)
+        self.eps = _column([c.adam_epsilon for c in configs], 1)
+        self.clip = _column([c.grad_clip_norm for c in configs], 1)
+        self.warmup = first.warmup_steps
+        self.batch_size = first.batch_size
+        self.step = 0
+        self.failed: list[str | None] = [None] * self.n_members
+        self._nonfinite = torch.zeros(self.n_members, dtype=torch.bool)
+        self.last_losses = (torch.zeros(self.n_members), torch.zeros(self.n_members))
+        self._restart_noise(np.arange(self.n_members))
+
+    # --- acting and learning -------------------------------------------------------------
+
+    def act(self, states: np.ndarray) -> np.ndarray:
+        """The actor's action for each member's state (P, 3) → (P, 2), without noise."""
+        with torch.no_grad():
+            x = torch.from_numpy(states.astype(np.float32))[:, None, :]
+            z, _ = forward(self.nets.actor_layers, x)
+            return self.head(z)[:, 0, :].double().numpy()
+
+    def train_step(self) -> None:
+        """One environment step of every member, then one gradient step once past the warm-up."""
+        state = self.env.state
+        action = self.act(state) + self.noise.sample(self.step)
+        self._guard_actions(action)
+        episode_index = self.env.episode_index.copy()
+        out = self.env.step(action)
+        done = out.terminated | (out.truncated & ~self.not_timeout_terminal)
+        self.replay.add(state, out.applied_action, out.reward, out.final_state, done.astype(float))
+        self.recorder.record(self.step, state, out, episode_index)
+        ended = np.flatnonzero(out.terminated | out.truncated)
+        if self.step > self.warmup:
+            self._learn()
+        self.step += 1
+        if len(ended):
+            self.noise.restart(ended, self.env.episode_index[ended], self.step)
+        if self.step % 100 == 0 or self.step == self.total_steps:
+            self._check_finite()
+
+    def _learn(self) -> None:
+        nets, batch = self.nets, self.replay.sample(self.batch_size, self.step)
+        n = float(self.batch_size)
+        with torch.no_grad():
+            next_action = self.head(forward(nets.actor_target_layers, batch.next_obs)[0])
+            next_q, _ = forward(nets.critic_target_layers, torch.cat([batch.next_obs, next_action], dim=2))
+            target = batch.reward + self.gamma * (1.0 - batch.done) * next_q
+            # critic: minimise 0.5·mean((y − Q)²)
+            q, cache = forward(nets.critic_layers, torch.cat([batch.obs, batch.action], dim=2), keep=True)
+            error = q - target
+            critic_grad, _ = backward(nets.critic_layers, cache, error / n)
+            clip_grad_norm_(critic_grad, self.clip)
+            adam_step_(nets.critic, critic_grad, nets.critic_adam, self.critic_lr, self.eps)
+            # actor: maximise mean Q(s, π(s)) under the updated critic
+            z, actor_cache = forward(nets.actor_layers, batch.obs, keep=True)
+            q_pi, cache = forward(nets.critic_layers, torch.cat([batch.obs, self.head(z)], dim=2), keep=True)
+            _, grad_input = backward(nets.critic_layers, cache, torch.full_like(q_pi, -1.0 / n), want_params=False, want_input=True)
+            actor_grad, _ = backward(nets.actor_layers, actor_cache, self.head.backward(z, grad_input[..., OBS_DIM:]))
+            clip_grad_norm_(actor_grad, self.clip)
+            adam_step_(nets.actor, actor_grad, nets.actor_adam, self.actor_lr, self.eps)
+            nets.actor_target.lerp_(nets.actor, self.tau)
+            nets.critic_target.lerp_(nets.critic, self.tau)
+            critic_loss = 0.5 * (error**2).mean(dim=(1, 2))
+            actor_loss = -q_pi.mean(dim=(1, 2))
+            self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
+            self.last_losses = (critic_loss, actor_loss)
+
+    def run(self, until: int | None = None, on_progress: ProgressFn | None = None, progress_every: int = 250) -> None:
+        """Train until global step ``until`` (default: the configured steps)."""
+        until = self.total_steps if until is None else min(until, self.total_steps)
+        while self.step < until:
+            self.train_step()
+            if on_progress is not None and (self.step % progress_every == 0 or self.step == until):
+                on_progress(self)
+
+    @property
+    def done(self) -> bool:
+        return self.step >= self.total_steps
+
+    # --- failure detection ---------------------------------------------------------------
+
+    def _restart_noise(self, members: np.ndarray) -> None:
+        self.noise.restart(members, self.env.episode_index[members], self.step)
+
+    def _guard_actions(self, action: np.ndarray) -> None:
+        finite = np.isfinite(action).all(axis=1)
+        if finite.all():
+            return
+        for m in np.flatnonzero(~finite):
+            self._fail(int(m), f"the actor produced a non-finite action at step {self.step}")
+        action[~finite] = 0.0
+
+    def _check_finite(self) -> None:
+        nets = self.nets
+        bad = self._nonfinite.clone()
+        for flat in (nets.actor, nets.critic, nets.actor_target, nets.critic_target):
+            bad |= ~torch.isfinite(flat).all(dim=1)
+        for m in torch.nonzero(bad).flatten().tolist():
+            self._fail(m, f"a loss or weight became NaN or infinite by step {self.step}")
+
+    def _fail(self, member: int, reason: str) -> None:
+        if self.failed[member] is None:
+            self.failed[member] = reason
+
+    # --- results and checkpoints -----------------------------------------------------------
+
+    def actor_arrays(self, member: int) -> dict[str, np.ndarray]:
+        """The member's actor weights as named float32 arrays (Keras layout)."""
+        return self.actor_layout.to_named_arrays(self.nets.actor[member])
+
+    def member_state(self, member: int) -> dict:
+        """Everything needed to resume this member exactly: tensors and plain values only."""
+        nets = self.nets
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "step": self.step,
+            "config_hash": self.configs[member].config_hash(),
+            "actor": nets.actor[member].clone(),
+            "critic": nets.critic[member].clone(),
+            "actor_target": nets.actor_target[member].clone(),
+            "critic_target": nets.critic_target[member].clone(),
+            "actor_m": nets.actor_adam.m[member].clone(),
+            "actor_v": nets.actor_adam.v[member].clone(),
+            "critic_m": nets.critic_adam.m[member].clone(),
+            "critic_v": nets.critic_adam.v[member].clone(),
+            "adam_t": nets.actor_adam.t,
+            "replay": self.replay.member_rows(member),
+            "replay_position": self.replay.position,
+            "replay_size": self.replay.size,
+            "env_state": torch.from_numpy(self.env.state[member].copy()),
+            "episode_index": int(self.env.episode_index[member]),
+            "episode_step": int(self.env.episode_step[member]),
+            "ou_state": torch.from_numpy(self.noise.ou_state[member].copy()),
+            "nonfinite": bool(self._nonfinite[member]),
+            "failed": self.failed[member] or "",
+            "recorder": {k: torch.from_numpy(np.asarray(v)) if isinstance(v, np.ndarray) else v for k, v in self.recorder.member_state(member).items()},
+        }
+
+    def load_member_states(self, states: Sequence[dict]) -> None:
+        """Restore every member from ``member_state`` dicts; all must be at the same step."""
+        steps = {s["step"] for s in states}
+        if len(states) != self.n_members or len(steps) != 1:
+            raise ConfigError("a population resumes from one checkpoint per member, all at the same step")
+        for m, (state, config) in enumerate(zip(states, self.configs)):
+            if state.get("format") != CHECKPOINT_FORMAT or state["config_hash"] != config.config_hash():
+                raise ConfigError(f"checkpoint of member {m} does not belong to run {config.run_id}")
+        nets = self.nets
+        for m, s in enumerate(states):
+            nets.actor[m], nets.critic[m] = s["actor"], s["critic"]
+            nets.actor_target[m], nets.critic_target[m] = s["actor_target"], s["critic_target"]
+            nets.actor_adam.m[m], nets.actor_adam.v[m] = s["actor_m"], s["actor_v"]
+            nets.critic_adam.m[m], nets.critic_adam.v[m] = s["critic_m"], s["critic_v"]
+            self.replay.load_member_rows(m, s["replay"], s["replay_position"], s["replay_size"])
+            self.noise.ou_state[m] = s["ou_state"].numpy()
+            self._nonfinite[m] = s["nonfinite"]
+            self.failed[m] = s["failed"] or None
+            self.recorder.load_member_state(m, {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in s["recorder"].items()})
+        nets.actor_adam.t = nets.critic_adam.t = states[0]["adam_t"]
+        self.env.set_state(
+            np.stack([s["env_state"].numpy() for s in states]),
+            np.array([s["episode_index"] for s in states]),
+            np.array([s["episode_step"] for s in states]),
+        )
+        self.step = states[0]["step"]

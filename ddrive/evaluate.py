@@ -1,0 +1,95 @@
+"""Validation tests and the four quality indicators of SPEC §4.
+
+A test holds the states q_0 … q_N and the actions u_0 … u_{N−1} (as [ω, v] for both input
+types). With k the step index:
+
+    J_xy = 1/N Σ_{k=0..N} (x_k² + y_k²)          J_q  = 1/N Σ_{k=0..N} (θ_k² + x_k² + y_k²)
+    J_qk = 1/N Σ_{k=0..N} (θ_k² + x_k² + y_k²)·k  J_a  = 1/N Σ_{k=0..N−1} (v_k² + ω_k²)
+
+A test that leaves the world ends there (N is the steps it took) and is marked escaped; it
+succeeds when its final state is in Q_s. Start states come from a fixed evaluation seed, so
+every run of a store is validated on the same start states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ddrive import rng
+from ddrive.env import RobotSpec
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, Spawn, distance, heading_error, start_states_from_uniforms
+from ddrive.rewards import in_goal
+from ddrive.rollout import Policy, Trajectories, rollout
+
+EVAL_SEED = 20220531
+"""The seed of the validation start states, the same for every run."""
+EVAL_STREAM = "eval-start"
+DEFAULT_TESTS = 10
+INDICATORS = ("J_xy", "J_q", "J_qk", "J_a")
+
+
+def evaluation_start_states(n_tests: int, spawn: Spawn = Spawn.CIRCLE, params: DiffDriveParams = DEFAULT_PARAMS) -> np.ndarray:
+    """The start states of validation tests 0 … n−1, (n, 3): test i's is the same in every run."""
+    keys = np.repeat(rng.stream_keys([EVAL_SEED], EVAL_STREAM), n_tests)
+    return start_states_from_uniforms(rng.uniforms(keys, np.arange(n_tests), 3), spawn, params)
+
+
+def indicators(traj: Trajectories) -> dict[str, np.ndarray]:
+    """J_xy, J_q, J_qk and J_a of each test, each (n,)."""
+    n_steps = traj.lengths.astype(float)
+    k = np.arange(traj.states.shape[1], dtype=float)
+    squared_xy = traj.states[..., 1] ** 2 + traj.states[..., 2] ** 2
+    squared_q = traj.states[..., 0] ** 2 + squared_xy
+    squared_u = traj.omega_v[..., 0] ** 2 + traj.omega_v[..., 1] ** 2
+    return {
+        "J_xy": np.nansum(squared_xy, axis=1) / n_steps,
+        "J_q": np.nansum(squared_q, axis=1) / n_steps,
+        "J_qk": np.nansum(squared_q * k, axis=1) / n_steps,
+        "J_a": np.nansum(squared_u, axis=1) / n_steps,
+    }
+
+
+@dataclass(frozen=True)
+class Validation:
+    """The validation tests of one policy."""
+
+    start_states: np.ndarray
+    trajectories: Trajectories
+    indicators: dict[str, np.ndarray]
+    final_d: np.ndarray
+    final_alpha: np.ndarray
+    success: np.ndarray
+    escaped: np.ndarray
+
+    def rows(self) -> list[dict]:
+        """One dict per test, as in eval/tests.parquet."""
+        out = []
+        for i, start in enumerate(self.start_states):
+            row = {"test": i, "start_theta": start[0], "start_x": start[1], "start_y": start[2], "N": int(self.trajectories.lengths[i])}
+            row |= {name: float(values[i]) for name, values in self.indicators.items()}
+            row |= {"final_d": float(self.final_d[i]), "final_alpha": float(self.final_alpha[i]), "success": bool(self.success[i]), "escaped": bool(self.escaped[i])}
+            out.append({k: (float(v) if isinstance(v, np.floating) else v) for k, v in row.items()})
+        return out
+
+    def means(self) -> dict[str, float]:
+        """The mean of each indicator, the success rate and the escape rate."""
+        out = {f"mean_{name}": float(np.mean(values)) for name, values in self.indicators.items()}
+        return out | {"success_rate": float(np.mean(self.success)), "escape_rate": float(np.mean(self.escaped)), "tests": len(self.success)}
+
+
+def validate(policy: Policy, spec: RobotSpec, n_tests: int = DEFAULT_TESTS, params: DiffDriveParams = DEFAULT_PARAMS) -> Validation:
+    """Run ``n_tests`` noise-free tests of ``policy`` from the evaluation start states."""
+    starts = evaluation_start_states(n_tests, spec.spawn, params)
+    traj = rollout(policy, starts, [spec] * n_tests, params.max_episode_steps, params)
+    final = traj.states[np.arange(n_tests), traj.lengths]
+    return Validation(
+        start_states=starts,
+        trajectories=traj,
+        indicators=indicators(traj),
+        final_d=distance(final),
+        final_alpha=heading_error(final),
+        success=in_goal(final, spec.delta),
+        escaped=traj.escaped,
+    )

@@ -1,0 +1,1 @@
+"""Episode and test logs: Parquet tables and MCAP files that Foxglove opens."""

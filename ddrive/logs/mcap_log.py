@@ -1,0 +1,129 @@
+"""MCAP logs of robot steps with Foxglove schemas (JSON encoding, zstd chunks).
+
+Topics: ``/tf`` (``foxglove.FrameTransform``, world → base_link), ``/robot/pose``
+(``foxglove.PoseInFrame`` in ``world``) and ``/ddrive/step`` (``ddrive.Step``, below). Log
+time is simulated time: ``k·ΔT`` from the start of the run for training episodes; for
+validation tests, test i's step k is logged at ``(i·(T + 1) + k)·ΔT`` with T the step limit,
+so tests play one after another.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from importlib import resources
+from typing import Iterable
+
+import numpy as np
+
+STEP_SCHEMA = {
+    "title": "ddrive.Step",
+    "description": "One step of a ddrive robot: the state q_k, the action u_k taken from it and the reward r_{k+1} it earned (null at a test's or episode's last state).",
+    "type": "object",
+    "properties": {
+        "episode": {"type": "integer", "minimum": 0, "description": "Training episode index"},
+        "test": {"type": "integer", "minimum": 0, "description": "Validation test index"},
+        "k": {"type": "integer", "minimum": 0, "description": "Step index within the episode or test"},
+        "theta": {"type": "number", "description": "Orientation θ (rad)"},
+        "x": {"type": "number", "description": "Position x (m)"},
+        "y": {"type": "number", "description": "Position y (m)"},
+        "action": {"type": ["array", "null"], "items": {"type": "number"}, "minItems": 2, "maxItems": 2, "description": "Applied action in the input type's units"},
+        "omega": {"type": ["number", "null"], "description": "Applied yaw rate ω (rad/s)"},
+        "v": {"type": ["number", "null"], "description": "Applied forward speed v (m/s)"},
+        "reward": {"type": ["number", "null"], "description": "Reward of the step"},
+    },
+    "required": ["k", "theta", "x", "y", "action", "omega", "v", "reward"],
+}
+
+TOPICS = {"/tf": "foxglove.FrameTransform", "/robot/pose": "foxglove.PoseInFrame", "/ddrive/step": "ddrive.Step"}
+
+
+def foxglove_schema(name: str) -> dict:
+    """A Foxglove JSON schema embedded in the package (``FrameTransform`` or ``PoseInFrame``)."""
+    text = resources.files("ddrive.data").joinpath("foxglove", f"{name}.json").read_text()
+    return json.loads(text)
+
+
+def schemas() -> dict[str, dict]:
+    """The JSON schema of each topic."""
+    return {
+        "/tf": foxglove_schema("FrameTransform"),
+        "/robot/pose": foxglove_schema("PoseInFrame"),
+        "/ddrive/step": STEP_SCHEMA,
+    }
+
+
+def _number(value: float) -> float | None:
+    return None if math.isnan(value) else float(value)
+
+
+def _stamp(nanoseconds: int) -> dict:
+    return {"sec": nanoseconds // 1_000_000_000, "nsec": nanoseconds % 1_000_000_000}
+
+
+def write_steps(
+    index_name: str,
+    index: np.ndarray,
+    k: np.ndarray,
+    log_step: np.ndarray,
+    states: np.ndarray,
+    actions: np.ndarray,
+    omega_v: np.ndarray,
+    rewards: np.ndarray,
+    dt: float,
+    metadata: dict[str, str] | None = None,
+) -> bytes:
+    """An MCAP file's bytes with one message per topic for each row.
+
+    ``index_name`` is ``"episode"`` or ``"test"``; ``log_step`` is the step count whose
+    ``·ΔT`` is the log time; NaN actions and rewards are written as null.
+    """
+    from mcap.writer import CompressionType, Writer
+
+    buffer = io.BytesIO()
+    writer = Writer(buffer, compression=CompressionType.ZSTD)
+    writer.start(profile="", library="ddrive")
+    channels = {}
+    for topic, schema in schemas().items():
+        schema_id = writer.register_schema(name=TOPICS[topic], encoding="jsonschema", data=json.dumps(schema).encode())
+        channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
+    if metadata:
+        writer.add_metadata("ddrive", {key: str(value) for key, value in metadata.items()})
+    dumps = json.dumps
+    for row in range(len(k)):
+        t = int(round(float(log_step[row]) * dt * 1e9))
+        theta, x, y = (float(v) for v in states[row])
+        quaternion = {"x": 0.0, "y": 0.0, "z": math.sin(theta / 2), "w": math.cos(theta / 2)}
+        position = {"x": x, "y": y, "z": 0.0}
+        stamp = _stamp(t)
+        acted = not math.isnan(actions[row, 0])
+        step = {
+            index_name: int(index[row]),
+            "k": int(k[row]),
+            "theta": theta,
+            "x": x,
+            "y": y,
+            "action": [float(actions[row, 0]), float(actions[row, 1])] if acted else None,
+            "omega": _number(omega_v[row, 0]),
+            "v": _number(omega_v[row, 1]),
+            "reward": _number(rewards[row]),
+        }
+        messages = (
+            ("/tf", {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "base_link", "translation": position, "rotation": quaternion}),
+            ("/robot/pose", {"timestamp": stamp, "frame_id": "world", "pose": {"position": position, "orientation": quaternion}}),
+            ("/ddrive/step", step),
+        )
+        for topic, message in messages:
+            writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t, data=dumps(message).encode(), sequence=row)
+    writer.finish()
+    return buffer.getvalue()
+
+
+def read_messages(path) -> Iterable[tuple[str, str, int, dict]]:
+    """(topic, schema name, log time in ns, decoded message) for every message of an MCAP file."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            yield channel.topic, schema.name if schema else "", message.log_time, json.loads(message.data)

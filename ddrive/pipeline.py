@@ -1,0 +1,407 @@
+"""Train and validate runs in a store: the library functions behind ``ddrive train`` and ``ddrive eval``.
+
+``train_population`` trains runs as one population, checkpointing each run in its own
+folder; rerunning it after a kill resumes every run from its last checkpoint and ends with
+the same actor an uninterrupted run gives. ``train`` is a population of one.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import platform
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+import ddrive
+from ddrive.ddpg.config import TrainConfig
+from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
+from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, Validation, validate
+from ddrive.store import (
+    RUN_FORMAT,
+    Store,
+    atomic_write_bytes,
+    now_iso,
+    read_run_json,
+    read_verified,
+    record_artifact,
+    remove_temp_files,
+    run_lock,
+    verified_bytes,
+    write_run_json,
+)
+
+log = logging.getLogger("ddrive")
+
+ACTOR_FILE = "actor.safetensors"
+ACTOR_FORMAT = "ddrive-actor-1"
+EPISODES_PARQUET = "train/episodes.parquet"
+EPISODES_MCAP = "train/episodes.mcap"
+TESTS_PARQUET = "eval/tests.parquet"
+TESTS_MCAP = "eval/tests.mcap"
+CHECKPOINT_DIR = "checkpoints"
+DEFAULT_CHECKPOINT_EVERY = 10_000
+DEFAULT_LOG_EVERY = 10
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """How a training job runs (not part of the run's identity)."""
+
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
+    """Save a resumable checkpoint every N steps (and at the end)."""
+    log_every: int = DEFAULT_LOG_EVERY
+    """Log every k-th training episode to MCAP; 1 logs all of them."""
+    threads: int | None = 1
+    """torch threads; None leaves torch's default."""
+
+    def __post_init__(self) -> None:
+        if self.checkpoint_every < 1:
+            raise ConfigError(f"checkpoint_every must be >= 1, got {self.checkpoint_every}")
+        if self.log_every < 1:
+            raise ConfigError(f"log_every must be >= 1, got {self.log_every}")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What training a run produced."""
+
+    run_id: str
+    path: Path
+    status: str
+    reason: str | None = None
+    resumed_from: int | None = None
+    already_done: bool = False
+    train_seconds: float = 0.0
+
+
+@dataclass
+class Progress:
+    """A snapshot for progress displays."""
+
+    step: int
+    total: int
+    episodes: int
+    recent_mean_reward: float | None
+    steps_per_second: float
+    runs: int = 1
+
+
+ProgressFn = Callable[[Progress], None]
+
+
+def versions() -> dict[str, str]:
+    import torch
+
+    return {"ddrive": ddrive.__version__, "torch": torch.__version__, "numpy": np.__version__, "python": platform.python_version()}
+
+
+# --- training -------------------------------------------------------------------------------
+
+
+@dataclass
+class _Member:
+    config: TrainConfig
+    folder: Path
+    record: dict[str, Any]
+    resume_state: dict | None = None
+    resumed_from: int | None = None
+    result: RunResult | None = None
+    segment_start: float = field(default_factory=time.perf_counter)
+
+
+def train(config: TrainConfig, store: Store, options: TrainOptions = TrainOptions(), on_progress: ProgressFn | None = None) -> RunResult:
+    """Train one run (or resume it, or return it if it is already done)."""
+    return train_population([config], store, options, on_progress)[0]
+
+
+def train_population(
+    configs: Sequence[TrainConfig], store: Store, options: TrainOptions = TrainOptions(), on_progress: ProgressFn | None = None
+) -> list[RunResult]:
+    """Train every config that is not done yet, as populations of runs at the same step."""
+    if len({c.run_id for c in configs}) != len(configs):
+        raise ConfigError("the same run appears twice in one population")
+    store.ensure_writable()
+    import torch
+
+    if options.threads is not None:
+        torch.set_num_threads(options.threads)
+    with ExitStack() as locks:
+        members = []
+        for config in configs:
+            folder = store.run_dir(config.run_id)
+            locks.enter_context(run_lock(folder))
+            members.append(_open_member(config, folder))
+        pending = [m for m in members if m.result is None]
+        for step in sorted({m.resumed_from or 0 for m in pending}):
+            _train_group([m for m in pending if (m.resumed_from or 0) == step], options, on_progress)
+    return [m.result for m in members]  # type: ignore[misc]
+
+
+def _open_member(config: TrainConfig, folder: Path) -> _Member:
+    """Read or create the run's record; decide whether it is done, failed or resumable."""
+    remove_temp_files(folder)
+    if (folder / "run.json").exists():
+        record = read_run_json(folder)
+        if record.get("config_hash") != config.config_hash():
+            raise CorruptArtifactError(f"{folder / 'run.json'} holds a different config than run {config.run_id}")
+        member = _Member(config, folder, record)
+        status = record.get("status")
+        if status == "done":
+            verified_bytes(folder, record, ACTOR_FILE)
+            member.result = RunResult(config.run_id, folder, "done", already_done=True, train_seconds=record["timings"].get("train_seconds", 0.0))
+        elif status == "failed":
+            member.result = RunResult(config.run_id, folder, "failed", reason=record.get("reason"))
+        else:
+            member.resume_state = _load_checkpoint(folder, record)
+            member.resumed_from = member.resume_state["step"] if member.resume_state else None
+        return member
+    record = {
+        "format": RUN_FORMAT,
+        "run_id": config.run_id,
+        "config_hash": config.config_hash(),
+        "config": config.to_dict(),
+        "versions": versions(),
+        "status": "running",
+        "reason": None,
+        "created": now_iso(),
+        "timings": {"train_seconds": 0.0},
+        "progress": {"step": 0, "checkpoint": None},
+        "artifacts": {},
+    }
+    write_run_json(folder, record)
+    return _Member(config, folder, record)
+
+
+def _load_checkpoint(folder: Path, record: dict[str, Any]) -> dict | None:
+    """The recorded checkpoint's state, or None (with a warning) if there is none or it is damaged."""
+    import torch
+
+    entry = (record.get("progress") or {}).get("checkpoint")
+    if not entry:
+        return None
+    try:
+        data = read_verified(folder / entry["file"], entry["sha256"])
+        return torch.load(io.BytesIO(data), weights_only=True)
+    except CorruptArtifactError as error:
+        log.warning("%s; training run %s again from step 0", error, record["run_id"])
+    except Exception as error:  # a damaged file that still matches cannot exist; anything else is refused
+        log.warning("checkpoint %s cannot be loaded (%s); training run %s again from step 0", entry["file"], error, record["run_id"])
+    return None
+
+
+def _train_group(members: list[_Member], options: TrainOptions, on_progress: ProgressFn | None) -> None:
+    from ddrive.ddpg.trainer import PopulationTrainer
+
+    trainer = PopulationTrainer([m.config for m in members], log_every=options.log_every)
+    if members[0].resume_state is not None:
+        trainer.load_member_states([m.resume_state for m in members])
+    for m in members:
+        m.segment_start = time.perf_counter()
+    started, start_step = time.perf_counter(), trainer.step
+    total = trainer.total_steps
+
+    def report(t: PopulationTrainer) -> None:
+        if on_progress is None:
+            return
+        elapsed = max(time.perf_counter() - started, 1e-9)
+        recent = [row[3] / row[2] for rows in t.recorder.rows for row in rows[-10:]]
+        episodes = sum(len(rows) for rows in t.recorder.rows)
+        on_progress(Progress(t.step, total, episodes, float(np.mean(recent)) if recent else None, (t.step - start_step) / elapsed, len(members)))
+
+    report(trainer)
+    while not trainer.done:
+        next_checkpoint = min(total, (trainer.step // options.checkpoint_every + 1) * options.checkpoint_every)
+        trainer.run(next_checkpoint, on_progress=report)
+        for i, member in enumerate(members):
+            if trainer.failed[i] is None:
+                _write_checkpoint(member, trainer, i)
+    for i, member in enumerate(members):
+        if trainer.failed[i] is not None:
+            _fail(member, trainer.failed[i])
+        else:
+            _finish(member, trainer, i)
+
+
+def _add_train_seconds(member: _Member) -> float:
+    now = time.perf_counter()
+    seconds = member.record["timings"].get("train_seconds", 0.0) + (now - member.segment_start)
+    member.record["timings"]["train_seconds"] = seconds
+    member.segment_start = now
+    return seconds
+
+
+def _write_checkpoint(member: _Member, trainer, index: int) -> None:
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(trainer.member_state(index), buffer)
+    relative = f"{CHECKPOINT_DIR}/step-{trainer.step:09d}.pt"
+    sha = atomic_write_bytes(member.folder / relative, buffer.getvalue())
+    member.record["progress"] = {"step": trainer.step, "checkpoint": {"file": relative, "sha256": sha, "step": trainer.step}}
+    _add_train_seconds(member)
+    write_run_json(member.folder, member.record)
+    for old in (member.folder / CHECKPOINT_DIR).glob("step-*.pt"):
+        if old.name != Path(relative).name:
+            old.unlink(missing_ok=True)
+
+
+def _fail(member: _Member, reason: str) -> None:
+    member.record.update(status="failed", reason=reason)
+    seconds = _add_train_seconds(member)
+    write_run_json(member.folder, member.record)
+    log.warning("run %s failed: %s", member.config.run_id, reason)
+    member.result = RunResult(member.config.run_id, member.folder, "failed", reason=reason, resumed_from=member.resumed_from, train_seconds=seconds)
+
+
+def _finish(member: _Member, trainer, index: int) -> None:
+    """Write the actor, the episode table and the episode log, then mark the run done."""
+    config, folder, record = member.config, member.folder, member.record
+    record_artifact(folder, record, ACTOR_FILE, atomic_write_bytes(folder / ACTOR_FILE, actor_bytes(config, trainer.actor_arrays(index))))
+    episodes = trainer.recorder.episode_table(index)
+    record_artifact(folder, record, EPISODES_PARQUET, atomic_write_bytes(folder / EPISODES_PARQUET, _episodes_parquet(config, episodes)))
+    record_artifact(folder, record, EPISODES_MCAP, atomic_write_bytes(folder / EPISODES_MCAP, _episodes_mcap(config, trainer.recorder.step_table(index))))
+    record["status"] = "done"
+    record["summary"] = {"episodes": int(len(episodes["episode"])), "steps": trainer.step}
+    seconds = _add_train_seconds(member)
+    write_run_json(folder, record)
+    member.result = RunResult(config.run_id, folder, "done", resumed_from=member.resumed_from, train_seconds=seconds)
+
+
+# --- artifacts ---------------------------------------------------------------------------------
+
+
+def actor_bytes(config: TrainConfig, arrays: dict[str, np.ndarray]) -> bytes:
+    """The actor as safetensors bytes, with what a deployment needs in its metadata."""
+    from safetensors.numpy import save
+
+    from ddrive.model import effective_limits
+
+    metadata = {
+        "format": ACTOR_FORMAT,
+        "run_id": config.run_id,
+        "input_type": config.input_type.value,
+        "action_names": json.dumps(config.input_type.action_names),
+        "action_units": json.dumps(config.input_type.action_units),
+        "profile": config.profile.value,
+        "action_limits": json.dumps([float(v) for v in effective_limits(config.input_type, config.profile, config.robot)]),
+        "state_layout": json.dumps(["theta", "x", "y"]),
+        "ddrive_version": ddrive.__version__,
+    }
+    return save({name: np.ascontiguousarray(a, dtype=np.float32) for name, a in arrays.items()}, metadata=metadata)
+
+
+def load_actor(folder: Path, record: dict[str, Any]) -> dict[str, np.ndarray]:
+    """The run's actor weights, verified against their checksum (never unpickled)."""
+    from safetensors import SafetensorError
+    from safetensors.numpy import load
+
+    data = verified_bytes(folder, record, ACTOR_FILE)
+    try:
+        return load(data)
+    except (SafetensorError, ValueError) as error:
+        raise CorruptArtifactError(f"{folder / ACTOR_FILE} is not a valid safetensors file: {error}") from None
+
+
+def _episodes_parquet(config: TrainConfig, episodes: dict[str, np.ndarray]) -> bytes:
+    from ddrive.logs.tables import EPISODES_SCHEMA, build_table, factor_values, table_bytes
+
+    return table_bytes(build_table(EPISODES_SCHEMA, episodes, factor_values(config.to_dict(), config.run_id)))
+
+
+def _episodes_mcap(config: TrainConfig, steps: np.ndarray) -> bytes:
+    from ddrive.logs import mcap_log
+
+    return mcap_log.write_steps(
+        "episode",
+        index=steps[:, 0],
+        k=steps[:, 1],
+        log_step=steps[:, 2],
+        states=steps[:, 3:6],
+        actions=steps[:, 6:8],
+        omega_v=steps[:, 8:10],
+        rewards=steps[:, 10],
+        dt=config.robot.dt,
+        metadata={"run_id": config.run_id, "kind": "training episodes"},
+    )
+
+
+# --- evaluation --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    run_id: str
+    path: Path
+    rows: list[dict]
+    means: dict[str, float]
+
+
+def run_config(record: dict[str, Any], folder: Path) -> TrainConfig:
+    try:
+        return TrainConfig.from_dict(record["config"])
+    except (KeyError, TypeError, ValueError) as error:
+        raise CorruptArtifactError(f"{folder / 'run.json'} holds an invalid config: {error}") from None
+
+
+def evaluate_run(ref: str, store: Store, n_tests: int = DEFAULT_TESTS) -> EvalResult:
+    """Validate a trained run on ``n_tests`` fixed start states and write eval/ into its folder."""
+    from ddrive.ddpg.policy import ActorPolicy
+
+    if not 1 <= n_tests <= 100_000:
+        raise ConfigError(f"tests must be between 1 and 100000, got {n_tests}")
+    folder = store.resolve(ref)
+    with run_lock(folder):
+        record = read_run_json(folder)
+        status = record.get("status")
+        if status != "done":
+            why = f" ({record.get('reason')})" if record.get("reason") else ""
+            raise NotFoundError(f"run {record['run_id']} has no trained actor: its status is {status}{why}")
+        config = run_config(record, folder)
+        import torch
+
+        torch.set_num_threads(1)
+        started = time.perf_counter()
+        validation = validate(ActorPolicy(config, load_actor(folder, record)), config.robot_spec, n_tests, config.robot)
+        _write_validation(folder, record, config, validation)
+        record["timings"]["eval_seconds"] = time.perf_counter() - started
+        record["eval"] = validation.means() | {"eval_seed": EVAL_SEED}
+        write_run_json(folder, record)
+    return EvalResult(record["run_id"], folder, validation.rows(), validation.means())
+
+
+def _write_validation(folder: Path, record: dict[str, Any], config: TrainConfig, validation: Validation) -> None:
+    from ddrive.logs import mcap_log
+    from ddrive.logs.tables import TESTS_SCHEMA, build_table, factor_values, table_bytes
+
+    rows = validation.rows()
+    columns = {name: [row[name] for row in rows] for name in rows[0]}
+    table = build_table(TESTS_SCHEMA, columns, factor_values(config.to_dict(), config.run_id))
+    record_artifact(folder, record, TESTS_PARQUET, atomic_write_bytes(folder / TESTS_PARQUET, table_bytes(table)))
+    traj = validation.trajectories
+    n, horizon = traj.actions.shape[:2]
+    test, k = np.meshgrid(np.arange(n), np.arange(horizon + 1), indexing="ij")
+    keep = k <= traj.lengths[:, None]
+    pad = np.full((n, 1, 2), np.nan)
+    actions = np.concatenate([traj.actions, pad], axis=1)[keep]
+    omega_v = np.concatenate([traj.omega_v, pad], axis=1)[keep]
+    rewards = np.concatenate([traj.rewards, np.full((n, 1), np.nan)], axis=1)[keep]
+    data = mcap_log.write_steps(
+        "test",
+        index=test[keep],
+        k=k[keep],
+        log_step=(test * (horizon + 1) + k)[keep],
+        states=traj.states[keep],
+        actions=actions,
+        omega_v=omega_v,
+        rewards=rewards,
+        dt=config.robot.dt,
+        metadata={"run_id": config.run_id, "kind": "validation tests", "eval_seed": str(EVAL_SEED)},
+    )
+    record_artifact(folder, record, TESTS_MCAP, atomic_write_bytes(folder / TESTS_MCAP, data))

@@ -1,0 +1,216 @@
+"""The artifact store: one directory per run, atomic writes, checksums and locks.
+
+Layout (see docs/artifacts.md)::
+
+    <store>/runs/<run_id>/run.json                 config, versions, status, timings, checksums
+    <store>/runs/<run_id>/actor.safetensors        the trained actor (no pickle)
+    <store>/runs/<run_id>/checkpoints/step-N.pt    the latest resumable state (tensors only)
+    <store>/runs/<run_id>/train/episodes.parquet   one row per training episode
+    <store>/runs/<run_id>/train/episodes.mcap      steps of every k-th training episode
+    <store>/runs/<run_id>/eval/tests.parquet       one row per validation test
+    <store>/runs/<run_id>/eval/tests.mcap          every step of every validation test
+
+Every file is written to a temporary name in its own folder, flushed, and renamed into
+place, so a reader sees the old file or the new one, never half of one. ``run.json``
+records the sha256 of every artifact; a file whose checksum differs is reported, not trusted.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import os
+import re
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
+
+RUN_FILE = "run.json"
+RUN_FORMAT = 1
+TEMP_MARK = ".tmp-"
+_RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}$")
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+def now_iso() -> str:
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> str:
+    """Write ``data`` to ``path`` atomically (temp file, fsync, rename); return its sha256."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, temp = tempfile.mkstemp(prefix=f".{path.name}{TEMP_MARK}", dir=path.parent)
+    try:
+        os.fchmod(fd, 0o666 & ~_UMASK)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(temp, path)
+    except BaseException:
+        Path(temp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+    return hashlib.sha256(data).hexdigest()
+
+
+def atomic_write_json(path: Path, data: Any) -> str:
+    return atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n").encode())
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def remove_temp_files(folder: Path) -> int:
+    """Delete leftovers of interrupted atomic writes below ``folder``; return how many."""
+    removed = 0
+    for temp in folder.rglob(f"*{TEMP_MARK}*"):
+        if temp.is_file():
+            temp.unlink(missing_ok=True)
+            removed += 1
+    return removed
+
+
+def check_run_id(run_id: str) -> str:
+    """A run id is a single safe path component: it can never leave the store."""
+    if not isinstance(run_id, str) or not _RUN_ID.match(run_id) or ".." in run_id:
+        raise ConfigError(f"invalid run id {run_id!r}: use letters, digits, '.', '_' and '-' only")
+    return run_id
+
+
+class Store:
+    """A folder of runs (and, later, sweeps)."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        if self.root.exists() and not self.root.is_dir():
+            raise ConfigError(f"store {self.root} exists and is not a folder")
+
+    @property
+    def runs_dir(self) -> Path:
+        return self.root / "runs"
+
+    def run_dir(self, run_id: str) -> Path:
+        return self.runs_dir / check_run_id(run_id)
+
+    def ensure_writable(self) -> None:
+        try:
+            self.runs_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise ConfigError(f"cannot create the store at {self.root}: {error.strerror}") from None
+        if not os.access(self.runs_dir, os.W_OK):
+            raise ConfigError(f"the store at {self.root} is not writable")
+
+    def run_ids(self) -> list[str]:
+        if not self.runs_dir.is_dir():
+            return []
+        return sorted(p.name for p in self.runs_dir.iterdir() if (p / RUN_FILE).is_file())
+
+    def resolve(self, ref: str) -> Path:
+        """A run directory from a run id, a path to a run directory, or ``latest``."""
+        if ref == "latest":
+            return self._latest()
+        candidate = Path(ref)
+        if (candidate / RUN_FILE).is_file():
+            return candidate
+        if "/" in ref or os.sep in ref:
+            raise NotFoundError(f"no run at {ref}: the folder has no {RUN_FILE}")
+        folder = self.run_dir(ref)
+        if not (folder / RUN_FILE).is_file():
+            raise NotFoundError(f"no run {ref!r} in store {self.root}")
+        return folder
+
+    def _latest(self) -> Path:
+        best: tuple[str, Path] | None = None
+        for run_id in self.run_ids():
+            folder = self.run_dir(run_id)
+            try:
+                record = read_run_json(folder)
+            except CorruptArtifactError:
+                continue
+            key = record.get("updated", "")
+            if best is None or key > best[0]:
+                best = (key, folder)
+        if best is None:
+            raise NotFoundError(f"no runs in store {self.root}")
+        return best[1]
+
+
+def read_run_json(folder: Path) -> dict[str, Any]:
+    path = folder / RUN_FILE
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise NotFoundError(f"{path} does not exist") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise CorruptArtifactError(f"{path} is not valid JSON ({error.__class__.__name__}); the run record is corrupt") from None
+    if not isinstance(data, dict) or data.get("format") != RUN_FORMAT or "run_id" not in data:
+        raise CorruptArtifactError(f"{path} is not a ddrive run record")
+    return data
+
+
+def write_run_json(folder: Path, record: dict[str, Any]) -> None:
+    record["updated"] = now_iso()
+    atomic_write_json(folder / RUN_FILE, record)
+
+
+def record_artifact(folder: Path, record: dict[str, Any], relative: str, sha256: str) -> None:
+    """Note an artifact's checksum and size in the run record (not yet written)."""
+    record.setdefault("artifacts", {})[relative] = {"sha256": sha256, "bytes": (folder / relative).stat().st_size}
+
+
+def verified_bytes(folder: Path, record: dict[str, Any], relative: str) -> bytes:
+    """The artifact's content, read once and checked against its recorded checksum."""
+    entry = record.get("artifacts", {}).get(relative)
+    if entry is None:
+        raise NotFoundError(f"run {record['run_id']} has no {relative}")
+    return read_verified(folder / relative, entry["sha256"])
+
+
+def read_verified(path: Path, sha256: str) -> bytes:
+    """The file's bytes if they match ``sha256``; a missing or different file is CorruptArtifactError."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise CorruptArtifactError(f"{path} is missing") from None
+    if hashlib.sha256(data).hexdigest() != sha256:
+        raise CorruptArtifactError(f"{path} does not match its checksum in {RUN_FILE}: the file is corrupt")
+    return data
+
+
+@contextmanager
+def run_lock(folder: Path) -> Iterator[None]:
+    """Hold the run's lock, or raise BusyError if another process holds it."""
+    from filelock import FileLock, Timeout
+
+    folder.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(folder / ".lock")
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        raise BusyError(f"run {folder.name} is being written by another process") from None
+    try:
+        yield
+    finally:
+        lock.release()
