@@ -95,9 +95,18 @@ def forward(layers: Layers, x: torch.Tensor, keep: bool = False) -> tuple[torch.
     for i, (w, b) in enumerate(layers):
         if keep:
             inputs.append(h)
-        z = torch.baddbmm(b, h, w)
+        z = _affine(h, w, b)
         h = torch.relu(z) if i < len(layers) - 1 else z
     return h, (ForwardCache(inputs) if keep else None)
+
+
+def _affine(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """h·W + b per member. A single output column goes through multiply-and-sum: batched
+    matrix-vector products round differently with the number of members, and a member must
+    compute the same numbers in any population."""
+    if w.shape[2] == 1:
+        return (h * w.transpose(1, 2)).sum(dim=-1, keepdim=True) + b
+    return torch.baddbmm(b, h, w)
 
 
 def backward(
@@ -114,11 +123,13 @@ def backward(
     for i in range(len(layers) - 1, -1, -1):
         w, _ = layers[i]
         h_in = cache.inputs[i]
+        narrow = w.shape[2] == 1
         if want_params:
             grads.append(g.sum(dim=1).reshape(p, -1))
-            grads.append(torch.bmm(h_in.transpose(1, 2), g).reshape(p, -1))
+            weight_grad = (h_in * g).sum(dim=1) if narrow else torch.bmm(h_in.transpose(1, 2), g)
+            grads.append(weight_grad.reshape(p, -1))
         if i > 0 or want_input:
-            g = torch.bmm(g, w.transpose(1, 2))
+            g = g * w.transpose(1, 2) if narrow else torch.bmm(g, w.transpose(1, 2))
             if i > 0:
                 g = torch.ops.aten.threshold_backward(g, h_in, 0)
     grad_params = torch.cat(grads[::-1], dim=1) if want_params else None
