@@ -179,3 +179,10 @@ def test_divergence_is_detected():
     trainer.run()
     assert trainer.failed[0] is not None and "non-finite" in trainer.failed[0]
     assert trainer.failed[1] is None and torch.isfinite(trainer.nets.actor[1]).all()
+    assert trainer.step == 400
+
+
+def test_a_run_whose_members_all_failed_stops_early():
+    trainer = PopulationTrainer([TrainConfig(steps=5000, critic_lr=1e30, actor_lr=1e30)])
+    trainer.run()
+    assert trainer.failed[0] is not None and trainer.done and trainer.step < 300

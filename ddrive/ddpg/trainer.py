@@ -155,14 +155,19 @@ class PopulationTrainer:
     def run(self, until: int | None = None, on_progress: ProgressFn | None = None, progress_every: int = 250) -> None:
         """Train until global step ``until`` (default: the configured steps)."""
         until = self.total_steps if until is None else min(until, self.total_steps)
-        while self.step < until:
+        while self.step < until and not self.all_failed:
             self.train_step()
             if on_progress is not None and (self.step % progress_every == 0 or self.step == until):
                 on_progress(self)
 
     @property
     def done(self) -> bool:
-        return self.step >= self.total_steps
+        """Every member reached its last step, or failed."""
+        return self.step >= self.total_steps or self.all_failed
+
+    @property
+    def all_failed(self) -> bool:
+        return all(reason is not None for reason in self.failed)
 
     # --- failure detection ---------------------------------------------------------------
 
