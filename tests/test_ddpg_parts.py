@@ -48,7 +48,8 @@ def test_stacked_mlp_matches_torch_linear_layers_and_autograd():
         assert torch.allclose(out[m], ref, atol=1e-6)
         ref.backward(grad_out[m])
         expected = torch.cat([t.grad.T.reshape(-1) if t.dim() == 2 else t.grad for t in named])
-        assert torch.allclose(grad_flat[m], expected, atol=1e-6)
+        assert torch.allclose(grad_flat[m, : layout.n_weights], expected, atol=1e-6)
+        assert torch.all(grad_flat[m, layout.n_weights :] == 0)
         assert torch.allclose(grad_in[m], xm.grad, atol=1e-6)
 
 
@@ -87,7 +88,8 @@ def _reference_mlp(layout, row):
 
 
 def _flat_of(named):
-    return torch.cat([t.detach().T.reshape(-1) if t.dim() == 2 else t.detach() for t in named])
+    flat = torch.cat([t.detach().T.reshape(-1) if t.dim() == 2 else t.detach() for t in named])
+    return torch.cat([flat, torch.zeros(-len(flat) % 64)])  # rows are zero-padded to 64
 
 
 def _keras_adam(params, m, v, t, lr, eps=1e-7):
@@ -150,10 +152,16 @@ def test_one_ddpg_update_matches_a_hand_written_reference(profile):
 def test_adam_step_is_keras_form():
     params, grad = torch.tensor([[1.0, -2.0]]), torch.tensor([[0.5, -0.1]])
     state = AdamState.zeros_like(params)
-    adam_step_(params, grad, state, torch.tensor([[0.1]]), torch.tensor([[1e-7]]))
+    adam_step_(params, grad, state, 0.1, 1e-7)
     # after one step m/(sqrt(v)) = sign(g) and lr_t = lr·sqrt(0.001)/0.1
     step = 0.1 * math.sqrt(0.001) / 0.1 * (0.05 / (math.sqrt(0.001 * 0.25) + 1e-7))
     assert params[0, 0].item() == pytest.approx(1.0 - step, rel=1e-6)
+    # second step, by hand: m = 0.9·0.1·g + 0.1·g, v = 0.999·0.001·g² + 0.001·g²
+    adam_step_(params, grad, state, 0.1, 1e-7)
+    g = 0.5
+    m, v = 0.09 * g + 0.1 * g, 0.000999 * g * g + 0.001 * g * g
+    second = 0.1 * math.sqrt(1 - 0.999**2) / (1 - 0.9**2) * m / (math.sqrt(v) + 1e-7)
+    assert params[0, 0].item() == pytest.approx(1.0 - step - second, rel=1e-6)
 
 
 def test_warmup_rule_first_gradient_step_after_step_100():
@@ -175,7 +183,8 @@ def test_timeout_terminal_switch_marks_truncation_as_done():
 
 
 def test_divergence_is_detected():
-    trainer = PopulationTrainer([TrainConfig(steps=400, critic_lr=1e30, actor_lr=1e30), TrainConfig(steps=400, seed=1)])
+    # absurd exploration noise with unbounded actions throws the robot to 1e36 m: rewards overflow float32
+    trainer = PopulationTrainer([TrainConfig(steps=400, profile="paper", noise_sigma=1e38), TrainConfig(steps=400, seed=1)])
     trainer.run()
     assert trainer.failed[0] is not None and "non-finite" in trainer.failed[0]
     assert trainer.failed[1] is None and torch.isfinite(trainer.nets.actor[1]).all()

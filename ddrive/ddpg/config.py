@@ -137,8 +137,12 @@ class TrainConfig:
         return f"{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
 
     def population_key(self) -> tuple:
-        """Runs that share this key can train in one population (same shapes, schedule and robot)."""
-        return (self.steps, self.warmup_steps, self.batch_size, self.memory_size, self.actor_hidden, self.critic_hidden, self.robot)
+        """Runs that share this key can train in one population: same shapes, schedule,
+        optimiser settings and robot. Everything else may differ between members."""
+        return (
+            self.steps, self.warmup_steps, self.batch_size, self.memory_size, self.actor_hidden, self.critic_hidden,
+            self.actor_lr, self.critic_lr, self.adam_epsilon, self.robot,
+        )
 
 
 def _int_at_least(name: str, value: Any, low: int) -> None:

@@ -17,6 +17,8 @@ import torch
 
 from ddrive import rng
 
+ROW_ALIGN = 64
+
 
 @dataclass(frozen=True)
 class MLPLayout:
@@ -36,8 +38,19 @@ class MLPLayout:
         return out
 
     @property
-    def n_params(self) -> int:
+    def n_weights(self) -> int:
+        """Weights and biases of one member."""
         return self.slices[-1][1].stop
+
+    @property
+    def n_params(self) -> int:
+        """The flat row length: the weights, zero-padded to a multiple of ROW_ALIGN.
+
+        Aligned rows make every member's elements take the same vectorised path in
+        elementwise kernels (fused Adam, lerp), so a member's numbers do not depend on
+        where its row sits in the population.
+        """
+        return -(-self.n_weights // ROW_ALIGN) * ROW_ALIGN
 
     @property
     def n_layers(self) -> int:
@@ -70,7 +83,7 @@ class MLPLayout:
 
     def from_named_arrays(self, arrays: dict[str, np.ndarray], prefix: str = "") -> torch.Tensor:
         """The inverse of ``to_named_arrays``: a flat row [n_params]."""
-        row = torch.empty(self.n_params)
+        row = torch.zeros(self.n_params)
         for i, (w, b) in enumerate(self.slices):
             row[w] = torch.as_tensor(arrays[f"{prefix}l{i}.weight"]).reshape(-1)
             row[b] = torch.as_tensor(arrays[f"{prefix}l{i}.bias"]).reshape(-1)
@@ -100,13 +113,19 @@ def forward(layers: Layers, x: torch.Tensor, keep: bool = False) -> tuple[torch.
     return h, (ForwardCache(inputs) if keep else None)
 
 
+def layers_padding(layers: Layers) -> int:
+    """The zero padding at the end of each flat row behind these layer views."""
+    n_weights = sum(w[0].numel() + b[0].numel() for w, b in layers)
+    return -(-n_weights // ROW_ALIGN) * ROW_ALIGN - n_weights
+
+
 def _affine(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """h·W + b per member. A single output column goes through multiply-and-sum: batched
     matrix-vector products round differently with the number of members, and a member must
     compute the same numbers in any population."""
     if w.shape[2] == 1:
-        return (h * w.transpose(1, 2)).sum(dim=-1, keepdim=True) + b
-    return torch.baddbmm(b, h, w)
+        return (h * w.transpose(1, 2)).sum(dim=-1, keepdim=True).add_(b)
+    return torch.bmm(h, w).add_(b)
 
 
 def backward(
@@ -132,5 +151,11 @@ def backward(
             g = g * w.transpose(1, 2) if narrow else torch.bmm(g, w.transpose(1, 2))
             if i > 0:
                 g = torch.ops.aten.threshold_backward(g, h_in, 0)
-    grad_params = torch.cat(grads[::-1], dim=1) if want_params else None
+    grad_params = None
+    if want_params:
+        grads.reverse()
+        padding = layers_padding(layers)
+        if padding:
+            grads.append(grad_out.new_zeros(p, padding))
+        grad_params = torch.cat(grads, dim=1)
     return grad_params, (g if want_input else None)

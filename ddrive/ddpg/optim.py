@@ -37,14 +37,25 @@ class AdamState:
         return cls(torch.zeros_like(params), torch.zeros_like(params), 0)
 
 
-def adam_step_(params: torch.Tensor, grad: torch.Tensor, state: AdamState, lr: torch.Tensor, eps: torch.Tensor) -> None:
+def adam_step_(params: torch.Tensor, grad: torch.Tensor, state: AdamState, lr: float, eps: float) -> None:
     """One Keras Adam step in place: ``p ← p − lr·sqrt(1−β₂ᵗ)/(1−β₁ᵗ) · m / (sqrt(v) + ε)``.
 
-    ``lr`` and ``eps`` are per member, [P, 1].
+    That is torch's Adam with ``ε' = ε / sqrt(1−β₂ᵗ)``, so the step runs in torch's fused
+    single-pass kernel where it exists.
     """
     state.t += 1
+    bias2 = 1 - BETA2**state.t
+    if _FUSED_ADAM is not None:
+        step = torch.tensor(float(state.t))
+        _FUSED_ADAM(
+            [params], [grad], [state.m], [state.v], [], [step],
+            lr=lr, beta1=BETA1, beta2=BETA2, weight_decay=0.0, eps=eps / bias2**0.5, amsgrad=False, maximize=False,
+        )
+        return
     state.m.mul_(BETA1).add_(grad, alpha=1 - BETA1)
     state.v.mul_(BETA2).addcmul_(grad, grad, value=1 - BETA2)
-    correction = (1 - BETA2**state.t) ** 0.5 / (1 - BETA1**state.t)
     denom = state.v.sqrt().add_(eps)
-    params.addcdiv_(state.m * (lr * -correction), denom)
+    params.addcdiv_(state.m, denom, value=-lr * bias2**0.5 / (1 - BETA1**state.t))
+
+
+_FUSED_ADAM = getattr(torch, "_fused_adam_", None)

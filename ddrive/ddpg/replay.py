@@ -34,12 +34,13 @@ class ReplayMemory:
         self.position = 0
         self.size = 0
         self._keys = rng.stream_keys(seeds, REPLAY_STREAM)
-        self._members = torch.arange(n_members)[:, None]
+        self._row_offsets = np.arange(n_members, dtype=np.int64)[:, None] * capacity
 
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray, next_obs: np.ndarray, done: np.ndarray) -> None:
         """Store one transition per member (arrays with a leading axis P)."""
         row = np.concatenate([obs, action, reward[:, None], next_obs, done[:, None]], axis=1)
-        self.data[:, self.position] = torch.from_numpy(row.astype(np.float32))
+        with np.errstate(over="ignore"):  # a diverging run overflows float32; the trainer flags it
+            self.data[:, self.position] = torch.from_numpy(row.astype(np.float32))
         self.position = (self.position + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -49,7 +50,8 @@ class ReplayMemory:
         return torch.from_numpy((u * self.size).astype(np.int64))
 
     def sample(self, batch_size: int, step: int) -> Batch:
-        rows = self.data[self._members, self.sample_indices(batch_size, step)]
+        flat = (self.sample_indices(batch_size, step).numpy() + self._row_offsets).reshape(-1)
+        rows = self.data.view(-1, WIDTH).index_select(0, torch.from_numpy(flat)).view(-1, batch_size, WIDTH)
         a, b, c = OBS_DIM, OBS_DIM + ACTION_DIM, OBS_DIM + ACTION_DIM + 1
         return Batch(rows[..., :a], rows[..., a:b], rows[..., b:c], rows[..., c : c + OBS_DIM], rows[..., c + OBS_DIM :])
 

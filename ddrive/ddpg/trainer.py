@@ -85,9 +85,7 @@ class PopulationTrainer:
         self.gamma = _column([c.gamma for c in configs], 1, 1)
         self.not_timeout_terminal = np.array([not c.timeout_terminal for c in configs])
         self.tau = _column([c.tau for c in configs], 1)
-        self.actor_lr = _column([c.actor_lr for c in configs], 1)
-        self.critic_lr = _column([c.critic_lr for c in configs], 1)
-        self.eps = _column([c.adam_epsilon for c in configs], 1)
+        self.actor_lr, self.critic_lr, self.eps = first.actor_lr, first.critic_lr, first.adam_epsilon
         self.clip = _column([c.grad_clip_norm for c in configs], 1)
         self.warmup = first.warmup_steps
         self.batch_size = first.batch_size
