@@ -219,14 +219,16 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
     while not trainer.done:
         next_checkpoint = min(total, (trainer.step // options.checkpoint_every + 1) * options.checkpoint_every)
         trainer.run(next_checkpoint, on_progress=report)
+        states = trainer.member_states()
         for i, member in enumerate(members):
             if trainer.failed[i] is None:
-                _write_checkpoint(member, trainer, i)
+                _write_checkpoint(member, trainer.step, states[i])
+    step_tables = trainer.recorder.step_tables()
     for i, member in enumerate(members):
         if trainer.failed[i] is not None:
             _fail(member, trainer.failed[i])
         else:
-            _finish(member, trainer, i)
+            _finish(member, trainer, i, step_tables[i])
 
 
 def _add_train_seconds(member: _Member) -> float:
@@ -237,14 +239,14 @@ def _add_train_seconds(member: _Member) -> float:
     return seconds
 
 
-def _write_checkpoint(member: _Member, trainer, index: int) -> None:
+def _write_checkpoint(member: _Member, step: int, state: dict) -> None:
     import torch
 
     buffer = io.BytesIO()
-    torch.save(trainer.member_state(index), buffer)
-    relative = f"{CHECKPOINT_DIR}/step-{trainer.step:09d}.pt"
+    torch.save(state, buffer)
+    relative = f"{CHECKPOINT_DIR}/step-{step:09d}.pt"
     sha = atomic_write_bytes(member.folder / relative, buffer.getvalue())
-    member.record["progress"] = {"step": trainer.step, "checkpoint": {"file": relative, "sha256": sha, "step": trainer.step}}
+    member.record["progress"] = {"step": step, "checkpoint": {"file": relative, "sha256": sha, "step": step}}
     _add_train_seconds(member)
     write_run_json(member.folder, member.record)
     for old in (member.folder / CHECKPOINT_DIR).glob("step-*.pt"):
@@ -260,13 +262,13 @@ def _fail(member: _Member, reason: str) -> None:
     member.result = RunResult(member.config.run_id, member.folder, "failed", reason=reason, resumed_from=member.resumed_from, train_seconds=seconds)
 
 
-def _finish(member: _Member, trainer, index: int) -> None:
+def _finish(member: _Member, trainer, index: int, step_table: np.ndarray) -> None:
     """Write the actor, the episode table and the episode log, then mark the run done."""
     config, folder, record = member.config, member.folder, member.record
     record_artifact(folder, record, ACTOR_FILE, atomic_write_bytes(folder / ACTOR_FILE, actor_bytes(config, trainer.actor_arrays(index))))
     episodes = trainer.recorder.episode_table(index)
     record_artifact(folder, record, EPISODES_PARQUET, atomic_write_bytes(folder / EPISODES_PARQUET, _episodes_parquet(config, episodes)))
-    record_artifact(folder, record, EPISODES_MCAP, atomic_write_bytes(folder / EPISODES_MCAP, _episodes_mcap(config, trainer.recorder.step_table(index))))
+    record_artifact(folder, record, EPISODES_MCAP, atomic_write_bytes(folder / EPISODES_MCAP, _episodes_mcap(config, step_table)))
     record["status"] = "done"
     record["summary"] = {"episodes": int(len(episodes["episode"])), "steps": trainer.step}
     seconds = _add_train_seconds(member)

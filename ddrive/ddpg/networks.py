@@ -109,7 +109,7 @@ def forward(layers: Layers, x: torch.Tensor, keep: bool = False) -> tuple[torch.
         if keep:
             inputs.append(h)
         z = _affine(h, w, b)
-        h = torch.relu(z) if i < len(layers) - 1 else z
+        h = torch.relu_(z) if i < len(layers) - 1 else z
     return h, (ForwardCache(inputs) if keep else None)
 
 

@@ -18,7 +18,7 @@ class EpisodeRecorder:
         self.returns = np.zeros(n_members)
         self.first_step = np.zeros(n_members, dtype=np.int64)
         self.rows: list[list[tuple]] = [[] for _ in range(n_members)]
-        self.step_log: list[list[np.ndarray]] = [[] for _ in range(n_members)]
+        self._blocks: list[tuple[np.ndarray, np.ndarray]] = []  # (members, rows) of logged steps
 
     def logged(self, episode_index: np.ndarray) -> np.ndarray:
         """Which members' current episode is logged step by step (0: none)."""
@@ -32,12 +32,25 @@ class EpisodeRecorder:
         log = self.logged(episode_index)
         done = out.terminated | out.truncated
         if log.any():
-            for m in np.flatnonzero(log):
-                row = [episode_index[m], out.episode_step[m] - 1, global_step, *state[m], *out.applied_action[m], *out.omega_v[m], out.reward[m]]
-                self.step_log[m].append(np.array(row, dtype=float))
-                if done[m]:
-                    final = [episode_index[m], out.episode_step[m], global_step + 1, *out.final_state[m]] + [np.nan] * 5
-                    self.step_log[m].append(np.array(final, dtype=float))
+            members = np.flatnonzero(log)
+            n = len(members)
+            rows = np.empty((n, len(STEP_COLUMNS)))
+            rows[:, 0] = episode_index[members]
+            rows[:, 1] = out.episode_step[members] - 1
+            rows[:, 2] = global_step
+            rows[:, 3:6] = state[members]
+            rows[:, 6:8] = out.applied_action[members]
+            rows[:, 8:10] = out.omega_v[members]
+            rows[:, 10] = out.reward[members]
+            self._blocks.append((members, rows))
+            ended = members[done[members]]
+            if len(ended):
+                finals = np.full((len(ended), len(STEP_COLUMNS)), np.nan)
+                finals[:, 0] = episode_index[ended]
+                finals[:, 1] = out.episode_step[ended]
+                finals[:, 2] = global_step + 1
+                finals[:, 3:6] = out.final_state[ended]
+                self._blocks.append((ended, finals))
         for m in np.flatnonzero(done):
             final = out.final_state[m]
             self.rows[m].append(
@@ -66,24 +79,44 @@ class EpisodeRecorder:
             columns = {name: np.zeros(0) for name in EPISODE_COLUMNS} | {"mean_reward": np.zeros(0)}
         return columns
 
-    def step_table(self, member: int) -> np.ndarray:
-        """The logged steps of a member, [n, len(STEP_COLUMNS)]."""
-        log = self.step_log[member]
-        return np.stack(log) if log else np.zeros((0, len(STEP_COLUMNS)))
+    def step_tables(self) -> list[np.ndarray]:
+        """The logged steps of every member, each [n, len(STEP_COLUMNS)] in time order."""
+        if not self._blocks:
+            return [np.zeros((0, len(STEP_COLUMNS))) for _ in self.rows]
+        members = np.concatenate([m for m, _ in self._blocks])
+        rows = np.concatenate([r for _, r in self._blocks])
+        self._blocks = [(members, rows)]  # compact, so the next call is cheap
+        order = np.argsort(members, kind="stable")
+        bounds = np.searchsorted(members[order], np.arange(len(self.rows) + 1))
+        return [rows[order[bounds[m] : bounds[m + 1]]] for m in range(len(self.rows))]
 
-    def member_state(self, member: int) -> dict:
-        episodes = np.array(self.rows[member], dtype=float).reshape(-1, len(EPISODE_COLUMNS))
-        return {
-            "episodes": episodes,
-            "steps": self.step_table(member),
-            "return": float(self.returns[member]),
-            "first_step": int(self.first_step[member]),
-        }
+    def member_states(self) -> list[dict]:
+        """What each member needs to resume its records."""
+        tables = self.step_tables()
+        return [
+            {
+                "episodes": np.array(self.rows[m], dtype=float).reshape(-1, len(EPISODE_COLUMNS)),
+                "steps": tables[m],
+                "return": float(self.returns[m]),
+                "first_step": int(self.first_step[m]),
+            }
+            for m in range(len(self.rows))
+        ]
 
-    def load_member_state(self, member: int, state: dict) -> None:
+    def load_member_states(self, states: list[dict]) -> None:
         kinds = (int, int, int, float, bool, bool, float, float, bool)
-        self.rows[member] = [tuple(kind(v) for kind, v in zip(kinds, row)) for row in np.asarray(state["episodes"])]
-        steps = np.asarray(state["steps"])
-        self.step_log[member] = list(steps) if len(steps) else []
-        self.returns[member] = state["return"]
-        self.first_step[member] = state["first_step"]
+        blocks = []
+        for m, state in enumerate(states):
+            self.rows[m] = [tuple(kind(v) for kind, v in zip(kinds, row)) for row in np.asarray(state["episodes"])]
+            steps = np.asarray(state["steps"], dtype=float)
+            if len(steps):
+                blocks.append((np.full(len(steps), m), steps))
+            self.returns[m] = state["return"]
+            self.first_step[m] = state["first_step"]
+        if blocks:  # restore the time order across members
+            members = np.concatenate([b[0] for b in blocks])
+            rows = np.concatenate([b[1] for b in blocks])
+            order = np.argsort(rows[:, 2], kind="stable")
+            self._blocks = [(members[order], rows[order])]
+        else:
+            self._blocks = []

@@ -198,8 +198,12 @@ class PopulationTrainer:
         """The member's actor weights as named float32 arrays (Keras layout)."""
         return self.actor_layout.to_named_arrays(self.nets.actor[member])
 
-    def member_state(self, member: int) -> dict:
-        """Everything needed to resume this member exactly: tensors and plain values only."""
+    def member_states(self) -> list[dict]:
+        """Everything needed to resume each member exactly: tensors and plain values only."""
+        records = self.recorder.member_states()
+        return [self._member_state(m, records[m]) for m in range(self.n_members)]
+
+    def _member_state(self, member: int, record: dict) -> dict:
         nets = self.nets
         return {
             "format": CHECKPOINT_FORMAT,
@@ -223,7 +227,7 @@ class PopulationTrainer:
             "ou_state": torch.from_numpy(self.noise.ou_state[member].copy()),
             "nonfinite": bool(self._nonfinite[member]),
             "failed": self.failed[member] or "",
-            "recorder": {k: torch.from_numpy(np.asarray(v)) if isinstance(v, np.ndarray) else v for k, v in self.recorder.member_state(member).items()},
+            "recorder": {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in record.items()},
         }
 
     def load_member_states(self, states: Sequence[dict]) -> None:
@@ -244,7 +248,7 @@ class PopulationTrainer:
             self.noise.ou_state[m] = s["ou_state"].numpy()
             self._nonfinite[m] = s["nonfinite"]
             self.failed[m] = s["failed"] or None
-            self.recorder.load_member_state(m, {k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in s["recorder"].items()})
+        self.recorder.load_member_states([{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in s["recorder"].items()} for s in states])
         nets.actor_adam.t = nets.critic_adam.t = states[0]["adam_t"]
         self.env.set_state(
             np.stack([s["env_state"].numpy() for s in states]),
