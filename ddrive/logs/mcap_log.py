@@ -54,12 +54,9 @@ def schemas() -> dict[str, dict]:
     }
 
 
-def _number(value: float) -> float | None:
-    return None if math.isnan(value) else float(value)
-
-
-def _stamp(nanoseconds: int) -> dict:
-    return {"sec": nanoseconds // 1_000_000_000, "nsec": nanoseconds % 1_000_000_000}
+def _json_number(value: float) -> str:
+    """A finite float as JSON (Python's shortest repr), NaN as null."""
+    return "null" if math.isnan(value) else repr(value)
 
 
 def write_steps(
@@ -90,32 +87,24 @@ def write_steps(
         channels[topic] = writer.register_channel(topic=topic, message_encoding="json", schema_id=schema_id)
     if metadata:
         writer.add_metadata("ddrive", {key: str(value) for key, value in metadata.items()})
-    dumps = json.dumps
-    for row in range(len(k)):
-        t = int(round(float(log_step[row]) * dt * 1e9))
-        theta, x, y = (float(v) for v in states[row])
-        quaternion = {"x": 0.0, "y": 0.0, "z": math.sin(theta / 2), "w": math.cos(theta / 2)}
-        position = {"x": x, "y": y, "z": 0.0}
-        stamp = _stamp(t)
-        acted = not math.isnan(actions[row, 0])
-        step = {
-            index_name: int(index[row]),
-            "k": int(k[row]),
-            "theta": theta,
-            "x": x,
-            "y": y,
-            "action": [float(actions[row, 0]), float(actions[row, 1])] if acted else None,
-            "omega": _number(omega_v[row, 0]),
-            "v": _number(omega_v[row, 1]),
-            "reward": _number(rewards[row]),
-        }
-        messages = (
-            ("/tf", {"timestamp": stamp, "parent_frame_id": "world", "child_frame_id": "base_link", "translation": position, "rotation": quaternion}),
-            ("/robot/pose", {"timestamp": stamp, "frame_id": "world", "pose": {"position": position, "orientation": quaternion}}),
-            ("/ddrive/step", step),
+    columns = [np.asarray(c, dtype=float).tolist() for c in (index, k, log_step, states[:, 0], states[:, 1], states[:, 2], actions[:, 0], actions[:, 1], omega_v[:, 0], omega_v[:, 1], rewards)]
+    tf, pose, step_channel = channels["/tf"], channels["/robot/pose"], channels["/ddrive/step"]
+    add = writer.add_message
+    for row, (i, kk, s, theta, x, y, a0, a1, omega, v, r) in enumerate(zip(*columns)):
+        t = int(round(s * dt * 1e9))
+        stamp = f'{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}'
+        position = f'{{"x":{x!r},"y":{y!r},"z":0.0}}'
+        rotation = f'{{"x":0.0,"y":0.0,"z":{math.sin(theta / 2)!r},"w":{math.cos(theta / 2)!r}}}'
+        action = "null" if math.isnan(a0) else f"[{a0!r},{a1!r}]"
+        step = (
+            f'{{"{index_name}":{int(i)},"k":{int(kk)},"theta":{theta!r},"x":{x!r},"y":{y!r},"action":{action},'
+            f'"omega":{_json_number(omega)},"v":{_json_number(v)},"reward":{_json_number(r)}}}'
         )
-        for topic, message in messages:
-            writer.add_message(channel_id=channels[topic], log_time=t, publish_time=t, data=dumps(message).encode(), sequence=row)
+        add(tf, log_time=t, publish_time=t, sequence=row, data=(
+            f'{{"timestamp":{stamp},"parent_frame_id":"world","child_frame_id":"base_link","translation":{position},"rotation":{rotation}}}'
+        ).encode())
+        add(pose, log_time=t, publish_time=t, sequence=row, data=f'{{"timestamp":{stamp},"frame_id":"world","pose":{{"position":{position},"orientation":{rotation}}}}}'.encode())
+        add(step_channel, log_time=t, publish_time=t, sequence=row, data=step.encode())
     writer.finish()
     return buffer.getvalue()
 
