@@ -13,7 +13,8 @@ every run of a store is validated on the same start states.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Sequence
 
 import numpy as np
 
@@ -81,15 +82,29 @@ class Validation:
 
 def validate(policy: Policy, spec: RobotSpec, n_tests: int = DEFAULT_TESTS, params: DiffDriveParams = DEFAULT_PARAMS) -> Validation:
     """Run ``n_tests`` noise-free tests of ``policy`` from the evaluation start states."""
-    starts = evaluation_start_states(n_tests, spec.spawn, params)
-    traj = rollout(policy, starts, [spec] * n_tests, params.max_episode_steps, params)
-    final = traj.states[np.arange(n_tests), traj.lengths]
-    return Validation(
-        start_states=starts,
-        trajectories=traj,
-        indicators=indicators(traj),
-        final_d=distance(final),
-        final_alpha=heading_error(final),
-        success=in_goal(final, spec.delta),
-        escaped=traj.escaped,
-    )
+    return validate_many(policy, [spec], n_tests, params)[0]
+
+
+def validate_many(policy: Policy, specs: Sequence[RobotSpec], n_tests: int = DEFAULT_TESTS, params: DiffDriveParams = DEFAULT_PARAMS) -> list[Validation]:
+    """Validate R policies at once: ``policy`` maps the states of all R·n tests, run-major
+    (R·n, 3), to their actions; ``specs[r]`` is run r's robot."""
+    starts = np.concatenate([evaluation_start_states(n_tests, spec.spawn, params) for spec in specs])
+    robots = [spec for spec in specs for _ in range(n_tests)]
+    traj = rollout(policy, starts, robots, params.max_episode_steps, params)
+    out = []
+    for r, spec in enumerate(specs):
+        part = slice(r * n_tests, (r + 1) * n_tests)
+        run_traj = Trajectories(*(getattr(traj, f.name)[part] for f in fields(Trajectories)))
+        final = run_traj.states[np.arange(n_tests), run_traj.lengths]
+        out.append(
+            Validation(
+                start_states=starts[part],
+                trajectories=run_traj,
+                indicators=indicators(run_traj),
+                final_d=distance(final),
+                final_alpha=heading_error(final),
+                success=in_goal(final, spec.delta),
+                escaped=run_traj.escaped,
+            )
+        )
+    return out

@@ -21,8 +21,8 @@ import numpy as np
 
 import ddrive
 from ddrive.ddpg.config import TrainConfig
-from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
-from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, Validation, validate
+from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
+from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, Validation, validate_many
 from ddrive.store import (
     RUN_FORMAT,
     Store,
@@ -122,9 +122,17 @@ def train(config: TrainConfig, store: Store, options: TrainOptions = TrainOption
 
 
 def train_population(
-    configs: Sequence[TrainConfig], store: Store, options: TrainOptions = TrainOptions(), on_progress: ProgressFn | None = None
+    configs: Sequence[TrainConfig],
+    store: Store,
+    options: TrainOptions = TrainOptions(),
+    on_progress: ProgressFn | None = None,
+    skip_busy: bool = False,
 ) -> list[RunResult]:
-    """Train every config that is not done yet, as populations of runs at the same step."""
+    """Train every config that is not done yet, as populations of runs at the same step.
+
+    A run locked by another process raises BusyError, or with ``skip_busy`` is left to that
+    process and reported with status ``busy``.
+    """
     if len({c.run_id for c in configs}) != len(configs):
         raise ConfigError("the same run appears twice in one population")
     store.ensure_writable()
@@ -132,16 +140,24 @@ def train_population(
 
     if options.threads is not None:
         torch.set_num_threads(options.threads)
+    results: dict[str, RunResult] = {}
     with ExitStack() as locks:
         members = []
         for config in configs:
             folder = store.run_dir(config.run_id)
-            locks.enter_context(run_lock(folder))
+            try:
+                locks.enter_context(run_lock(folder))
+            except BusyError:
+                if not skip_busy:
+                    raise
+                results[config.run_id] = RunResult(config.run_id, folder, "busy")
+                continue
             members.append(_open_member(config, folder))
         pending = [m for m in members if m.result is None]
         for step in sorted({m.resumed_from or 0 for m in pending}):
             _train_group([m for m in pending if (m.resumed_from or 0) == step], options, on_progress)
-    return [m.result for m in members]  # type: ignore[misc]
+        results |= {m.config.run_id: m.result for m in members}  # type: ignore[misc]
+    return [results[c.run_id] for c in configs]
 
 
 def _open_member(config: TrainConfig, folder: Path) -> _Member:
@@ -219,10 +235,9 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
     while not trainer.done:
         next_checkpoint = min(total, (trainer.step // options.checkpoint_every + 1) * options.checkpoint_every)
         trainer.run(next_checkpoint, on_progress=report)
-        states = trainer.member_states()
-        for i, member in enumerate(members):
+        for i, (member, state) in enumerate(zip(members, trainer.member_states())):
             if trainer.failed[i] is None:
-                _write_checkpoint(member, trainer.step, states[i])
+                _write_checkpoint(member, trainer.step, state)
     step_tables = trainer.recorder.step_tables()
     for i, member in enumerate(members):
         if trainer.failed[i] is not None:
@@ -354,28 +369,65 @@ def run_config(record: dict[str, Any], folder: Path) -> TrainConfig:
 
 def evaluate_run(ref: str, store: Store, n_tests: int = DEFAULT_TESTS) -> EvalResult:
     """Validate a trained run on ``n_tests`` fixed start states and write eval/ into its folder."""
+    return evaluate_runs([store.resolve(ref)], store, n_tests)[0]
+
+
+def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_TESTS, skip_busy: bool = False) -> list[EvalResult | None]:
+    """Validate many trained runs in one batched rollout; each gets its own eval/ artifacts.
+
+    With ``skip_busy`` a run locked by another process is skipped (None in the result).
+    """
     from ddrive.ddpg.policy import ActorPolicy
 
     if not 1 <= n_tests <= 100_000:
         raise ConfigError(f"tests must be between 1 and 100000, got {n_tests}")
-    folder = store.resolve(ref)
-    with run_lock(folder):
-        record = read_run_json(folder)
-        status = record.get("status")
-        if status != "done":
-            why = f" ({record.get('reason')})" if record.get("reason") else ""
-            raise NotFoundError(f"run {record['run_id']} has no trained actor: its status is {status}{why}")
-        config = run_config(record, folder)
-        import torch
+    import torch
 
-        torch.set_num_threads(1)
-        started = time.perf_counter()
-        validation = validate(ActorPolicy(config, load_actor(folder, record)), config.robot_spec, n_tests, config.robot)
-        _write_validation(folder, record, config, validation)
-        record["timings"]["eval_seconds"] = time.perf_counter() - started
-        record["eval"] = validation.means() | {"eval_seed": EVAL_SEED}
-        write_run_json(folder, record)
-    return EvalResult(record["run_id"], folder, validation.rows(), validation.means())
+    torch.set_num_threads(1)
+    results: list[EvalResult | None] = [None] * len(folders)
+    with ExitStack() as locks:
+        runs = []
+        for i, folder in enumerate(folders):
+            try:
+                locks.enter_context(run_lock(folder))
+            except BusyError:
+                if not skip_busy:
+                    raise
+                continue
+            record = read_run_json(folder)
+            status = record.get("status")
+            if status != "done":
+                why = f" ({record.get('reason')})" if record.get("reason") else ""
+                raise NotFoundError(f"run {record['run_id']} has no trained actor: its status is {status}{why}")
+            runs.append((i, folder, record, run_config(record, folder)))
+        groups: dict[tuple, list] = {}
+        for run in runs:
+            groups.setdefault((run[3].robot, run[3].actor_hidden), []).append(run)
+        for group in groups.values():
+            started = time.perf_counter()
+            configs = [config for *_, config in group]
+            policy = ActorPolicy(configs, [load_actor(folder, record) for _, folder, record, _ in group])
+            validations = validate_many(policy, [c.robot_spec for c in configs], n_tests, configs[0].robot)
+            seconds = (time.perf_counter() - started) / len(group)
+            for (i, folder, record, config), validation in zip(group, validations):
+                _write_validation(folder, record, config, validation)
+                record["timings"]["eval_seconds"] = seconds
+                record["eval"] = validation.means() | {"eval_seed": EVAL_SEED}
+                write_run_json(folder, record)
+                results[i] = EvalResult(record["run_id"], folder, validation.rows(), validation.means())
+    return results
+
+
+def is_evaluated(folder: Path, record: dict[str, Any], n_tests: int = DEFAULT_TESTS) -> bool:
+    """The run has validation artifacts for ``n_tests`` tests that match their checksums."""
+    if (record.get("eval") or {}).get("tests") != n_tests:
+        return False
+    try:
+        for relative in (TESTS_PARQUET, TESTS_MCAP):
+            verified_bytes(folder, record, relative)
+    except (CorruptArtifactError, NotFoundError):
+        return False
+    return True
 
 
 def _write_validation(folder: Path, record: dict[str, Any], config: TrainConfig, validation: Validation) -> None:

@@ -200,14 +200,14 @@ def read_verified(path: Path, sha256: str) -> bytes:
 
 
 @contextmanager
-def run_lock(folder: Path) -> Iterator[None]:
-    """Hold the run's lock, or raise BusyError if another process holds it."""
+def run_lock(folder: Path, wait: bool = False) -> Iterator[None]:
+    """Hold the run's lock; if another process holds it, raise BusyError (or, with ``wait``, wait for it)."""
     from filelock import FileLock, Timeout
 
     folder.mkdir(parents=True, exist_ok=True)
     lock = FileLock(folder / ".lock")
     try:
-        lock.acquire(timeout=0)
+        lock.acquire(timeout=-1 if wait else 0)
     except Timeout:
         raise BusyError(f"run {folder.name} is being written by another process") from None
     try:

@@ -85,3 +85,34 @@ class training_progress:
     def __exit__(self, *exc) -> None:
         if self._progress is not None:
             self._progress.stop()
+
+
+class sweep_progress:
+    """A rich progress bar on stderr for sweeps: runs done, run-steps/s and the ETA."""
+
+    def __init__(self) -> None:
+        self._progress = None
+        self._task = None
+
+    def __enter__(self):
+        return self.update
+
+    def update(self, p) -> None:
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        if self._progress is None:
+            self._progress = Progress(
+                TextColumn("[bold]sweep"), BarColumn(bar_width=20), TextColumn("{task.fields[runs]}"),
+                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                console=stderr_console,
+            )
+            self._progress.start()
+            self._task = self._progress.add_task("sweep", total=p.run_steps_total, runs="", rate="")
+        self._progress.update(
+            self._task, completed=p.run_steps_done, total=max(p.run_steps_total, 1),
+            runs=f"{p.runs_done}/{p.runs_total} runs", rate=f"{p.run_steps_per_second:,.0f} run-steps/s",
+        )
+
+    def __exit__(self, *exc) -> None:
+        if self._progress is not None:
+            self._progress.stop()

@@ -47,17 +47,23 @@ def critic_layout(config: TrainConfig) -> MLPLayout:
 
 
 class ActorPolicy:
-    """A trained actor: states (n, 3) float64 → physical actions (n, 2) float64, computed in float32."""
+    """Trained actors as one policy: states (R·n, 3) float64, run-major, → physical actions
+    (R·n, 2) float64, computed in float32. With one actor, any number of states."""
 
-    def __init__(self, config: TrainConfig, arrays: dict[str, np.ndarray]) -> None:
-        self.config = config
-        self.layout = actor_layout(config)
-        self.flat = self.layout.from_named_arrays(arrays)[None, :]
+    def __init__(self, configs: "TrainConfig | Sequence[TrainConfig]", arrays: "dict[str, np.ndarray] | Sequence[dict[str, np.ndarray]]") -> None:
+        configs = [configs] if isinstance(configs, TrainConfig) else list(configs)
+        arrays = [arrays] if isinstance(arrays, dict) else list(arrays)
+        layouts = {actor_layout(c) for c in configs}
+        if len(layouts) != 1:
+            raise ValueError("actors of one policy must share their layer sizes")
+        self.layout = layouts.pop()
+        self.flat = torch.stack([self.layout.from_named_arrays(a) for a in arrays])
         self.layers = self.layout.layers(self.flat)
-        self.head = ActorHead([config])
+        self.head = ActorHead(configs)
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
+        n_runs = self.flat.shape[0]
         with torch.no_grad():
-            x = torch.from_numpy(np.asarray(states, dtype=np.float32))[None, :, :]
+            x = torch.from_numpy(np.asarray(states, dtype=np.float32)).reshape(n_runs, -1, 3)
             z, _ = forward(self.layers, x)
-            return self.head(z)[0].double().numpy()
+            return self.head(z).reshape(-1, 2).double().numpy()

@@ -10,7 +10,7 @@ minibatch (the actor against the freshly updated critic), then soft target updat
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -198,10 +198,12 @@ class PopulationTrainer:
         """The member's actor weights as named float32 arrays (Keras layout)."""
         return self.actor_layout.to_named_arrays(self.nets.actor[member])
 
-    def member_states(self) -> list[dict]:
-        """Everything needed to resume each member exactly: tensors and plain values only."""
+    def member_states(self) -> Iterator[dict]:
+        """Everything needed to resume each member exactly (tensors and plain values only),
+        one member at a time, so a checkpoint of a large population never holds two copies."""
         records = self.recorder.member_states()
-        return [self._member_state(m, records[m]) for m in range(self.n_members)]
+        for m in range(self.n_members):
+            yield self._member_state(m, records[m])
 
     def _member_state(self, member: int, record: dict) -> dict:
         nets = self.nets

@@ -1,0 +1,1 @@
+"""Sweeps: the experiment grid, shards, and the backends that train it."""

@@ -1,0 +1,243 @@
+"""Run a sweep: train and validate every run of a grid (or of one shard of it) in a store.
+
+Runs are split among ``jobs`` worker processes; each trains its share as one population per
+``TrainConfig.population_key`` and validates every run as soon as it is trained. Each run is
+locked while a process works on it, so sweeps started at once on one store share the work
+and never train a run twice; a rerun skips finished runs (after checking their checksums)
+and resumes interrupted ones from their checkpoints.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from ddrive.ddpg.config import TrainConfig
+from ddrive.errors import ConfigError, CorruptArtifactError, DDriveError, NotFoundError
+from ddrive.evaluate import DEFAULT_TESTS
+from ddrive.pipeline import ACTOR_FILE, EPISODES_MCAP, EPISODES_PARQUET, TrainOptions, evaluate_runs, is_evaluated, train_population
+from ddrive.store import Store, atomic_write_json, now_iso, read_run_json, run_lock, verified_bytes
+from ddrive.sweep.grid import SweepSpec, shard, sweep_id
+
+SWEEP_LOG_EVERY = 50
+"""Sweeps log every 50th training episode to MCAP by default (4 of a paper run's 200)."""
+
+
+@dataclass
+class SweepProgress:
+    """A snapshot for progress displays, across all workers."""
+
+    runs_total: int
+    runs_done: int
+    run_steps_total: int
+    run_steps_done: int
+    run_steps_per_second: float
+
+
+@dataclass
+class SweepResult:
+    sweep_id: str
+    record_path: Path
+    runs: list[dict[str, Any]]
+    wall_seconds: float
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+ProgressFn = Callable[[SweepProgress], None]
+
+
+def run_sweep(
+    spec: SweepSpec,
+    store: Store,
+    jobs: int | None = None,
+    shard_index: int = 0,
+    shard_count: int = 1,
+    n_tests: int = DEFAULT_TESTS,
+    options: TrainOptions | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    on_progress: ProgressFn | None = None,
+) -> SweepResult:
+    """Train and validate the shard's runs; return what each run ended as."""
+    cores = os.cpu_count() or 1
+    jobs = cores if jobs is None else jobs
+    if jobs < 1:
+        raise ConfigError(f"jobs must be >= 1, got {jobs}")
+    if backend not in ("local", "ray"):
+        raise ConfigError(f"unknown backend {backend!r}; allowed: 'local', 'ray'")
+    options = options or TrainOptions(log_every=SWEEP_LOG_EVERY)
+    options = TrainOptions(options.checkpoint_every, options.log_every, threads=max(1, cores // jobs))
+    store.ensure_writable()
+    configs = shard(spec.configs(), shard_index, shard_count)
+    identity = sweep_id(spec, shard_index, shard_count)
+    record_path = store.root / "sweeps" / f"{identity}.json"
+    started_at, started = now_iso(), time.perf_counter()
+    _write_record(record_path, identity, spec, shard_index, shard_count, configs, store, started_at, None)
+    pending = [c for c in configs if not _finished(store, c, n_tests)]
+    tracker = _Tracker(len(configs), len(configs) - len(pending), configs[0].steps if configs else 0, on_progress)
+    chunks = [pending[i::jobs] for i in range(jobs) if pending[i::jobs]]
+    payload = [([c.to_dict() for c in chunk], str(store.root), asdict(options), n_tests) for chunk in chunks]
+    if backend == "ray":
+        from ddrive.sweep.ray_backend import run_chunks
+
+        run_chunks(payload, address, tracker)
+    elif len(payload) <= 1:
+        for item in payload:
+            work_chunk(*item, report=tracker.event)
+    else:
+        _run_processes(payload, tracker)
+    # Runs that another sweep held: wait for it to release them, then finish what is left.
+    leftovers = [c for c in configs if not _finished(store, c, n_tests) and _status(store, c) != "failed"]
+    for config in leftovers:
+        with run_lock(store.run_dir(config.run_id), wait=True):
+            pass
+    leftovers = [c for c in leftovers if not _finished(store, c, n_tests)]
+    if leftovers:
+        work_chunk([c.to_dict() for c in leftovers], str(store.root), asdict(options), n_tests, report=tracker.event)
+    runs = _write_record(record_path, identity, spec, shard_index, shard_count, configs, store, started_at, time.perf_counter() - started)
+    counts: dict[str, int] = {}
+    for run in runs:
+        counts[run["status"]] = counts.get(run["status"], 0) + 1
+    return SweepResult(identity, record_path, runs, time.perf_counter() - started, counts)
+
+
+def work_chunk(config_dicts: list[dict], store_root: str, options: dict, n_tests: int, report: Callable[[tuple], None]) -> list[tuple[str, str]]:
+    """Train and validate some runs of a sweep (one worker's share); report events as they happen."""
+    configs = [TrainConfig.from_dict(d) for d in config_dicts]
+    store = Store(store_root)
+    train_options = TrainOptions(**options)
+    groups: dict[tuple, list[TrainConfig]] = {}
+    for config in configs:
+        groups.setdefault(config.population_key(), []).append(config)
+    outcome = []
+    for group in groups.values():
+        progress = lambda p, n=len(group): report(("progress", os.getpid(), p.step, n))  # noqa: E731
+        results = train_population(group, store, train_options, progress, skip_busy=True)
+        report(("progress", os.getpid(), 0, 0))
+        trained = [r for r in results if r.status == "done"]
+        to_evaluate = [r.path for r in trained if not is_evaluated(r.path, read_run_json(r.path), n_tests)]
+        evaluate_runs(to_evaluate, store, n_tests, skip_busy=True)
+        for result in results:
+            if result.status != "busy":
+                report(("finished", result.run_id, result.status))
+            outcome.append((result.run_id, result.status))
+    return outcome
+
+
+class _Tracker:
+    """Adds up progress events from every worker."""
+
+    def __init__(self, runs_total: int, runs_done: int, steps: int, on_progress: ProgressFn | None) -> None:
+        self.runs_total, self.runs_done, self.steps = runs_total, runs_done, steps
+        self.on_progress = on_progress
+        self.in_flight: dict[int, tuple[int, int]] = {}
+        self.started = time.perf_counter()
+        self.initial_done = runs_done
+
+    def event(self, event: tuple) -> None:
+        if event[0] == "progress":
+            _, worker, step, runs = event
+            self.in_flight[worker] = (step, runs)
+        elif event[0] == "finished":
+            self.runs_done += 1
+        if self.on_progress is not None:
+            self.on_progress(self.snapshot())
+
+    def snapshot(self) -> SweepProgress:
+        in_flight = sum(step * runs for step, runs in self.in_flight.values())
+        finished_here = self.runs_done - self.initial_done
+        done_here = in_flight + max(0, finished_here - sum(r for _, r in self.in_flight.values())) * self.steps
+        elapsed = max(time.perf_counter() - self.started, 1e-9)
+        return SweepProgress(
+            self.runs_total, self.runs_done, self.runs_total * self.steps, self.initial_done * self.steps + done_here, done_here / elapsed
+        )
+
+
+def _worker_init() -> None:
+    """Workers die with the sweep process, so a killed sweep leaves no orphan holding locks."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _queue_reporter(queue):
+    return lambda event: queue.put(event)
+
+
+def _process_entry(queue, *item):
+    return work_chunk(*item, report=_queue_reporter(queue))
+
+
+def _run_processes(payload: list[tuple], tracker: _Tracker) -> None:
+    import multiprocessing as mp
+    import queue as queue_module
+    from concurrent.futures import ProcessPoolExecutor
+
+    context = mp.get_context("spawn")
+    manager = context.Manager()
+    events = manager.Queue()
+    with ProcessPoolExecutor(max_workers=len(payload), mp_context=context, initializer=_worker_init) as pool:
+        futures = [pool.submit(_process_entry, events, *item) for item in payload]
+        while not all(f.done() for f in futures) or not events.empty():
+            try:
+                tracker.event(events.get(timeout=0.2))
+            except queue_module.Empty:
+                pass
+        errors = [f.exception() for f in futures if f.exception() is not None]
+    manager.shutdown()
+    if errors:
+        error = errors[0]
+        raise error if isinstance(error, DDriveError) else DDriveError(f"a sweep worker failed: {error!r}")
+
+
+def _status(store: Store, config: TrainConfig) -> str | None:
+    try:
+        return read_run_json(store.run_dir(config.run_id)).get("status")
+    except (NotFoundError, CorruptArtifactError):
+        return None
+
+
+def _finished(store: Store, config: TrainConfig, n_tests: int) -> bool:
+    """Done and validated with every checksum verified; failed runs count as finished."""
+    folder = store.run_dir(config.run_id)
+    try:
+        record = read_run_json(folder)
+    except NotFoundError:
+        return False
+    if record.get("status") == "failed":
+        return True
+    if record.get("status") != "done":
+        return False
+    for relative in (ACTOR_FILE, EPISODES_PARQUET, EPISODES_MCAP):
+        verified_bytes(folder, record, relative)  # a damaged training artifact is reported, not retrained silently
+    return is_evaluated(folder, record, n_tests)
+
+
+def _write_record(path, identity, spec, shard_index, shard_count, configs, store, started_at, wall_seconds) -> list[dict]:
+    runs = []
+    for config in configs:
+        try:
+            record = read_run_json(store.run_dir(config.run_id))
+        except (NotFoundError, CorruptArtifactError):
+            record = {}
+        runs.append({"run_id": config.run_id, "status": record.get("status", "pending"), "reason": record.get("reason"), "eval": record.get("eval")})
+    atomic_write_json(
+        path,
+        {
+            "sweep_id": identity,
+            "spec": spec.to_dict(),
+            "shard": f"{shard_index}/{shard_count}",
+            "started": started_at,
+            "updated": now_iso(),
+            "wall_seconds": wall_seconds,
+            "runs": runs,
+        },
+    )
+    return runs
