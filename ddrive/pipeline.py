@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import logging
+import os
 import platform
 import time
 from contextlib import ExitStack
@@ -177,6 +178,7 @@ def _open_member(config: TrainConfig, folder: Path) -> _Member:
         else:
             member.resume_state = _load_checkpoint(folder, record)
             member.resumed_from = member.resume_state["step"] if member.resume_state else None
+            _note_segment(folder, record, member.resumed_from or 0)
         return member
     record = {
         "format": RUN_FORMAT,
@@ -189,10 +191,17 @@ def _open_member(config: TrainConfig, folder: Path) -> _Member:
         "created": now_iso(),
         "timings": {"train_seconds": 0.0},
         "progress": {"step": 0, "checkpoint": None},
+        "history": [],
         "artifacts": {},
     }
-    write_run_json(folder, record)
+    _note_segment(folder, record, 0)
     return _Member(config, folder, record)
+
+
+def _note_segment(folder: Path, record: dict[str, Any], from_step: int) -> None:
+    """Record that a process starts training the run from ``from_step``: the audit trail of resumes."""
+    record.setdefault("history", []).append({"from_step": from_step, "pid": os.getpid(), "host": platform.node(), "started": now_iso()})
+    write_run_json(folder, record)
 
 
 def _load_checkpoint(folder: Path, record: dict[str, Any]) -> dict | None:

@@ -40,6 +40,23 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+class _PlainLines:
+    """Progress as one plain line every ``every`` seconds, for logs that are not a terminal."""
+
+    def __init__(self, every: float = 30.0) -> None:
+        import time
+
+        self._clock = time.monotonic
+        self.every = every
+        self._last = -every
+
+    def maybe_print(self, text: str, force: bool = False) -> None:
+        now = self._clock()
+        if force or now - self._last >= self.every:
+            self._last = now
+            print(text, file=sys.stderr, flush=True)
+
+
 class training_progress:
     """A rich progress bar on stderr for training, started at the first update.
 
@@ -73,10 +90,15 @@ class training_progress:
         self._task = self._progress.add_task(self.label, total=None, rate="", episodes="", reward="")
 
     def update(self, p) -> None:
-        if self._progress is None:
-            self._start()
         reward = "" if p.recent_mean_reward is None else f"r̄ {p.recent_mean_reward:.3g}"
         runs = f"{p.runs} runs, " if p.runs > 1 else ""
+        if not stderr_console.is_terminal:
+            self._plain = getattr(self, "_plain", None) or _PlainLines()
+            line = f"{self.label}: step {p.step}/{p.total}, {runs}{p.steps_per_second:,.0f} steps/s, {p.episodes} episodes {reward}"
+            self._plain.maybe_print(line, force=p.step >= p.total)
+            return
+        if self._progress is None:
+            self._start()
         self._progress.update(
             self._task, completed=p.step, total=p.total, rate=f"{runs}{p.steps_per_second:,.0f} steps/s",
             episodes=f"{p.episodes} ep.", reward=reward,
@@ -100,6 +122,12 @@ class sweep_progress:
     def update(self, p) -> None:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+        if not stderr_console.is_terminal:
+            self._plain = getattr(self, "_plain", None) or _PlainLines()
+            share = p.run_steps_done / max(p.run_steps_total, 1)
+            line = f"sweep: {p.runs_done}/{p.runs_total} runs, {share:.1%} of run-steps, {p.run_steps_per_second:,.0f} run-steps/s"
+            self._plain.maybe_print(line, force=p.runs_done >= p.runs_total)
+            return
         if self._progress is None:
             self._progress = Progress(
                 TextColumn("[bold]sweep"), BarColumn(bar_width=20), TextColumn("{task.fields[runs]}"),

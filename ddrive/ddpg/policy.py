@@ -51,6 +51,7 @@ class ActorPolicy:
     (R·n, 2) float64, computed in float32. With one actor, any number of states."""
 
     def __init__(self, configs: "TrainConfig | Sequence[TrainConfig]", arrays: "dict[str, np.ndarray] | Sequence[dict[str, np.ndarray]]") -> None:
+        torch.set_flush_denormal(True)  # as in training (see PopulationTrainer)
         configs = [configs] if isinstance(configs, TrainConfig) else list(configs)
         arrays = [arrays] if isinstance(arrays, dict) else list(arrays)
         layouts = {actor_layout(c) for c in configs}

@@ -62,6 +62,9 @@ class PopulationTrainer:
     def __init__(self, configs: Sequence[TrainConfig], log_every: int = 10) -> None:
         if not configs:
             raise ConfigError("a population needs at least one config")
+        # Denormal floats (tiny gradients and activations) slow CPU arithmetic several-fold;
+        # ddrive flushes them to zero for the whole process, in training and in evaluation.
+        torch.set_flush_denormal(True)
         keys = {c.population_key() for c in configs}
         if len(keys) > 1:
             raise ConfigError("configs of one population must share steps, warm-up, batch, memory, network sizes and robot")

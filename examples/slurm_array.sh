@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The paper's 384 runs as a Slurm job array of 16 tasks writing to one shared store.
+#   sbatch examples/slurm_array.sh
+# A task that is preempted or killed resumes from its checkpoints when it is requeued.
+#SBATCH --job-name=ddrive-paper
+#SBATCH --array=0-15
+#SBATCH --cpus-per-task=2
+#SBATCH --mem=4G
+#SBATCH --time=02:00:00
+#SBATCH --requeue
+set -euo pipefail
+STORE=${STORE:-$HOME/ddrive-store}
+ddrive sweep --paper --store "$STORE" --shard "${SLURM_ARRAY_TASK_ID}/${SLURM_ARRAY_TASK_COUNT}" --jobs "${SLURM_CPUS_PER_TASK}" --json
