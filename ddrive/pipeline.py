@@ -28,6 +28,7 @@ from ddrive.store import (
     RUN_FORMAT,
     Store,
     atomic_write_bytes,
+    atomic_write_json,
     now_iso,
     read_run_json,
     read_verified,
@@ -468,3 +469,26 @@ def _write_validation(folder: Path, record: dict[str, Any], config: TrainConfig,
         metadata={"run_id": config.run_id, "kind": "validation tests", "eval_seed": str(EVAL_SEED)},
     )
     record_artifact(folder, record, TESTS_MCAP, atomic_write_bytes(folder / TESTS_MCAP, data))
+
+
+def evaluate_controller(name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS) -> EvalResult:
+    """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
+    from ddrive.controllers import make_controller
+    from ddrive.env import RobotSpec
+    from ddrive.logs import mcap_log
+    from ddrive.logs.tables import TESTS_SCHEMA, build_table, factor_values, table_bytes
+
+    if not 1 <= n_tests <= 100_000:
+        raise ConfigError(f"tests must be between 1 and 100000, got {n_tests}")
+    spec = RobotSpec(input_type, "c1", delta)
+    controller = make_controller(name, spec.input_type)
+    store.ensure_writable()
+    label = f"{name}-{spec.input_type.value}-d{spec.delta}"
+    folder = store.root / "controllers" / label
+    validation = validate_many(controller, [spec], n_tests)[0]
+    rows = validation.rows()
+    factors = {"run_id": label, "input_type": spec.input_type.value, "cost": "", "noise": "", "delta": spec.delta, "seed": 0, "profile": "bounded"}
+    columns = {key: [row[key] for row in rows] for key in rows[0]}
+    atomic_write_bytes(folder / TESTS_PARQUET, table_bytes(build_table(TESTS_SCHEMA, columns, factors)))
+    atomic_write_json(folder / "controller.json", {"controller": name, "input_type": spec.input_type.value, "delta": spec.delta, "eval": validation.means() | {"eval_seed": EVAL_SEED}})
+    return EvalResult(label, folder, rows, validation.means())

@@ -1,0 +1,40 @@
+"""``ddrive report``: the paper's tables and figures from a store."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
+
+
+def report(
+    store: StoreOption = DEFAULT_STORE,
+    out: Annotated[Optional[Path], typer.Option(help="Output folder for report.md, report.html and the figures (default: <store>/report).")] = None,
+    where: Annotated[Optional[list[str]], typer.Option(help="Keep only tests with KEY=VALUE (input, cost, noise, delta, seed, profile); repeat it, values of one key are OR-ed.")] = None,
+    focus: Annotated[str, typer.Option(help="The configuration of Fig. 5–7, as input,cost,noise,delta.")] = "U,c8,gaussian,0.8",
+    controller: Annotated[str, typer.Option(help="The classical reference controller shown beside the learned policies.")] = "aicardi",
+    json_output: JsonOption = False,
+) -> None:
+    """Rebuild the paper's Tables 4–7, claims and Figures 2–8 from every validated run of a store."""
+    from ddrive.cli.common import print_json, stderr_console
+    from ddrive.errors import ConfigError
+    from ddrive.report.build import build_report
+    from ddrive.store import Store
+
+    parts = [p.strip() for p in focus.split(",")]
+    if len(parts) != 4:
+        raise ConfigError(f"--focus needs input,cost,noise,delta, got {focus!r}")
+    try:
+        focus_config = {"input_type": parts[0], "cost": parts[1], "noise": parts[2], "delta": float(parts[3])}
+    except ValueError:
+        raise ConfigError(f"--focus needs a number for delta, got {parts[3]!r}") from None
+    root = Store(store)
+    result = build_report(root, out or root.root / "report", where or [], focus_config, controller)
+    if json_output:
+        print_json(result.to_dict())
+        return
+    supported = sum(1 for c in result.claims if c.supported)
+    stderr_console.print(f"Report of {result.n_runs} runs ({result.n_tests} tests): {supported}/{len(result.claims)} claims supported → {result.markdown}, {result.html}")

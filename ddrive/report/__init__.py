@@ -1,0 +1,1 @@
+"""Reports: the paper's tables, claims and figures rebuilt from a store."""

@@ -1,0 +1,81 @@
+"""A store's validation tests and training episodes, read as Parquet datasets."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.dataset as ds
+
+from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
+from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA
+from ddrive.store import Store, read_run_json, sha256_file
+
+log = logging.getLogger("ddrive")
+
+FILTERABLE = {"input_type": str, "cost": str, "noise": str, "delta": float, "seed": int, "profile": str}
+ALIASES = {"input": "input_type"}
+
+
+def parse_where(items: list[str]) -> dict[str, list]:
+    """``["input=U", "cost=c8", "cost=c3"]`` → ``{"input_type": ["U"], "cost": ["c8", "c3"]}``."""
+    where: dict[str, list] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = ALIASES.get(key.strip(), key.strip())
+        if not sep or key not in FILTERABLE:
+            raise ConfigError(f"--where needs KEY=VALUE with KEY one of {', '.join(['input', *FILTERABLE])}; got {item!r}")
+        try:
+            where.setdefault(key, []).append(FILTERABLE[key](value.strip()))
+        except ValueError:
+            raise ConfigError(f"--where {key} needs a {FILTERABLE[key].__name__}, got {value!r}") from None
+    return where
+
+
+def _filter(where: dict[str, list]):
+    expression = None
+    for key, values in where.items():
+        term = pc.field(key).isin(values)
+        expression = term if expression is None else expression & term
+    return expression
+
+
+def verified_files(store: Store, relative: str) -> list[Path]:
+    """The ``relative`` file of every run that has it and whose checksum verifies; damaged ones are reported and left out."""
+    files = []
+    for run_id in store.run_ids():
+        folder = store.run_dir(run_id)
+        try:
+            record = read_run_json(folder)
+        except CorruptArtifactError as error:
+            log.warning("%s; the run is left out of the report", error)
+            continue
+        entry = record.get("artifacts", {}).get(relative)
+        if entry is None:
+            continue
+        path = folder / relative
+        if not path.is_file() or sha256_file(path) != entry["sha256"]:
+            log.warning("%s does not match its checksum; the run is left out of the report", path)
+            continue
+        files.append(path)
+    return files
+
+
+def load_tests(store: Store, where: dict[str, list] | None = None) -> pa.Table:
+    """Every validation test of the store (one row per test), as one table."""
+    files = verified_files(store, "eval/tests.parquet")
+    if not files:
+        raise NotFoundError(f"no validated runs in store {store.root}: run ddrive eval or ddrive sweep first")
+    dataset = ds.dataset([str(f) for f in files], format="parquet", schema=TESTS_SCHEMA)
+    return dataset.to_table(filter=_filter(where or {}))
+
+
+def load_episodes(store: Store, where: dict[str, list] | None = None) -> pa.Table:
+    """Every training episode of the store, as one table (empty if none)."""
+    files = verified_files(store, "train/episodes.parquet")
+    if not files:
+        return EPISODES_SCHEMA.empty_table()
+    dataset = ds.dataset([str(f) for f in files], format="parquet", schema=EPISODES_SCHEMA)
+    return dataset.to_table(filter=_filter(where or {}))

@@ -1,0 +1,135 @@
+"""The report on a small synthetic store whose Parquet files hold known values."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ddrive.cli import app
+from ddrive.controllers import AicardiController
+from ddrive.env import RobotSpec
+from ddrive.logs import mcap_log
+from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA, build_table, table_bytes
+from ddrive.model import start_states_from_uniforms
+from ddrive.report.build import build_report
+from ddrive.report.tables import check_claims, paper_results, paper_tables
+from ddrive.rewards import in_goal
+from ddrive.rollout import rollout
+from ddrive.store import RUN_FORMAT, Store, atomic_write_bytes, write_run_json
+
+
+def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, success=None, mcap=False):
+    """A done, validated run whose tests have J_xy = J_q = J_qk = J_a = the given values."""
+    run_id = f"{input_type}-{cost}-{noise}-d{delta}-s{seed}-synthetic"
+    folder = store.run_dir(run_id)
+    n = len(j_values)
+    factors = {"run_id": run_id, "input_type": input_type, "cost": cost, "noise": noise, "delta": delta, "seed": seed, "profile": "bounded"}
+    columns = {"test": list(range(n)), "start_theta": [0.0] * n, "start_x": [1.0] * n, "start_y": [0.0] * n, "N": [800] * n}
+    columns |= {name: list(map(float, j_values)) for name in ("J_xy", "J_q", "J_qk", "J_a")}
+    columns |= {"final_d": [0.1] * n, "final_alpha": [0.1] * n, "success": success or [False] * n, "escaped": [False] * n}
+    record = {"format": RUN_FORMAT, "run_id": run_id, "status": "done", "artifacts": {}, "timings": {}}
+    sha = atomic_write_bytes(folder / "eval/tests.parquet", table_bytes(build_table(TESTS_SCHEMA, columns, factors)))
+    record["artifacts"]["eval/tests.parquet"] = {"sha256": sha}
+    episodes = {"episode": [0, 1], "first_step": [0, 800], "length": [800, 800], "return": [-80.0, -40.0], "mean_reward": [-0.1, -0.05],
+                "terminated": [False] * 2, "truncated": [True] * 2, "final_d": [0.5] * 2, "final_alpha": [0.1] * 2, "in_goal": [False] * 2}
+    sha = atomic_write_bytes(folder / "train/episodes.parquet", table_bytes(build_table(EPISODES_SCHEMA, episodes, factors)))
+    record["artifacts"]["train/episodes.parquet"] = {"sha256": sha}
+    if mcap:
+        k = np.arange(5)
+        data = mcap_log.write_steps("test", np.zeros(5), k, k, np.column_stack([0.1 * k, 1 - 0.2 * k, 0 * k]), np.zeros((5, 2)), np.zeros((5, 2)), np.zeros(5), 0.005)
+        atomic_write_bytes(folder / "eval/tests.mcap", data)
+    write_run_json(folder, record)
+    return run_id
+
+
+@pytest.fixture
+def store(tmp_path):
+    store = Store(tmp_path / "store")
+    make_run(store, "U", "c8", "gaussian", 0.8, 0, [1, 2, 3], success=[True, False, True], mcap=True)
+    make_run(store, "U", "c3", "ou", 0.8, 0, [4, 5])
+    make_run(store, "Omega", "c8", "gaussian", 1.0, 0, [10])
+    return store
+
+
+def test_every_cell_is_the_mean_computed_by_hand_and_missing_groups_are_missing(store, tmp_path):
+    report = build_report(store, tmp_path / "out")
+    tables = {t.name: t for t in report.tables}
+    u = tables["table4"].row(input_type="U")
+    assert u.n == 5 and u.ours["J_xy"] == pytest.approx(3.0) and u.success_rate == pytest.approx(2 / 5)
+    assert u.paper["J_xy"] == 0.253 and u.ratio["J_xy"] == pytest.approx(3.0 / 0.253)
+    assert tables["table4"].row(input_type="Omega").ours["J_qk"] == pytest.approx(10.0)
+    assert tables["table6"].row(cost="c8").ours["J_a"] == pytest.approx(2.0)
+    assert tables["table6"].row(cost="c3").ours["J_q"] == pytest.approx(4.5)
+    missing = tables["table6"].row(cost="c1")
+    assert missing.n == 0 and missing.ours["J_xy"] is None and missing.paper["J_xy"] == 0.430
+    assert tables["table7"].row(noise="gaussian").ours["J_xy"] == pytest.approx((1 + 2 + 3 + 10) / 4)
+    assert tables["table7"].row(noise="ou").ours["J_xy"] == pytest.approx(4.5)
+    combo = tables["combinations"].row(input_type="U", cost="c8", noise="gaussian", delta=0.8)
+    assert combo.n == 3 and combo.ours["J_xy"] == pytest.approx(2.0)
+    assert tables["combinations"].row(input_type="Omega", cost="c1", noise="ou", delta=1.2).n == 0
+    text = report.markdown.read_text()
+    assert "| c1 | missing | — | 0.43 |" in text
+
+
+def test_claims_flip_when_the_data_flips(tmp_path):
+    good, bad = Store(tmp_path / "good"), Store(tmp_path / "bad")
+    make_run(good, "U", "c8", "gaussian", 0.8, 0, [1.0])
+    make_run(good, "Omega", "c8", "gaussian", 0.8, 0, [2.0])
+    make_run(bad, "U", "c8", "gaussian", 0.8, 0, [2.0])
+    make_run(bad, "Omega", "c8", "gaussian", 0.8, 0, [1.0])
+    from ddrive.report.dataset import load_tests
+
+    claim = lambda s: check_claims(paper_tables(load_tests(s)))[0]  # noqa: E731
+    assert claim(good).supported is True and claim(bad).supported is False
+    assert "U 1, Omega 2" in claim(good).evidence
+
+
+def test_a_claim_without_its_groups_says_so(store):
+    from ddrive.report.dataset import load_tests
+
+    claims = {c.text: c for c in check_claims(paper_tables(load_tests(store)))}
+    assert claims["With Ω, c7 has the lowest J̄_q and J̄_qk (Table 5)"].supported is None
+
+
+def test_html_is_self_contained_and_figures_are_pngs(store, tmp_path):
+    report = build_report(store, tmp_path / "out")
+    page = report.html.read_text()
+    assert not re.search(r"""(src|href)\s*=\s*['"](?!data:)""", page)
+    assert "http://" not in page and "https://" not in page and "<script" not in page and "<link" not in page
+    assert page.count("data:image/png;base64,") == len(report.figures) == 7
+    for path in report.figures.values():
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        from PIL import Image
+
+        with Image.open(path) as image:
+            assert image.size[0] > 300 and image.size[1] > 200
+
+
+def test_cli_report_json_and_where(store, tmp_path):
+    result = CliRunner().invoke(app, ["report", "--store", str(store.root), "--out", str(tmp_path / "r"), "--where", "input=U", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["tests"] == 5 and data["runs"] == 2
+    none = CliRunner().invoke(app, ["report", "--store", str(store.root), "--out", str(tmp_path / "r2"), "--where", "cost=c7"])
+    assert none.exit_code == 3 and "no validation tests" in none.stderr
+    bad = CliRunner().invoke(app, ["report", "--store", str(store.root), "--where", "colour=red"])
+    assert bad.exit_code == 2 and "--where needs KEY=VALUE" in bad.stderr
+
+
+def test_paper_numbers_ship_with_the_package():
+    data = paper_results()
+    assert data["table6_u_by_cost"]["c8"] == [0.0479, 0.241, 24.0, 9.90e5]
+    assert len(data["table5_omega_by_cost"]) == 8
+
+
+@pytest.mark.parametrize("input_type", ["U", "Omega"])
+def test_reference_controller_parks_from_100_start_states(input_type):
+    starts = start_states_from_uniforms(np.random.default_rng(0).random((100, 3)))
+    controller = AicardiController(input_type)
+    traj = rollout(controller, starts, [RobotSpec(input_type, "c1", 1.0)] * 100, 800)
+    final = traj.states[np.arange(100), traj.lengths]
+    assert in_goal(final, 1.0).all() and not traj.escaped.any()
+    limits = RobotSpec(input_type).input_type
+    assert np.all(np.abs(traj.actions) <= controller.params.action_limits(limits) + 1e-12)
