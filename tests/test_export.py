@@ -131,3 +131,16 @@ def test_bad_input(tmp_path, exported):
     assert no_actor.exit_code == 3 and "has no trained actor to export: its status is failed" in no_actor.stderr
     for result in (unknown, bad_format, unwritable, no_actor):
         assert "Traceback" not in result.output and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_examples_run_against_the_export(exported, tmp_path):
+    from pathlib import Path
+
+    root = Path(__file__).parent.parent
+    onnx_run = subprocess.run([sys.executable, str(root / "examples/onnx_control_loop.py"), str(exported["out"] / "actor.onnx")], capture_output=True, text=True)
+    assert onnx_run.returncode == 0, onnx_run.stderr
+    assert "steps, return" in onnx_run.stdout
+    build = subprocess.run(["make", "-s", "-C", str(root / "examples/c_controller"), f"DDRIVE_C={exported['out'] / 'c'}", f"CONTROLLER={tmp_path / 'controller'}"], capture_output=True, text=True)
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(tmp_path / "controller"), "0.5", "-0.8", "0.6"], capture_output=True, text=True)
+    assert "k=  0" in run.stdout and ("final distance" in run.stdout or "left the world" in run.stdout)

@@ -1,0 +1,41 @@
+"""Steer the Gymnasium environment with an exported ONNX actor, using onnxruntime alone (no torch).
+
+    ddrive export RUN --format onnx --out export
+    python examples/onnx_control_loop.py export/actor.onnx
+
+The model maps the observation [θ, x, y] straight to the physical action of its input type;
+its metadata says which (input_type, action_units, action_limits).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import gymnasium as gym
+import numpy as np
+import onnxruntime as ort
+
+import ddrive  # noqa: F401  (registers ddrive/DiffDrive-v0; imports no torch)
+
+
+def main(path: str, seed: int = 0) -> None:
+    session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    meta = session.get_modelmeta().custom_metadata_map
+    print(f"run {meta['run_id']}: input {meta['input_type']}, actions {meta['action_units']}, limits {json.loads(meta['action_limits'])}")
+    env = gym.make("ddrive/DiffDrive-v0", input_type=meta["input_type"], profile=meta["profile"])
+    obs, info = env.reset(seed=seed)
+    total, steps = 0.0, 0
+    while True:
+        action = session.run(["action"], {"state": obs[None, :].astype(np.float32)})[0][0]
+        obs, reward, terminated, truncated, info = env.step(action)
+        total, steps = total + reward, steps + 1
+        if terminated or truncated:
+            break
+    outcome = "parked in Q_s" if info["in_goal"] else ("left the world" if terminated else "ran out of time")
+    print(f"{steps} steps, return {total:.2f}, final d = {info['d']:.3f} m, |θ| = {info['alpha']:.3f} rad: {outcome}")
+    assert "torch" not in sys.modules
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "artifacts/export/actor.onnx")
