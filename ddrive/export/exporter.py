@@ -81,24 +81,20 @@ def _check_writable(out: Path) -> None:
         raise ConfigError(f"the output folder {out} is not writable")
 
 
-def _export_onnx(actor: DeployableActor, states, reference, out: Path):
-    from ddrive.export import onnx_format
+def _export_single_file(module_name: str, label: str, filename: str):
+    """The writer of a one-file format whose module has ``to_bytes(actor)`` and ``Policy(bytes)``."""
 
-    data = onnx_format.to_bytes(actor)
-    error = check_parity("ONNX", onnx_format.OnnxPolicy(data)(states), reference)
-    path = out / "actor.onnx"
-    atomic_write_bytes(path, data)
-    return [path], error
+    def export(actor: DeployableActor, states, reference, out: Path):
+        import importlib
 
+        module = importlib.import_module(f"ddrive.export.{module_name}")
+        data = module.to_bytes(actor)
+        error = check_parity(label, module.Policy(data)(states), reference)
+        path = out / filename
+        atomic_write_bytes(path, data)
+        return [path], error
 
-def _export_torchscript(actor: DeployableActor, states, reference, out: Path):
-    from ddrive.export import torchscript_format
-
-    data = torchscript_format.to_bytes(actor)
-    error = check_parity("TorchScript", torchscript_format.TorchScriptPolicy(data)(states), reference)
-    path = out / "actor.torchscript.pt"
-    atomic_write_bytes(path, data)
-    return [path], error
+    return export
 
 
 def _export_c(actor: DeployableActor, states, reference, out: Path):
@@ -113,7 +109,11 @@ def _export_c(actor: DeployableActor, states, reference, out: Path):
     return paths, error
 
 
-_EXPORTERS = {"onnx": _export_onnx, "torchscript": _export_torchscript, "c": _export_c}
+_EXPORTERS = {
+    "onnx": _export_single_file("onnx_format", "ONNX", "actor.onnx"),
+    "torchscript": _export_single_file("torchscript_format", "TorchScript", "actor.torchscript.pt"),
+    "c": _export_c,
+}
 
 
 def closed_loop_check(onnx_path: Path, folder: Path, record: dict, config) -> dict[str, Any]:

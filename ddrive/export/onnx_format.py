@@ -69,3 +69,6 @@ class OnnxPolicy:
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
         return self.session.run(["action"], {"state": np.asarray(states, dtype=np.float32)})[0].astype(np.float64)
+
+
+Policy = OnnxPolicy

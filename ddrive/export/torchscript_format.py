@@ -68,3 +68,6 @@ class TorchScriptPolicy:
 
         with torch.no_grad():
             return self.module(torch.from_numpy(np.asarray(states, dtype=np.float32))).double().numpy()
+
+
+Policy = TorchScriptPolicy
