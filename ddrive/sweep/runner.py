@@ -116,7 +116,8 @@ def work_chunk(config_dicts: list[dict], store_root: str, options: dict, n_tests
     for group in groups.values():
         progress = lambda p, n=len(group): report(("progress", os.getpid(), p.step, n))  # noqa: E731
         results = train_population(group, store, train_options, progress, skip_busy=True)
-        report(("progress", os.getpid(), 0, 0))
+        trained_steps = sum(group[i].steps for i, r in enumerate(results) if r.status != "busy" and not r.already_done)
+        report(("trained", os.getpid(), trained_steps))
         trained = [r for r in results if r.status == "done"]
         to_evaluate = [r.path for r in trained if not is_evaluated(r.path, read_run_json(r.path), n_tests)]
         evaluate_runs(to_evaluate, store, n_tests, skip_busy=True)
@@ -128,32 +129,38 @@ def work_chunk(config_dicts: list[dict], store_root: str, options: dict, n_tests
 
 
 class _Tracker:
-    """Adds up progress events from every worker."""
+    """Adds up progress events from every worker.
+
+    Events: ("progress", worker, step, runs) while a population trains; ("trained", worker,
+    run-steps) when it has finished; ("finished", run_id, status) when a run is validated.
+    """
 
     def __init__(self, runs_total: int, runs_done: int, steps: int, on_progress: ProgressFn | None) -> None:
         self.runs_total, self.runs_done, self.steps = runs_total, runs_done, steps
         self.on_progress = on_progress
-        self.in_flight: dict[int, tuple[int, int]] = {}
+        self.current: dict[int, int] = {}  # run-steps of the population a worker is training now
+        self.completed: dict[int, int] = {}  # run-steps of the populations it has finished
         self.started = time.perf_counter()
-        self.initial_done = runs_done
+        self.initial_steps = runs_done * steps
 
     def event(self, event: tuple) -> None:
-        if event[0] == "progress":
-            _, worker, step, runs = event
-            self.in_flight[worker] = (step, runs)
-        elif event[0] == "finished":
+        kind, *rest = event
+        if kind == "progress":
+            worker, step, runs = rest
+            self.current[worker] = step * runs
+        elif kind == "trained":
+            worker, run_steps = rest
+            self.completed[worker] = self.completed.get(worker, 0) + run_steps
+            self.current[worker] = 0
+        elif kind == "finished":
             self.runs_done += 1
         if self.on_progress is not None:
             self.on_progress(self.snapshot())
 
     def snapshot(self) -> SweepProgress:
-        in_flight = sum(step * runs for step, runs in self.in_flight.values())
-        finished_here = self.runs_done - self.initial_done
-        done_here = in_flight + max(0, finished_here - sum(r for _, r in self.in_flight.values())) * self.steps
+        done_here = sum(self.current.values()) + sum(self.completed.values())
         elapsed = max(time.perf_counter() - self.started, 1e-9)
-        return SweepProgress(
-            self.runs_total, self.runs_done, self.runs_total * self.steps, self.initial_done * self.steps + done_here, done_here / elapsed
-        )
+        return SweepProgress(self.runs_total, self.runs_done, self.runs_total * self.steps, self.initial_steps + done_here, done_here / elapsed)
 
 
 def _worker_init() -> None:
