@@ -9,7 +9,6 @@ from __future__ import annotations
 import errno
 import sys
 
-import click
 import typer
 from typer.core import TyperGroup
 
@@ -19,14 +18,14 @@ from ddrive.errors import DDriveError
 def _fail(message: str, code: int) -> typer.Exit:
     """Print a one-line error to stderr and return the Exit to raise."""
     first_line = " ".join(message.split())
-    click.echo(f"error: {first_line}", err=True)
+    typer.echo(f"error: {first_line}", err=True)
     return typer.Exit(code)
 
 
 class ErrorBoundaryGroup(TyperGroup):
     """Turns expected library errors into a one-line message and an exit code, never a traceback."""
 
-    def invoke(self, ctx: click.Context):  # type: ignore[override]
+    def invoke(self, ctx: typer.Context):  # type: ignore[override]
         try:
             return super().invoke(ctx)
         except DDriveError as error:
