@@ -32,7 +32,7 @@ ENV_ID = "ddrive/DiffDrive-v0"
 class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
     """A differential-drive robot that must park at the pose ``[θ, x, y] = [0, 0, 0]``.
 
-    Kinematics (SPEC §1): ``q_{n+1} = q_n + ΔT·G(q_n)·U_n`` with ``G(q) = [[1, 0], [0, cos θ], [0, sin θ]]``,
+    Kinematics: ``q_{n+1} = q_n + ΔT·G(q_n)·U_n`` with ``G(q) = [[1, 0], [0, cos θ], [0, sin θ]]``,
     ``ΔT = 0.005 s``, θ wrapped to ``[−π, π)``; wheel speeds map to ``U = J Ω`` with
     ``J = [[r/b, −r/b], [r/2, r/2]]``, ``r = 0.026 m``, ``b = 0.033 m``.
 
@@ -58,7 +58,7 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
 
     float32. The environment integrates in float64 internally.
 
-    ## Rewards (SPEC §2)
+    ## Rewards
 
     ``r_n = −c_i(q_n, q_{n−1}) − c_out(q_n)``; ``c_out = 100`` on or beyond the world boundary.
     ``c_s = −100`` inside ``Q_s = {d ≤ d_s, |θ| ≤ α_s}``, with ``d_s = 0.05·δ`` m, ``α_s = 30°·δ``.

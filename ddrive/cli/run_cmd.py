@@ -2,25 +2,14 @@
 
 from __future__ import annotations
 
-from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
 
-from ddrive.cli.env_cmd import InputChoice, ProfileChoice
+from ddrive.cli.choices import InputChoice, NoiseChoice, ProfileChoice, SpawnChoice
 
 DEFAULT_STORE = Path("artifacts")
-
-
-class NoiseChoice(str, Enum):
-    gaussian = "gaussian"
-    ou = "ou"
-
-
-class SpawnChoice(str, Enum):
-    circle = "circle"
-    disk = "disk"
 
 
 StoreOption = Annotated[Path, typer.Option("--store", help="The artifact store folder; runs go to <store>/runs/<run_id>/.")]
@@ -29,7 +18,7 @@ JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object 
 
 def train(
     input_type: Annotated[InputChoice, typer.Option("--input", help="Input type: U ([ω, v]) or Omega ([ω_R, ω_L]).")] = InputChoice.U,
-    cost: Annotated[str, typer.Option(help="Goal cost: c1 … c8 (SPEC §2).")] = "c8",
+    cost: Annotated[str, typer.Option(help="Goal cost: c1 … c8 (the definitions are in the Gymnasium environment's docstring and docs/decisions.md).")] = "c8",
     noise: Annotated[NoiseChoice, typer.Option(help="Exploration noise: gaussian (σ=1) or ou (Ornstein–Uhlenbeck, θ=3, σ=0.5), annealed to 0 over 800 steps.")] = NoiseChoice.gaussian,
     delta: Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2.")] = 0.8,
     seed: Annotated[int, typer.Option(help="Seed of every random stream of the run (>= 0).")] = 0,

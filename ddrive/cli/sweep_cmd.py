@@ -7,7 +7,7 @@ from typing import Annotated, Optional
 
 import typer
 
-from ddrive.cli.env_cmd import ProfileChoice
+from ddrive.cli.choices import ProfileChoice
 from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
 
