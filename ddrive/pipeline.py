@@ -475,8 +475,7 @@ def evaluate_controller(name: str, input_type: str, delta: float, store: Store, 
     """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
     from ddrive.controllers import make_controller
     from ddrive.env import RobotSpec
-    from ddrive.logs import mcap_log
-    from ddrive.logs.tables import TESTS_SCHEMA, build_table, factor_values, table_bytes
+    from ddrive.logs.tables import TESTS_SCHEMA, build_table, table_bytes
 
     if not 1 <= n_tests <= 100_000:
         raise ConfigError(f"tests must be between 1 and 100000, got {n_tests}")

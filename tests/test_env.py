@@ -41,7 +41,8 @@ def test_batch_equals_scalar_environments_step_by_step():
     batch = BatchedDiffDrive(specs, seeds=list(range(len(specs))))
     scalars = [DiffDriveEnv(s.input_type.value, s.cost, s.delta, s.profile.value, s.spawn.value) for s in specs]
     state = batch.reset()
-    observations = [env.reset(options={"state": q})[0] for env, q in zip(scalars, state)]
+    for env, q in zip(scalars, state):
+        env.reset(options={"state": q})
     gen = np.random.default_rng(7)
     ends = {"terminated": 0, "truncated": 0}
     for _ in range(1700):

@@ -1,7 +1,6 @@
 """Training and validation through the store: determinism, resume after SIGKILL, populations, bad input."""
 
 import json
-import os
 import signal
 import subprocess
 import sys

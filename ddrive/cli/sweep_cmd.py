@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
@@ -38,7 +37,7 @@ def sweep(
     from ddrive.cli.common import print_json, stderr_console, sweep_progress
     from ddrive.pipeline import TrainOptions
     from ddrive.store import Store
-    from ddrive.sweep.grid import PAPER, SweepSpec, parse_shard
+    from ddrive.sweep.grid import SweepSpec, parse_shard
     from ddrive.sweep.runner import run_sweep
 
     if paper:

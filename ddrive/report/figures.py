@@ -9,7 +9,6 @@ import numpy as np
 import pyarrow as pa
 
 from ddrive.env import RobotSpec
-from ddrive.model import DEFAULT_PARAMS
 from ddrive.noise import BatchedNoise, NoiseKind, NoiseParams
 from ddrive.rewards import COSTS, reward
 from ddrive.rollout import constant_policy, rollout
