@@ -59,3 +59,19 @@ def test_help_is_fast_and_does_not_import_torch():
     assert out.stdout.strip() == "False"
     help_run = subprocess.run([sys.executable, "-m", "ddrive", "--help"], capture_output=True, text=True)
     assert help_run.returncode == 0 and "env" in help_run.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--input", "X"], "Invalid value for '--input'"),
+        (["train", "--steps", "abc"], "Invalid value for '--steps'"),
+        (["trian"], "No such command 'trian'"),
+        (["env", "rollout", "--bogus"], "No such option: --bogus"),
+    ],
+)
+def test_bad_command_lines_are_one_line_errors(args, message):
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2
+    assert result.stderr.startswith("error: ") and message in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.output

@@ -22,12 +22,21 @@ def _fail(message: str, code: int) -> typer.Exit:
     return typer.Exit(code)
 
 
+_USAGE_ERROR = typer.BadParameter.__mro__[1]
+"""click's UsageError (vendored by newer Typer): bad options, values and commands."""
+
+
 class ErrorBoundaryGroup(TyperGroup):
-    """Turns expected library errors into a one-line message and an exit code, never a traceback."""
+    """Turns expected library errors and bad command lines into a one-line message and an
+    exit code, never a traceback."""
 
     def invoke(self, ctx: typer.Context):  # type: ignore[override]
         try:
             return super().invoke(ctx)
+        except _USAGE_ERROR as error:
+            where = getattr(error, "ctx", None)
+            hint = f" (see {where.command_path} --help)" if where is not None else ""
+            raise _fail(f"{error.format_message()}{hint}", 2) from None
         except DDriveError as error:
             raise _fail(str(error), error.exit_code) from None
         except OSError as error:
