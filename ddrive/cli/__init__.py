@@ -60,13 +60,14 @@ app = typer.Typer(
 
 
 def _register_commands() -> None:
-    from ddrive.cli import env_cmd, export_cmd, report_cmd, run_cmd, sweep_cmd
+    from ddrive.cli import env_cmd, export_cmd, report_cmd, run_cmd, store_cmd, sweep_cmd
 
     app.command(name="train")(run_cmd.train)
     app.command(name="eval")(run_cmd.evaluate)
     app.command(name="sweep")(sweep_cmd.sweep)
     app.command(name="report")(report_cmd.report)
     app.command(name="export")(export_cmd.export)
+    app.add_typer(store_cmd.app, name="store")
     app.add_typer(env_cmd.app, name="env")
 
 

@@ -1,0 +1,89 @@
+"""``ddrive store``: list, show, verify and clean a store."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
+
+app = typer.Typer(help="Inspect and look after an artifact store: ls, show, verify, gc.", no_args_is_help=True)
+
+
+@app.command("ls")
+def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
+    """List the runs of the store with their status, progress and validation summary."""
+    from rich.table import Table
+
+    from ddrive.cli.common import print_json, stdout_console
+    from ddrive.inventory import list_runs
+    from ddrive.store import Store
+
+    rows = list_runs(Store(store))
+    if json_output:
+        print_json(rows)
+        return
+    table = Table(title=f"{len(rows)} runs in {store}")
+    for column in ("run", "status", "step", "success", "J̄_xy"):
+        table.add_column(column, justify="left" if column in ("run", "status") else "right")
+    for r in rows:
+        step = f"{r.get('step')}/{r.get('steps')}" if r.get("steps") else ""
+        success = "" if r.get("success_rate") is None else f"{r['success_rate']:.0%}"
+        j_xy = "" if r.get("mean_J_xy") is None else f"{r['mean_J_xy']:.3g}"
+        table.add_row(r["run_id"], str(r["status"]), step, success, j_xy)
+    stdout_console.print(table)
+
+
+@app.command("show")
+def show_command(
+    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest'.")],
+    store: StoreOption = DEFAULT_STORE,
+    json_output: JsonOption = False,
+) -> None:
+    """Show a run's record (config, status, timings, checksums) and whether its files verify."""
+    import json
+
+    from ddrive.cli.common import print_json, stdout_console
+    from ddrive.inventory import show_run
+    from ddrive.store import Store
+
+    record = show_run(Store(store), run)
+    if json_output:
+        print_json(record)
+        return
+    stdout_console.print_json(json.dumps(record))
+
+
+@app.command("verify")
+def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
+    """Check every run record and every checksum; exit 4 if anything is damaged."""
+    from ddrive.cli.common import print_json, stderr_console
+    from ddrive.errors import CorruptArtifactError
+    from ddrive.inventory import verify_store
+    from ddrive.store import Store
+
+    report = verify_store(Store(store))
+    if json_output:
+        print_json(report.to_dict())
+    else:
+        for p in report.problems:
+            stderr_console.print(f"{p['file']}: {p['problem']}")
+        stderr_console.print(f"{report.runs} runs, {report.files} files checked, {len(report.problems)} problems")
+    if report.problems:
+        raise CorruptArtifactError(f"{len(report.problems)} damaged files in store {store}")
+
+
+@app.command("gc")
+def gc_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
+    """Remove checkpoints of finished runs and leftover temporary files; say how much space it freed."""
+    from ddrive.cli.common import print_json, stderr_console
+    from ddrive.inventory import collect_garbage
+    from ddrive.store import Store
+
+    report = collect_garbage(Store(store))
+    if json_output:
+        print_json(report.to_dict())
+        return
+    busy = f"; {len(report.busy)} runs in use were skipped" if report.busy else ""
+    stderr_console.print(f"Removed {len(report.removed)} items, freed {report.bytes_freed / 2**20:.1f} MiB{busy}.")

@@ -1,0 +1,139 @@
+"""Looking after a store: list its runs, show one, verify every checksum, collect garbage."""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ddrive.errors import BusyError, CorruptArtifactError, NotFoundError
+from ddrive.store import RUN_FILE, TEMP_MARK, Store, read_run_json, run_lock, sha256_file, write_run_json
+
+
+def list_runs(store: Store) -> list[dict[str, Any]]:
+    """One summary per run folder; a run whose record cannot be read is listed as ``corrupt``."""
+    rows = []
+    for folder in sorted(store.runs_dir.iterdir()) if store.runs_dir.is_dir() else []:
+        if not folder.is_dir():
+            continue
+        try:
+            record = read_run_json(folder)
+        except (CorruptArtifactError, NotFoundError) as error:
+            rows.append({"run_id": folder.name, "status": "corrupt", "reason": str(error)})
+            continue
+        evaluation = record.get("eval") or {}
+        rows.append(
+            {
+                "run_id": record["run_id"],
+                "status": record.get("status"),
+                "reason": record.get("reason"),
+                "step": (record.get("progress") or {}).get("step"),
+                "steps": (record.get("config") or {}).get("steps"),
+                "success_rate": evaluation.get("success_rate"),
+                "mean_J_xy": evaluation.get("mean_J_xy"),
+                "updated": record.get("updated"),
+            }
+        )
+    return rows
+
+
+def show_run(store: Store, ref: str) -> dict[str, Any]:
+    """The run's record, with the verification of each of its artifacts."""
+    folder = store.resolve(ref)
+    record = read_run_json(folder)
+    return record | {"path": str(folder), "problems": _run_problems(folder, record)}
+
+
+@dataclass
+class VerifyReport:
+    runs: int = 0
+    files: int = 0
+    problems: list[dict[str, str]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"runs": self.runs, "files_checked": self.files, "problems": self.problems, "ok": not self.problems}
+
+
+def verify_store(store: Store) -> VerifyReport:
+    """Check every run record and every recorded checksum of the store."""
+    report = VerifyReport()
+    for folder in sorted(store.runs_dir.iterdir()) if store.runs_dir.is_dir() else []:
+        if not folder.is_dir():
+            continue
+        report.runs += 1
+        try:
+            record = read_run_json(folder)
+        except (CorruptArtifactError, NotFoundError) as error:
+            report.problems.append({"run_id": folder.name, "file": str(folder / RUN_FILE), "problem": str(error)})
+            continue
+        report.files += len(record.get("artifacts", {})) + 1
+        report.problems += _run_problems(folder, record)
+    return report
+
+
+def _run_problems(folder: Path, record: dict[str, Any]) -> list[dict[str, str]]:
+    problems = []
+    entries = dict(record.get("artifacts", {}))
+    checkpoint = (record.get("progress") or {}).get("checkpoint")
+    if record.get("status") == "running" and checkpoint:
+        entries[checkpoint["file"]] = {"sha256": checkpoint["sha256"]}
+    for relative, entry in sorted(entries.items()):
+        path = folder / relative
+        if not path.is_file():
+            problems.append({"run_id": record["run_id"], "file": str(path), "problem": "missing"})
+        elif sha256_file(path) != entry["sha256"]:
+            problems.append({"run_id": record["run_id"], "file": str(path), "problem": "checksum mismatch"})
+    return problems
+
+
+@dataclass
+class GcReport:
+    removed: list[str] = field(default_factory=list)
+    bytes_freed: int = 0
+    busy: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"removed": self.removed, "bytes_freed": self.bytes_freed, "skipped_busy": self.busy}
+
+
+def _size(path: Path) -> int:
+    if path.is_file():
+        return path.stat().st_size
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def collect_garbage(store: Store) -> GcReport:
+    """Remove the checkpoints of finished (done or failed) runs and every leftover temporary file.
+
+    Runs another process is writing are skipped. Running runs keep their checkpoints.
+    """
+    report = GcReport()
+    for folder in sorted(store.runs_dir.iterdir()) if store.runs_dir.is_dir() else []:
+        if not folder.is_dir():
+            continue
+        try:
+            with run_lock(folder):
+                _collect_run(folder, report)
+        except BusyError:
+            report.busy.append(folder.name)
+    return report
+
+
+def _collect_run(folder: Path, report: GcReport) -> None:
+    for temp in folder.rglob(f"*{TEMP_MARK}*"):
+        if temp.is_file():
+            report.bytes_freed += _size(temp)
+            report.removed.append(str(temp))
+            temp.unlink()
+    try:
+        record = read_run_json(folder)
+    except (CorruptArtifactError, NotFoundError):
+        return  # never delete what a damaged record might still need
+    checkpoints = folder / "checkpoints"
+    if record.get("status") in ("done", "failed") and checkpoints.is_dir():
+        report.bytes_freed += _size(checkpoints)
+        report.removed.append(str(checkpoints))
+        shutil.rmtree(checkpoints)
+        record.setdefault("progress", {})["checkpoint"] = None
+        write_run_json(folder, record)
