@@ -39,7 +39,7 @@ def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, succe
     if mcap:
         k = np.arange(5)
         data = mcap_log.write_steps("test", np.zeros(5), k, k, np.column_stack([0.1 * k, 1 - 0.2 * k, 0 * k]), np.zeros((5, 2)), np.zeros((5, 2)), np.zeros(5), 0.005)
-        atomic_write_bytes(folder / "eval/tests.mcap", data)
+        record["artifacts"]["eval/tests.mcap"] = {"sha256": atomic_write_bytes(folder / "eval/tests.mcap", data)}
     write_run_json(folder, record)
     return run_id
 
@@ -105,6 +105,13 @@ def test_html_is_self_contained_and_figures_are_pngs(store, tmp_path):
 
         with Image.open(path) as image:
             assert image.size[0] > 300 and image.size[1] > 200
+
+
+def test_a_damaged_log_is_left_out_of_the_figures(store, tmp_path):
+    path = next(store.runs_dir.glob("U-c8-*")) / "eval/tests.mcap"
+    path.write_bytes(path.read_bytes()[:-10])
+    report = build_report(store, tmp_path / "out")
+    assert "fig5" not in report.figures and report.n_runs == 3
 
 
 def test_cli_report_json_and_where(store, tmp_path):

@@ -109,11 +109,11 @@ def write_steps(
     return buffer.getvalue()
 
 
-def read_messages(path, topics: list[str] | None = None) -> Iterable[tuple[str, str, int, dict]]:
+def read_messages(source, topics: list[str] | None = None) -> Iterable[tuple[str, str, int, dict]]:
     """(topic, schema name, log time in ns, decoded message) for every message of an MCAP file
-    (or of the given topics), in log-time order."""
+    (a path, or its bytes), or of the given topics, in log-time order."""
     from mcap.reader import make_reader
 
-    with open(path, "rb") as f:
+    with (io.BytesIO(source) if isinstance(source, bytes) else open(source, "rb")) as f:
         for schema, channel, message in make_reader(f).iter_messages(topics=topics):
             yield channel.topic, schema.name if schema else "", message.log_time, json.loads(message.data)

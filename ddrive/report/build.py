@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -15,12 +16,14 @@ import pyarrow.compute as pc
 
 from ddrive.controllers import make_controller
 from ddrive.env import RobotSpec
-from ddrive.errors import NotFoundError
+from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.evaluate import INDICATORS, validate
 from ddrive.logs import mcap_log
 from ddrive.report.dataset import load_episodes, load_tests, parse_where
 from ddrive.report.tables import Claim, Table, check_claims, paper_tables
-from ddrive.store import Store, atomic_write_bytes
+from ddrive.store import Store, atomic_write_bytes, read_run_json, verified_bytes
+
+log = logging.getLogger("ddrive")
 
 DEFAULT_FOCUS = {"input_type": "U", "cost": "c8", "noise": "gaussian", "delta": 0.8}
 """The configuration of Fig. 5–7 (the paper's)."""
@@ -102,8 +105,14 @@ def focus_trajectories(store: Store, tests: pa.Table, focus: dict[str, Any]) -> 
     run_ids = sorted(set(tests.filter(mask)["run_id"].to_pylist())) if mask is not None else []
     out = []
     for run_id in run_ids:
+        folder = store.run_dir(run_id)
+        try:
+            data = verified_bytes(folder, read_run_json(folder), "eval/tests.mcap")
+        except (CorruptArtifactError, NotFoundError) as error:
+            log.warning("%s; its trajectories are left out of Fig. 5-7", error)
+            continue
         per_test: dict[int, dict[str, list]] = {}
-        for topic, _, _, message in mcap_log.read_messages(store.run_dir(run_id) / "eval/tests.mcap", topics=["/ddrive/step"]):
+        for topic, _, _, message in mcap_log.read_messages(data, topics=["/ddrive/step"]):
             t = per_test.setdefault(message["test"], {"x": [], "y": [], "theta": []})
             for key in ("x", "y", "theta"):
                 t[key].append(message[key])
