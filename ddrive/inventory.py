@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ddrive.errors import BusyError, CorruptArtifactError, NotFoundError
-from ddrive.store import RUN_FILE, TEMP_MARK, Store, read_run_json, run_lock, sha256_file, write_run_json
+from ddrive.store import RUN_FILE, Store, read_run_json, remove_temp_files, run_lock, sha256_file, write_run_json
 
 
 def list_runs(store: Store) -> list[dict[str, Any]]:
@@ -97,10 +97,8 @@ class GcReport:
         return {"removed": self.removed, "bytes_freed": self.bytes_freed, "skipped_busy": self.busy}
 
 
-def _size(path: Path) -> int:
-    if path.is_file():
-        return path.stat().st_size
-    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+def _size(folder: Path) -> int:
+    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
 
 
 def collect_garbage(store: Store) -> GcReport:
@@ -121,11 +119,9 @@ def collect_garbage(store: Store) -> GcReport:
 
 
 def _collect_run(folder: Path, report: GcReport) -> None:
-    for temp in folder.rglob(f"*{TEMP_MARK}*"):
-        if temp.is_file():
-            report.bytes_freed += _size(temp)
-            report.removed.append(str(temp))
-            temp.unlink()
+    for temp, size in remove_temp_files(folder):
+        report.bytes_freed += size
+        report.removed.append(str(temp))
     try:
         record = read_run_json(folder)
     except (CorruptArtifactError, NotFoundError):

@@ -51,8 +51,7 @@ class NoiseParams:
 
 def annealed_sigma(sigma: np.ndarray, anneal_steps: np.ndarray, step: int) -> np.ndarray:
     """σ_n = max(0, σ·(1 − n/n_anneal)); with n_anneal = 0 the noise is off from the start."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        fraction = np.where(anneal_steps > 0, 1.0 - step / np.maximum(anneal_steps, 1), 0.0)
+    fraction = np.where(anneal_steps > 0, 1.0 - step / np.maximum(anneal_steps, 1), 0.0)
     return np.maximum(0.0, sigma * fraction)
 
 

@@ -82,13 +82,13 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def remove_temp_files(folder: Path) -> int:
-    """Delete leftovers of interrupted atomic writes below ``folder``; return how many."""
-    removed = 0
+def remove_temp_files(folder: Path) -> list[tuple[Path, int]]:
+    """Delete leftovers of interrupted atomic writes below ``folder``; return each one with its size."""
+    removed = []
     for temp in folder.rglob(f"*{TEMP_MARK}*"):
         if temp.is_file():
+            removed.append((temp, temp.stat().st_size))
             temp.unlink(missing_ok=True)
-            removed += 1
     return removed
 
 

@@ -67,6 +67,7 @@ class training_progress:
         self.label = label
         self._progress = None
         self._task = None
+        self._plain = _PlainLines()
 
     def __enter__(self):
         return self.update
@@ -93,7 +94,6 @@ class training_progress:
         reward = "" if p.recent_mean_reward is None else f"r̄ {p.recent_mean_reward:.3g}"
         runs = f"{p.runs} runs, " if p.runs > 1 else ""
         if not stderr_console.is_terminal:
-            self._plain = getattr(self, "_plain", None) or _PlainLines()
             line = f"{self.label}: step {p.step}/{p.total}, {runs}{p.steps_per_second:,.0f} steps/s, {p.episodes} episodes {reward}"
             self._plain.maybe_print(line, force=p.step >= p.total)
             return
@@ -115,6 +115,7 @@ class sweep_progress:
     def __init__(self) -> None:
         self._progress = None
         self._task = None
+        self._plain = _PlainLines()
 
     def __enter__(self):
         return self.update
@@ -123,7 +124,6 @@ class sweep_progress:
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
         if not stderr_console.is_terminal:
-            self._plain = getattr(self, "_plain", None) or _PlainLines()
             share = p.run_steps_done / max(p.run_steps_total, 1)
             line = f"sweep: {p.runs_done}/{p.runs_total} runs, {share:.1%} of run-steps, {p.run_steps_per_second:,.0f} run-steps/s"
             self._plain.maybe_print(line, force=p.runs_done >= p.runs_total)
