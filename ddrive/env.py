@@ -194,6 +194,34 @@ class BatchedDiffDrive:
         self.state = state
         return BatchStep(state, q_next, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
 
+    def step_held(self, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
+        """Hold each robot's action for ``repeat[i]`` steps of ΔT (its control period) or until its
+        episode ends; one BatchStep for the whole period, with the rewards summed.
+
+        A robot whose period is over (or whose episode ended and restarted) waits: its state
+        and episode clock are put back after each further step of the others.
+        """
+        first = self.step(actions)
+        if repeat.max() == 1:
+            return first
+        reward, final_state, goal = first.reward.copy(), first.final_state.copy(), first.in_goal.copy()
+        terminated, truncated, episode_step = first.terminated.copy(), first.truncated.copy(), first.episode_step.copy()
+        active = ~(terminated | truncated) & (repeat > 1)
+        zero = np.zeros_like(first.applied_action)
+        for k in range(1, int(repeat.max())):
+            if not active.any():
+                break
+            waiting = self.state.copy()
+            out = self.step(np.where(active[:, None], actions, zero))
+            self.state[~active] = waiting[~active]
+            self.episode_step[~active] -= 1
+            reward[active] += out.reward[active]
+            final_state[active], goal[active], episode_step[active] = out.final_state[active], out.in_goal[active], out.episode_step[active]
+            terminated |= active & out.terminated
+            truncated |= active & out.truncated
+            active &= ~(out.terminated | out.truncated) & (repeat > k + 1)
+        return BatchStep(self.state, final_state, reward, terminated, truncated, first.applied_action, first.omega_v, goal, first.episode_index, episode_step)
+
     def _reward(self, q_next: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
         if len(self._cost_groups) == 1:
             name, _, delta = self._cost_groups[0]

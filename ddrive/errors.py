@@ -39,6 +39,13 @@ class BusyError(DDriveError):
     exit_code = 6
 
 
+class WriteError(DDriveError):
+    """A file of the store could not be written (a full disk, a read-only or lost mount).
+    The previous version of the file and the last good checkpoint are kept."""
+
+    exit_code = 8
+
+
 def choice_error(what: str, value: object, allowed: object) -> ConfigError:
     """A ConfigError that names the bad value and lists the allowed ones."""
     allowed_text = ", ".join(repr(a) for a in allowed)  # type: ignore[union-attr]

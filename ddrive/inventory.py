@@ -8,7 +8,15 @@ from pathlib import Path
 from typing import Any
 
 from ddrive.errors import BusyError, CorruptArtifactError, NotFoundError
-from ddrive.store import RUN_FILE, Store, read_run_json, remove_temp_files, run_lock, sha256_file, write_run_json
+from ddrive.store import (
+    RUN_FILE,
+    Store,
+    read_run_json,
+    remove_temp_files,
+    run_lock,
+    sha256_file,
+    write_run_json,
+)
 
 
 def list_runs(store: Store) -> list[dict[str, Any]]:
@@ -42,7 +50,7 @@ def show_run(store: Store, ref: str) -> dict[str, Any]:
     """The run's record, with the verification of each of its artifacts."""
     folder = store.resolve(ref)
     record = read_run_json(folder)
-    return record | {"path": str(folder), "problems": _run_problems(folder, record)}
+    return record | {"path": str(folder), "problems": run_problems(folder, record)}
 
 
 @dataclass
@@ -68,15 +76,15 @@ def verify_store(store: Store) -> VerifyReport:
             report.problems.append({"run_id": folder.name, "file": str(folder / RUN_FILE), "problem": str(error)})
             continue
         report.files += len(record.get("artifacts", {})) + 1
-        report.problems += _run_problems(folder, record)
+        report.problems += run_problems(folder, record)
     return report
 
 
-def _run_problems(folder: Path, record: dict[str, Any]) -> list[dict[str, str]]:
+def run_problems(folder: Path, record: dict[str, Any]) -> list[dict[str, str]]:
     problems = []
     entries = dict(record.get("artifacts", {}))
     checkpoint = (record.get("progress") or {}).get("checkpoint")
-    if record.get("status") == "running" and checkpoint:
+    if checkpoint:  # gc drops a finished run's checkpoint from its record when it deletes the file
         entries[checkpoint["file"]] = {"sha256": checkpoint["sha256"]}
     for relative, entry in sorted(entries.items()):
         path = folder / relative

@@ -2,7 +2,8 @@
 
 Gaussian white noise: ``ε_n = μ + σ_n·z``. Ornstein–Uhlenbeck:
 ``x ← x + θ(μ − x)·dt + σ_n·sqrt(dt)·z``, restarted at every episode from ``N(μ, σ_n)``.
-Both anneal ``σ_n = max(0, σ·(1 − n/n_anneal))`` over the run's global step ``n``. Every draw
+Both anneal ``σ_n = σ·max(floor, 1 − n/n_anneal)`` over the run's global step ``n`` (the
+paper's floor is 0). Every draw
 comes from the member's own counter-based stream (``ddrive.rng``): the step draw of step ``n``
 and the restart draw of episode ``e`` are pure functions of (seed, n) and (seed, e).
 """
@@ -47,12 +48,14 @@ class NoiseParams:
     mu: float = 0.0
     dt: float = 0.01
     anneal_steps: int = 800
+    floor: float = 0.0
+    """σ never anneals below floor·σ (0: the noise vanishes)."""
 
 
-def annealed_sigma(sigma: np.ndarray, anneal_steps: np.ndarray, step: int) -> np.ndarray:
-    """σ_n = max(0, σ·(1 − n/n_anneal)); with n_anneal = 0 the noise is off from the start."""
+def annealed_sigma(sigma: np.ndarray, anneal_steps: np.ndarray, step: int, floor: np.ndarray | float = 0.0) -> np.ndarray:
+    """σ_n = σ·max(floor, 1 − n/n_anneal); with n_anneal = 0 the noise is at its floor from the start."""
     fraction = np.where(anneal_steps > 0, 1.0 - step / np.maximum(anneal_steps, 1), 0.0)
-    return np.maximum(0.0, sigma * fraction)
+    return sigma * np.maximum(floor, fraction)
 
 
 class BatchedNoise:
@@ -66,12 +69,13 @@ class BatchedNoise:
         self.mu = np.array([p.mu for p in params], dtype=float)[:, None]
         self.dt = np.array([p.dt for p in params], dtype=float)[:, None]
         self.anneal_steps = np.array([p.anneal_steps for p in params], dtype=float)
+        self.floor = np.array([p.floor for p in params], dtype=float)
         self._step_keys = rng.stream_keys(seeds, STEP_STREAM)
         self._reset_keys = rng.stream_keys(seeds, RESET_STREAM)
         self.ou_state = np.zeros((len(params), action_dim))
 
     def sigma_at(self, step: int) -> np.ndarray:
-        return annealed_sigma(self.sigma, self.anneal_steps, step)
+        return annealed_sigma(self.sigma, self.anneal_steps, step, self.floor)
 
     def restart(self, members: np.ndarray, episodes: np.ndarray, step: int) -> None:
         """Restart the OU state of ``members`` for their episode ``episodes`` at global step ``step``."""

@@ -21,15 +21,19 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 import ddrive
+from ddrive import faults
 from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
 from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, Validation, validate_many
+from ddrive.rollout import held_policy
 from ddrive.store import (
+    RUN_FILE,
     RUN_FORMAT,
     Store,
     atomic_write_bytes,
     atomic_write_json,
     now_iso,
+    quarantine,
     read_run_json,
     read_verified,
     record_artifact,
@@ -48,6 +52,7 @@ EPISODES_MCAP = "train/episodes.mcap"
 TESTS_PARQUET = "eval/tests.parquet"
 TESTS_MCAP = "eval/tests.mcap"
 CHECKPOINT_DIR = "checkpoints"
+TRAINING_ARTIFACTS = (ACTOR_FILE, EPISODES_PARQUET, EPISODES_MCAP)
 DEFAULT_CHECKPOINT_EVERY = 10_000
 DEFAULT_LOG_EVERY = 10
 
@@ -163,24 +168,22 @@ def train_population(
 
 
 def _open_member(config: TrainConfig, folder: Path) -> _Member:
-    """Read or create the run's record; decide whether it is done, failed or resumable."""
+    """Read or create the run's record; decide whether it is done, failed or resumable.
+
+    A done run whose training artifacts are damaged is rebuilt: from its final checkpoint if
+    that verifies, else trained again from step 0 (training is deterministic). A run record
+    that cannot be read is moved to ``<store>/quarantine/`` with everything beside it, and
+    the run starts afresh. Each repair is logged as a warning that names the damaged file.
+    """
     remove_temp_files(folder)
-    if (folder / "run.json").exists():
-        record = read_run_json(folder)
-        if record.get("config_hash") != config.config_hash():
-            raise CorruptArtifactError(f"{folder / 'run.json'} holds a different config than run {config.run_id}")
-        member = _Member(config, folder, record)
-        status = record.get("status")
-        if status == "done":
-            verified_bytes(folder, record, ACTOR_FILE)
-            member.result = RunResult(config.run_id, folder, "done", already_done=True, train_seconds=record["timings"].get("train_seconds", 0.0))
-        elif status == "failed":
-            member.result = RunResult(config.run_id, folder, "failed", reason=record.get("reason"))
+    if (folder / RUN_FILE).exists():
+        try:
+            record = read_run_json(folder)
+        except CorruptArtifactError as error:
+            moved = quarantine(folder)
+            log.warning("%s; moved it to %s and training run %s afresh", error, moved, config.run_id)
         else:
-            member.resume_state = _load_checkpoint(folder, record)
-            member.resumed_from = member.resume_state["step"] if member.resume_state else None
-            _note_segment(folder, record, member.resumed_from or 0)
-        return member
+            return _reopen_member(config, folder, record)
     record = {
         "format": RUN_FORMAT,
         "run_id": config.run_id,
@@ -197,6 +200,62 @@ def _open_member(config: TrainConfig, folder: Path) -> _Member:
     }
     _note_segment(folder, record, 0)
     return _Member(config, folder, record)
+
+
+def _reopen_member(config: TrainConfig, folder: Path, record: dict[str, Any]) -> _Member:
+    if record.get("config_hash") != config.config_hash():
+        raise CorruptArtifactError(f"{folder / RUN_FILE} holds a different config than run {config.run_id}")
+    member = _Member(config, folder, record)
+    status = record.get("status")
+    if status == "failed":
+        member.result = RunResult(config.run_id, folder, "failed", reason=record.get("reason"))
+        return member
+    if status == "done":
+        damage = damaged_artifacts(folder, record, TRAINING_ARTIFACTS)
+        if not damage:
+            member.result = RunResult(config.run_id, folder, "done", already_done=True, train_seconds=record["timings"].get("train_seconds", 0.0))
+            return member
+        log.warning("%s; rebuilding run %s", damage[0], config.run_id)
+        _reopen_for_rebuild(record)
+    member.resume_state = _load_checkpoint(folder, record)
+    member.resumed_from = member.resume_state["step"] if member.resume_state else None
+    _note_segment(folder, record, member.resumed_from or 0)
+    return member
+
+
+def _reopen_for_rebuild(record: dict[str, Any]) -> None:
+    """Turn a done run back into a running one; its validation is dropped with its actor."""
+    record["status"] = "running"
+    record.pop("eval", None)
+    record.pop("summary", None)
+    for relative in (*TRAINING_ARTIFACTS, TESTS_PARQUET, TESTS_MCAP):
+        record.get("artifacts", {}).pop(relative, None)
+
+
+def warn_about_damage(folder: Path, record: dict[str, Any], doing: str) -> None:
+    """Log every damaged file of the run that ``doing`` does not need (the actor it needs raises
+    when it is read): the command goes on, and says which file to rebuild."""
+    from ddrive.inventory import run_problems
+
+    for problem in run_problems(folder, record):
+        if Path(problem["file"]).name == ACTOR_FILE:
+            continue
+        if Path(problem["file"]).parent.name == "eval":
+            advice = "this validation writes it again" if doing == "validation" else "rerun ddrive eval to rebuild it"
+        else:
+            advice = "rerun the run's training command to rebuild it"
+        log.warning("%s: %s; %s does not need it (%s)", problem["file"], problem["problem"], doing, advice)
+
+
+def damaged_artifacts(folder: Path, record: dict[str, Any], relatives: Sequence[str]) -> list[str]:
+    """One message per listed artifact that is missing or does not match its checksum."""
+    problems = []
+    for relative in relatives:
+        try:
+            verified_bytes(folder, record, relative)
+        except (CorruptArtifactError, NotFoundError) as error:
+            problems.append(str(error))
+    return problems
 
 
 def _note_segment(folder: Path, record: dict[str, Any], from_step: int) -> None:
@@ -337,7 +396,12 @@ def load_actor(folder: Path, record: dict[str, Any]) -> dict[str, np.ndarray]:
 
 
 def _episodes_parquet(config: TrainConfig, episodes: dict[str, np.ndarray]) -> bytes:
-    from ddrive.logs.tables import EPISODES_SCHEMA, build_table, factor_values, table_bytes
+    from ddrive.logs.tables import (
+        EPISODES_SCHEMA,
+        build_table,
+        factor_values,
+        table_bytes,
+    )
 
     return table_bytes(build_table(EPISODES_SCHEMA, episodes, factor_values(config.to_dict(), config.run_id)))
 
@@ -409,16 +473,18 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
             if status != "done":
                 why = f" ({record.get('reason')})" if record.get("reason") else ""
                 raise NotFoundError(f"run {record['run_id']} has no trained actor: its status is {status}{why}")
+            warn_about_damage(folder, record, "validation")
             runs.append((i, folder, record, run_config(record, folder)))
         groups: dict[tuple, list] = {}
         for run in runs:
-            groups.setdefault((run[3].robot, run[3].actor_hidden), []).append(run)
+            groups.setdefault((run[3].robot, run[3].actor_hidden, run[3].action_repeat), []).append(run)
         for group in groups.values():
             started = time.perf_counter()
             configs = [config for *_, config in group]
             policy = ActorPolicy(configs, [load_actor(folder, record) for _, folder, record, _ in group])
-            validations = validate_many(policy, [c.robot_spec for c in configs], n_tests, configs[0].robot)
+            validations = validate_many(held_policy(policy, configs[0].action_repeat), [c.robot_spec for c in configs], n_tests, configs[0].robot)
             seconds = (time.perf_counter() - started) / len(group)
+            faults.point("validation")
             for (i, folder, record, config), validation in zip(group, validations):
                 _write_validation(folder, record, config, validation)
                 record["timings"]["eval_seconds"] = seconds

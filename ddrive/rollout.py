@@ -77,6 +77,23 @@ def rollout(
     return Trajectories(states, actions, omega_v, rewards, lengths, escaped)
 
 
+def held_policy(policy: Policy, repeat: int) -> Policy:
+    """``policy`` evaluated every ``repeat`` calls and its actions held in between: a control
+    period of repeat·ΔT, as a run trained with ``action_repeat`` acts. Use one per rollout."""
+    if repeat == 1:
+        return policy
+    calls, held = 0, None
+
+    def act(states: np.ndarray) -> np.ndarray:
+        nonlocal calls, held
+        if calls % repeat == 0:
+            held = policy(states)
+        calls += 1
+        return held
+
+    return act
+
+
 def constant_policy(action: Sequence[float]) -> Policy:
     """A policy that applies the same action from every state."""
     fixed = np.asarray(action, dtype=float)

@@ -27,9 +27,17 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 
-from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
+from ddrive import faults
+from ddrive.errors import (
+    BusyError,
+    ConfigError,
+    CorruptArtifactError,
+    NotFoundError,
+    WriteError,
+)
 
 RUN_FILE = "run.json"
+LOCK_FILE = ".lock"
 RUN_FORMAT = 1
 TEMP_MARK = ".tmp-"
 _RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}$")
@@ -50,19 +58,36 @@ def sha256_file(path: Path) -> str:
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> str:
-    """Write ``data`` to ``path`` atomically (temp file, fsync, rename); return its sha256."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, temp = tempfile.mkstemp(prefix=f".{path.name}{TEMP_MARK}", dir=path.parent)
+    """Write ``data`` to ``path`` atomically (temp file, fsync, rename); return its sha256.
+
+    A failed write (a full disk, a lost mount) leaves the previous file in place and no
+    temporary file behind, and raises WriteError naming the file.
+    """
+    kind = faults.artifact_kind(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, temp = tempfile.mkstemp(prefix=f".{path.name}{TEMP_MARK}", dir=path.parent)
+    except OSError as error:
+        raise WriteError(f"cannot write {path}: {error.strerror or error}") from None
     try:
         os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            half = len(data) // 2
+            f.write(data[:half])
+            f.flush()
+            faults.point(f"{kind}:partial")
+            f.write(data[half:])
             f.flush()
             os.fsync(f.fileno())
+        faults.point(f"{kind}:synced")
         os.replace(temp, path)
+    except OSError as error:
+        Path(temp).unlink(missing_ok=True)
+        raise WriteError(f"cannot write {path}: {error.strerror or error}; the previous version and the last checkpoint are kept") from None
     except BaseException:
         Path(temp).unlink(missing_ok=True)
         raise
+    faults.point(f"{kind}:renamed")
     _fsync_dir(path.parent)
     return hashlib.sha256(data).hexdigest()
 
@@ -82,10 +107,12 @@ def _fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def remove_temp_files(folder: Path) -> list[tuple[Path, int]]:
-    """Delete leftovers of interrupted atomic writes below ``folder``; return each one with its size."""
+def remove_temp_files(folder: Path, pattern: str = "*") -> list[tuple[Path, int]]:
+    """Delete leftovers of interrupted atomic writes below ``folder`` (of files matching
+    ``pattern``); return each one with its size. Call it only while holding the lock that
+    guards those files' writers."""
     removed = []
-    for temp in folder.rglob(f"*{TEMP_MARK}*"):
+    for temp in folder.rglob(f".{pattern}{TEMP_MARK}*"):
         if temp.is_file():
             removed.append((temp, temp.stat().st_size))
             temp.unlink(missing_ok=True)
@@ -138,6 +165,8 @@ class Store:
             raise NotFoundError(f"no run at {ref}: the folder has no {RUN_FILE}")
         folder = self.run_dir(ref)
         if not (folder / RUN_FILE).is_file():
+            if folder.is_dir() and any(p.name != LOCK_FILE for p in folder.iterdir()):
+                raise CorruptArtifactError(f"{folder / RUN_FILE} is missing: the record of run {ref} is lost (ddrive sweep or train rebuilds it)")
             raise NotFoundError(f"no run {ref!r} in store {self.root}")
         return folder
 
@@ -199,17 +228,39 @@ def read_verified(path: Path, sha256: str) -> bytes:
     return data
 
 
+def quarantine(folder: Path) -> Path:
+    """Move everything in a run folder but its lock to ``<store>/quarantine/<run>-<time>/``; return that folder.
+
+    Used when a run record cannot be read: nothing in the folder can be verified any more,
+    but nothing is deleted either.
+    """
+    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%S%f")
+    target = folder.parent.parent / "quarantine" / f"{folder.name}-{stamp}"
+    target.mkdir(parents=True)
+    for entry in folder.iterdir():
+        if entry.name != LOCK_FILE:
+            os.replace(entry, target / entry.name)
+    return target
+
+
 @contextmanager
 def run_lock(folder: Path, wait: bool = False) -> Iterator[None]:
     """Hold the run's lock; if another process holds it, raise BusyError (or, with ``wait``, wait for it)."""
+    with file_lock(folder / LOCK_FILE, wait, f"run {folder.name}"):
+        yield
+
+
+@contextmanager
+def file_lock(path: Path, wait: bool, what: str) -> Iterator[None]:
+    """Hold the lock file ``path``; if another process holds it, raise BusyError (or wait)."""
     from filelock import FileLock, Timeout
 
-    folder.mkdir(parents=True, exist_ok=True)
-    lock = FileLock(folder / ".lock")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(path)
     try:
         lock.acquire(timeout=-1 if wait else 0)
     except Timeout:
-        raise BusyError(f"run {folder.name} is being written by another process") from None
+        raise BusyError(f"{what} is being written by another process") from None
     try:
         yield
     finally:

@@ -94,7 +94,8 @@ def test_onnx_metadata_and_checker(exported):
     assert json.loads(meta["action_units"]) == list(config.input_type.action_units)
     assert json.loads(meta["action_limits"]) == pytest.approx(list(config.robot.action_limits(config.input_type)))
     assert json.loads(meta["state_layout"]) == ["theta (rad)", "x (m)", "y (m)"]
-    assert meta["ddrive_version"]
+    assert meta["ddrive_version"] and meta["recipe"] == config.recipe
+    assert float(meta["control_period_s"]) == config.robot.dt * config.action_repeat
     assert model.graph.input[0].type.tensor_type.shape.dim[0].dim_param == "batch"
     assert not list((exported["out"]).glob("*.data"))  # self-contained: no external-data sidecar
 

@@ -60,7 +60,14 @@ app = typer.Typer(
 
 
 def _register_commands() -> None:
-    from ddrive.cli import env_cmd, export_cmd, report_cmd, run_cmd, store_cmd, sweep_cmd
+    from ddrive.cli import (
+        env_cmd,
+        export_cmd,
+        report_cmd,
+        run_cmd,
+        store_cmd,
+        sweep_cmd,
+    )
 
     app.command(name="train")(run_cmd.train)
     app.command(name="eval")(run_cmd.evaluate)
@@ -75,7 +82,14 @@ _register_commands()
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point: library warnings go to stderr as ``warning: …`` lines."""
+    import logging
+
+    handler = logging.StreamHandler()
+    handler.setFormatter(logging.Formatter("warning: %(message)s"))
+    logger = logging.getLogger("ddrive")
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING)
     app(prog_name="ddrive")
 
 

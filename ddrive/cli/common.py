@@ -27,6 +27,17 @@ def parse_floats(text: str, count: int, what: str) -> list[float]:
     return values
 
 
+def parse_ints(text: str, what: str) -> tuple[int, ...]:
+    """``"64,64"`` → ``(64, 64)``: one or more whole numbers from 1 to 4096, or a ConfigError."""
+    try:
+        values = tuple(int(p.strip()) for p in text.split(","))
+    except ValueError:
+        raise ConfigError(f"{what} must be comma-separated whole numbers, got {text!r}") from None
+    if not all(1 <= v <= 4096 for v in values):
+        raise ConfigError(f"{what} sizes must be between 1 and 4096, got {text!r}")
+    return values
+
+
 def print_json(data: Any) -> None:
     """One JSON document on stdout, nothing else."""
     sys.stdout.write(json.dumps(data, allow_nan=False, default=_jsonable) + "\n")
@@ -73,7 +84,14 @@ class training_progress:
         return self.update
 
     def _start(self) -> None:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         self._progress = Progress(
             TextColumn("[bold]{task.description}"),
@@ -121,7 +139,13 @@ class sweep_progress:
         return self.update
 
     def update(self, p) -> None:
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         if not stderr_console.is_terminal:
             share = p.run_steps_done / max(p.run_steps_total, 1)

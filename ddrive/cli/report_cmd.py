@@ -16,6 +16,7 @@ def report(
     where: Annotated[Optional[list[str]], typer.Option(help="Keep only tests with KEY=VALUE (input, cost, noise, delta, seed, profile); repeat it, values of one key are OR-ed.")] = None,
     focus: Annotated[str, typer.Option(help="The configuration of Fig. 5–7, as input,cost,noise,delta.")] = "U,c8,gaussian,0.8",
     controller: Annotated[str, typer.Option(help="The classical reference controller shown beside the learned policies.")] = "aicardi",
+    recipes: Annotated[bool, typer.Option("--recipes", help="Compare recipes instead: recipes.md with success, indicators and training cost per recipe beside the reference controller, learning curves and the best trajectories.")] = False,
     json_output: JsonOption = False,
 ) -> None:
     """Rebuild the paper's Tables 4–7, claims and Figures 2–8 from every validated run of a store."""
@@ -24,6 +25,17 @@ def report(
     from ddrive.report.build import build_report
     from ddrive.store import Store
 
+    if recipes:
+        from ddrive.report.recipes import build_recipe_report
+
+        root = Store(store)
+        target = out or root.root / "report"
+        summary = build_recipe_report(root, target, controller)
+        if json_output:
+            print_json(summary)
+        else:
+            stderr_console.print(f"Recipe comparison of {len(summary['rows'])} configurations → {target / 'recipes.md'}")
+        return
     parts = [p.strip() for p in focus.split(",")]
     if len(parts) != 4:
         raise ConfigError(f"--focus needs input,cost,noise,delta, got {focus!r}")

@@ -8,6 +8,16 @@ from typing import Annotated, Optional
 import typer
 
 from ddrive.cli.choices import InputChoice, NoiseChoice, ProfileChoice, SpawnChoice
+from ddrive.cli.switches import (
+    AnnealOption,
+    BatchOption,
+    GammaOption,
+    HiddenOption,
+    NoiseFloorOption,
+    RecipeOption,
+    RepeatOption,
+    RewardScaleOption,
+)
 
 DEFAULT_STORE = Path("artifacts")
 
@@ -30,18 +40,30 @@ def train(
     checkpoint_every: Annotated[int, typer.Option(help="Save a resumable checkpoint every N steps; rerun the same command after a kill to resume.")] = 10_000,
     log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap.")] = 10,
     log_all: Annotated[bool, typer.Option("--log-all", help="Log every training episode to MCAP (same as --log-every 1).")] = False,
+    recipe: RecipeOption = "paper",
+    noise_floor: NoiseFloorOption = None,
+    noise_anneal_steps: AnnealOption = None,
+    action_repeat: RepeatOption = None,
+    gamma: GammaOption = None,
+    reward_scale: RewardScaleOption = None,
+    actor_hidden: HiddenOption = None,
+    critic_hidden: HiddenOption = None,
+    batch_size: BatchOption = None,
     json_output: JsonOption = False,
 ) -> None:
     """Train one DDPG run into the store, resuming it if it was interrupted."""
     from ddrive.cli.common import training_progress
+    from ddrive.cli.switches import switch_overrides
     from ddrive.ddpg.config import TrainConfig
+    from ddrive.ddpg.recipes import recipe_fields
     from ddrive.pipeline import TrainOptions
     from ddrive.pipeline import train as train_run
     from ddrive.store import Store
 
+    switches = switch_overrides(noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
     config = TrainConfig(
         input_type=input_type.value, cost=cost, noise=noise.value, delta=delta, seed=seed, steps=steps,
-        profile=profile.value, spawn=spawn.value, timeout_terminal=timeout_terminal,
+        profile=profile.value, spawn=spawn.value, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),
     )
     options = TrainOptions(checkpoint_every=checkpoint_every, log_every=1 if log_all else log_every)
     with training_progress() as on_progress:

@@ -8,6 +8,15 @@ import typer
 
 from ddrive.cli.choices import ProfileChoice
 from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
+from ddrive.cli.switches import (
+    AnnealOption,
+    BatchOption,
+    GammaOption,
+    HiddenOption,
+    NoiseFloorOption,
+    RepeatOption,
+    RewardScaleOption,
+)
 
 
 def _split(text: str) -> list[str]:
@@ -31,21 +40,33 @@ def sweep(
     log_every: Annotated[int, typer.Option(help="Log every k-th training episode of each run to MCAP.")] = 50,
     backend: Annotated[str, typer.Option(help="local (processes on this machine) or ray (tasks on a Ray cluster; pip install 'ddrive[ray]').")] = "local",
     address: Annotated[Optional[str], typer.Option(help="With --backend ray: the cluster address (default: start a local Ray instance).")] = None,
+    recipes: Annotated[str, typer.Option(help="Comma-separated recipes, an axis like the others: paper, parking, paper+SWITCH+… (see ddrive train --help).")] = "paper",
+    noise_floor: NoiseFloorOption = None,
+    noise_anneal_steps: AnnealOption = None,
+    action_repeat: RepeatOption = None,
+    gamma: GammaOption = None,
+    reward_scale: RewardScaleOption = None,
+    actor_hidden: HiddenOption = None,
+    critic_hidden: HiddenOption = None,
+    batch_size: BatchOption = None,
     json_output: JsonOption = False,
 ) -> None:
     """Train and validate every run of a grid; rerun the same command to resume it."""
     from ddrive.cli.common import print_json, stderr_console, sweep_progress
+    from ddrive.cli.switches import switch_overrides
     from ddrive.pipeline import TrainOptions
     from ddrive.store import Store
     from ddrive.sweep.grid import SweepSpec, parse_shard
     from ddrive.sweep.runner import run_sweep
 
+    switches = switch_overrides(noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
     if paper:
-        spec = SweepSpec(profile=profile.value)
+        spec = SweepSpec(profile=profile.value, recipes=tuple(_split(recipes)), overrides=switches)
     else:
         spec = SweepSpec(
             inputs=tuple(_split(inputs)), costs=tuple(_split(costs)), noises=tuple(_split(noises)),
             deltas=tuple(_parse_delta(d) for d in _split(deltas)), seeds=seeds, steps=steps, profile=profile.value,
+            recipes=tuple(_split(recipes)), overrides=switches,
         )
     index, count = parse_shard(shard)
     options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every)

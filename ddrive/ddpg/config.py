@@ -57,8 +57,17 @@ class TrainConfig:
     ou_theta: float = 3.0
     ou_dt: float = 0.01
     noise_anneal_steps: int = 800
-    """σ anneals linearly to 0 over this many global steps."""
+    """σ anneals linearly to 0 (or to the noise floor) over this many global steps."""
     robot: DiffDriveParams = field(default_factory=lambda: DEFAULT_PARAMS)
+    recipe: str = "paper"
+    """The recipe the run was made with (a label; ``ddrive.ddpg.recipes`` sets the switches)."""
+    noise_floor: float = 0.0
+    """σ anneals to this fraction of itself instead of 0 (0: the paper's vanishing noise)."""
+    action_repeat: int = 1
+    """Each action is held for this many ΔT steps: a control period of action_repeat·ΔT, one
+    transition and one gradient step per action, the rewards of the held steps summed."""
+    reward_scale: float = 1.0
+    """Rewards are multiplied by this before they enter the replay memory."""
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -91,6 +100,12 @@ class TrainConfig:
             raise ConfigError(f"noise_sigma must be a finite number >= 0, got {self.noise_sigma!r}")
         if not math.isfinite(self.ou_theta) or self.ou_theta < 0:
             raise ConfigError(f"ou_theta must be a finite number >= 0, got {self.ou_theta!r}")
+        _int_at_least("action_repeat", self.action_repeat, 1)
+        if not (isinstance(self.noise_floor, (int, float)) and 0.0 <= self.noise_floor <= 1.0):
+            raise ConfigError(f"noise_floor must be a fraction in [0, 1], got {self.noise_floor!r}")
+        _positive_finite("reward_scale", self.reward_scale)
+        if not isinstance(self.recipe, str) or not self.recipe:
+            raise ConfigError(f"recipe must be a non-empty name, got {self.recipe!r}")
         for name in ("actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {getattr(self, name)!r}")
@@ -102,7 +117,7 @@ class TrainConfig:
     @property
     def noise_params(self) -> NoiseParams:
         sigma = DEFAULT_SIGMA[self.noise] if self.noise_sigma is None else self.noise_sigma
-        return NoiseParams(self.noise, sigma, self.ou_theta, 0.0, self.ou_dt, self.noise_anneal_steps)
+        return NoiseParams(self.noise, sigma, self.ou_theta, 0.0, self.ou_dt, self.noise_anneal_steps, self.noise_floor)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of every field (enums as their values)."""
@@ -127,22 +142,30 @@ class TrainConfig:
         return cls(**data)
 
     def config_hash(self) -> str:
-        """sha256 of the canonical JSON of the whole config."""
-        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        """sha256 of the canonical JSON of the whole config. Recipe fields at their paper
+        defaults are left out, so runs made before those fields existed keep their ids."""
+        data = {k: v for k, v in self.to_dict().items() if not (k in PAPER_DEFAULTS and v == PAPER_DEFAULTS[k])}
+        canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()
 
     @property
     def run_id(self) -> str:
         """Readable and unique: the factors, the seed and a short hash of the full config."""
-        return f"{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
+        recipe = "" if self.recipe == "paper" else self.recipe.replace("+", "_") + "-"
+        return f"{recipe}{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
 
     def population_key(self) -> tuple:
         """Runs that share this key can train in one population: same shapes, schedule,
-        optimiser settings and robot. Everything else may differ between members."""
+        optimiser settings, robot and control period (a population steps the environment
+        as often as its longest period needs). Everything else may differ between members."""
         return (
             self.steps, self.warmup_steps, self.batch_size, self.memory_size, self.actor_hidden, self.critic_hidden,
-            self.actor_lr, self.critic_lr, self.adam_epsilon, self.robot,
+            self.actor_lr, self.critic_lr, self.adam_epsilon, self.robot, self.action_repeat,
         )
+
+
+PAPER_DEFAULTS = {"recipe": "paper", "noise_floor": 0.0, "action_repeat": 1, "reward_scale": 1.0}
+"""Fields added for recipes, at the values that make a run the paper's."""
 
 
 def _int_at_least(name: str, value: Any, low: int) -> None:

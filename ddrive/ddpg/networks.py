@@ -149,8 +149,8 @@ def backward(
             grads.append(weight_grad.reshape(p, -1))
         if i > 0 or want_input:
             g = g * w.transpose(1, 2) if narrow else torch.bmm(g, w.transpose(1, 2))
-            if i > 0:
-                g = torch.ops.aten.threshold_backward(g, h_in, 0)
+            if i > 0:  # through the ReLU, in place: g is a fresh product
+                g = torch.ops.aten.threshold_backward.grad_input(g, h_in, 0, grad_input=g)
     grad_params = None
     if want_params:
         grads.reverse()

@@ -17,8 +17,8 @@ import torch
 
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.networks import MLPLayout, backward, forward
-from ddrive.ddpg.policy import ActorHead, actor_layout, critic_layout
 from ddrive.ddpg.optim import AdamState, adam_step_, clip_grad_norm_
+from ddrive.ddpg.policy import ActorHead, actor_layout, critic_layout
 from ddrive.ddpg.recorder import EpisodeRecorder
 from ddrive.ddpg.replay import OBS_DIM, ReplayMemory
 from ddrive.env import BatchedDiffDrive
@@ -85,6 +85,8 @@ class PopulationTrainer:
         self.nets = Networks(
             self.actor_layout, self.critic_layout, actor, critic, actor.clone(), critic.clone(), AdamState.zeros_like(actor), AdamState.zeros_like(critic)
         )
+        self.action_repeat = np.array([c.action_repeat for c in configs])
+        self.reward_scale = np.array([c.reward_scale for c in configs])
         self.gamma = _column([c.gamma for c in configs], 1, 1)
         self.not_timeout_terminal = np.array([not c.timeout_terminal for c in configs])
         self.tau = _column([c.tau for c in configs], 1)
@@ -113,9 +115,9 @@ class PopulationTrainer:
         action = self.act(state) + self.noise.sample(self.step)
         self._guard_actions(action)
         episode_index = self.env.episode_index.copy()
-        out = self.env.step(action)
+        out = self.env.step_held(action, self.action_repeat)
         done = out.terminated | (out.truncated & ~self.not_timeout_terminal)
-        self.replay.add(state, out.applied_action, out.reward, out.final_state, done.astype(float))
+        self.replay.add(state, out.applied_action, out.reward * self.reward_scale, out.final_state, done.astype(float))
         self.recorder.record(self.step, state, out, episode_index)
         ended = np.flatnonzero(out.terminated | out.truncated)
         if self.step > self.warmup:

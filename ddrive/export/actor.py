@@ -57,6 +57,8 @@ class DeployableActor:
             "action_limits": json.dumps([float(v) if math.isfinite(v) else None for v in self.limits]),
             "state_layout": json.dumps(["theta (rad)", "x (m)", "y (m)"]),
             "profile": c.profile.value,
+            "control_period_s": repr(c.robot.dt * c.action_repeat),
+            "recipe": c.recipe,
         }
 
 

@@ -42,7 +42,8 @@ def header(actor: DeployableActor) -> str:
 #define DDRIVE_INPUT_IS_U {1 if actor.config.input_type.value == "U" else 0} /* 1: action = [omega, v]; 0: action = [omega_R, omega_L] */
 #define DDRIVE_WHEEL_RADIUS {actor.config.robot.wheel_radius!r} /* r (m) */
 #define DDRIVE_HALF_TRACK {actor.config.robot.half_track!r} /* b (m) */
-#define DDRIVE_DT {actor.config.robot.dt!r} /* control period (s) */
+#define DDRIVE_DT {actor.config.robot.dt!r} /* integration step of the model (s) */
+#define DDRIVE_CONTROL_PERIOD {actor.config.robot.dt * actor.config.action_repeat!r} /* call ddrive_actor every this many seconds and hold its action */
 
 /* Map the state [theta, x, y] to the action. Re-entrant: no allocation, no mutable state. */
 void ddrive_actor(const float state[3], float action[2]);

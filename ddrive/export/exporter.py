@@ -10,7 +10,12 @@ from typing import Any, Sequence
 import numpy as np
 
 from ddrive.errors import ConfigError, DDriveError, NotFoundError, choice_error
-from ddrive.export.actor import DeployableActor, check_parity, parity_states, reference_float64
+from ddrive.export.actor import (
+    DeployableActor,
+    check_parity,
+    parity_states,
+    reference_float64,
+)
 from ddrive.store import Store, atomic_write_bytes, read_run_json
 
 FORMATS = ("onnx", "torchscript", "c")
@@ -47,7 +52,7 @@ def parse_formats(values: Sequence[str]) -> list[str]:
 def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None = None) -> ExportResult:
     """Export a trained run's actor in ``formats`` into ``out`` (default ``<run>/export``)."""
     from ddrive.ddpg.policy import ActorPolicy
-    from ddrive.pipeline import load_actor, run_config
+    from ddrive.pipeline import load_actor, run_config, warn_about_damage
 
     formats = parse_formats(formats)
     folder = store.resolve(ref)
@@ -57,6 +62,7 @@ def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None 
         raise NotFoundError(f"run {record['run_id']} has no trained actor to export: its status is {record.get('status')}{why}")
     config = run_config(record, folder)
     arrays = load_actor(folder, record)
+    warn_about_damage(folder, record, "export")
     actor = DeployableActor.from_arrays(record["run_id"], config, arrays)
     out = Path(out) if out is not None else folder / "export"
     _check_writable(out)
@@ -122,11 +128,13 @@ def closed_loop_check(onnx_path: Path, folder: Path, record: dict, config) -> di
     from ddrive.evaluate import DEFAULT_TESTS, INDICATORS, validate_many
     from ddrive.export.onnx_format import OnnxPolicy
     from ddrive.pipeline import load_actor
+    from ddrive.rollout import held_policy
 
     n_tests = (record.get("eval") or {}).get("tests", DEFAULT_TESTS)
     spec = config.robot_spec
-    onnx_run = validate_many(OnnxPolicy(onnx_path.read_bytes()), [spec], n_tests, config.robot)[0]
-    torch_run = validate_many(ActorPolicy(config, load_actor(folder, record)), [spec], n_tests, config.robot)[0]
+    hold = config.action_repeat
+    onnx_run = validate_many(held_policy(OnnxPolicy(onnx_path.read_bytes()), hold), [spec], n_tests, config.robot)[0]
+    torch_run = validate_many(held_policy(ActorPolicy(config, load_actor(folder, record)), hold), [spec], n_tests, config.robot)[0]
     worst = 0.0
     for name in INDICATORS:
         a, b = onnx_run.indicators[name], torch_run.indicators[name]

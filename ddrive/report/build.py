@@ -6,7 +6,7 @@ import base64
 import html
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,7 @@ from ddrive.controllers import make_controller
 from ddrive.env import RobotSpec
 from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.evaluate import INDICATORS, validate
+from ddrive.inventory import verify_store
 from ddrive.logs import mcap_log
 from ddrive.report.dataset import load_episodes, load_tests, parse_where
 from ddrive.report.tables import Claim, Table, check_claims, paper_tables
@@ -39,9 +40,11 @@ class Report:
     html: Path
     n_tests: int
     n_runs: int
+    damaged: list[dict[str, str]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "damaged": self.damaged,
             "tests": self.n_tests,
             "runs": self.n_runs,
             "tables": [t.to_dict() for t in self.tables],
@@ -58,6 +61,9 @@ def build_report(store: Store, out: Path, where_items: list[str] | None = None, 
     from ddrive.report.figures import draw_all
 
     where = parse_where(where_items or [])
+    damaged = verify_store(store).problems
+    for problem in damaged:
+        log.warning("%s: %s (see ddrive store verify)", problem["file"], problem["problem"])
     tests = load_tests(store, where)
     if tests.num_rows == 0:
         raise NotFoundError(f"no validation tests in store {store.root} match --where {' '.join(where_items or [])}")
@@ -76,7 +82,7 @@ def build_report(store: Store, out: Path, where_items: list[str] | None = None, 
     atomic_write_bytes(markdown, render_markdown(meta, tables, claims, references, figures, out).encode())
     page = out / "report.html"
     atomic_write_bytes(page, render_html(meta, tables, claims, references, figures).encode())
-    return Report(tables, claims, references, figures, markdown, page, tests.num_rows, n_runs)
+    return Report(tables, claims, references, figures, markdown, page, tests.num_rows, n_runs, damaged)
 
 
 def _label(focus: dict[str, Any]) -> str:

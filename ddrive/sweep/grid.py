@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ddrive.ddpg.config import TrainConfig
+from ddrive.ddpg.recipes import canonical_name, recipe_fields
 from ddrive.errors import ConfigError
 from ddrive.model import InputType, Profile
 from ddrive.noise import NoiseKind
@@ -27,7 +28,10 @@ class SweepSpec:
     steps: int = 160_000
     profile: Profile = Profile.BOUNDED
     overrides: dict[str, Any] = field(default_factory=dict)
-    """Further TrainConfig fields shared by every run (for example ``timeout_terminal``)."""
+    """Further TrainConfig fields shared by every run (for example ``timeout_terminal``); they
+    take precedence over the recipes' switches."""
+    recipes: tuple[str, ...] = ("paper",)
+    """Recipes (``ddrive.ddpg.recipes``): an axis like the others, outermost."""
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -36,17 +40,19 @@ class SweepSpec:
         set_("noises", _unique("noise", tuple(NoiseKind.parse(n) for n in self.noises)))
         set_("deltas", _unique("delta", tuple(check_delta(d) for d in self.deltas)))
         set_("profile", Profile.parse(self.profile))
+        set_("recipes", _unique("recipe", tuple(canonical_name(r) for r in self.recipes)))
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
             raise ConfigError(f"seeds must be an integer >= 1, got {self.seeds!r}")
-        fixed = {"input_type", "cost", "noise", "delta", "seed", "steps", "profile"}
+        fixed = {"input_type", "cost", "noise", "delta", "seed", "steps", "profile", "recipe"}
         if fixed & set(self.overrides):
             raise ConfigError(f"overrides may not set the sweep's axes: {sorted(fixed & set(self.overrides))}")
         self.configs()  # validates steps and overrides
 
     def configs(self) -> list[TrainConfig]:
-        """Every run of the grid, ordered by input, cost, noise, δ, seed."""
+        """Every run of the grid, ordered by recipe, input, cost, noise, δ, seed."""
         return [
-            TrainConfig(input_type=i, cost=c, noise=n, delta=d, seed=s, steps=self.steps, profile=self.profile, **self.overrides)
+            TrainConfig(input_type=i, cost=c, noise=n, delta=d, seed=s, steps=self.steps, profile=self.profile, **(recipe_fields(r) | self.overrides))
+            for r in self.recipes
             for i in self.inputs
             for c in self.costs
             for n in self.noises
@@ -64,7 +70,7 @@ class SweepSpec:
             "steps": self.steps,
             "profile": self.profile.value,
             "overrides": dict(self.overrides),
-        }
+        } | ({"recipes": list(self.recipes)} if self.recipes != ("paper",) else {})
 
 
 def _unique(what: str, values: tuple) -> tuple:

@@ -9,6 +9,7 @@ and resumes interrupted ones from their checkpoints.
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -16,11 +17,36 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ddrive.ddpg.config import TrainConfig
-from ddrive.errors import ConfigError, CorruptArtifactError, DDriveError, NotFoundError
+from ddrive.errors import (
+    BusyError,
+    ConfigError,
+    CorruptArtifactError,
+    DDriveError,
+    NotFoundError,
+)
 from ddrive.evaluate import DEFAULT_TESTS
-from ddrive.pipeline import ACTOR_FILE, EPISODES_MCAP, EPISODES_PARQUET, TrainOptions, evaluate_runs, is_evaluated, train_population
-from ddrive.store import Store, atomic_write_json, now_iso, read_run_json, run_lock, verified_bytes
+from ddrive.pipeline import (
+    TRAINING_ARTIFACTS,
+    TrainOptions,
+    damaged_artifacts,
+    evaluate_runs,
+    is_evaluated,
+    train_population,
+)
+from ddrive.store import (
+    Store,
+    atomic_write_json,
+    file_lock,
+    now_iso,
+    read_run_json,
+    read_verified,
+    remove_temp_files,
+    run_lock,
+    write_run_json,
+)
 from ddrive.sweep.grid import SweepSpec, shard, sweep_id
+
+log = logging.getLogger("ddrive")
 
 SWEEP_LOG_EVERY = 50
 """Sweeps log every 50th training episode to MCAP by default (4 of a paper run's 200)."""
@@ -163,8 +189,14 @@ class _Tracker:
         return SweepProgress(self.runs_total, self.runs_done, self.runs_total * self.steps, self.initial_steps + done_here, done_here / elapsed)
 
 
-def _worker_init() -> None:
+_EVENTS = None
+"""The worker's queue of progress events to the sweep process (set by ``_worker_init``)."""
+
+
+def _worker_init(events=None) -> None:
     """Workers die with the sweep process, so a killed sweep leaves no orphan holding locks."""
+    global _EVENTS
+    _EVENTS = events
     try:
         import ctypes
         import signal
@@ -174,12 +206,8 @@ def _worker_init() -> None:
         pass
 
 
-def _queue_reporter(queue):
-    return lambda event: queue.put(event)
-
-
-def _process_entry(queue, *item):
-    return work_chunk(*item, report=_queue_reporter(queue))
+def _process_entry(*item):
+    return work_chunk(*item, report=_EVENTS.put)
 
 
 def _run_processes(payload: list[tuple], tracker: _Tracker) -> None:
@@ -188,17 +216,20 @@ def _run_processes(payload: list[tuple], tracker: _Tracker) -> None:
     from concurrent.futures import ProcessPoolExecutor
 
     context = mp.get_context("spawn")
-    manager = context.Manager()
-    events = manager.Queue()
-    with ProcessPoolExecutor(max_workers=len(payload), mp_context=context, initializer=_worker_init) as pool:
-        futures = [pool.submit(_process_entry, events, *item) for item in payload]
-        while not all(f.done() for f in futures) or not events.empty():
+    events = context.Queue()  # handed to the workers at start: no manager process to outlive a killed sweep
+    with ProcessPoolExecutor(max_workers=len(payload), mp_context=context, initializer=_worker_init, initargs=(events,)) as pool:
+        futures = [pool.submit(_process_entry, *item) for item in payload]
+        while not all(f.done() for f in futures):
             try:
                 tracker.event(events.get(timeout=0.2))
             except queue_module.Empty:
                 pass
         errors = [f.exception() for f in futures if f.exception() is not None]
-    manager.shutdown()
+    while True:
+        try:
+            tracker.event(events.get_nowait())
+        except queue_module.Empty:
+            break
     if errors:
         error = errors[0]
         raise error if isinstance(error, DDriveError) else DDriveError(f"a sweep worker failed: {error!r}")
@@ -212,19 +243,40 @@ def _status(store: Store, config: TrainConfig) -> str | None:
 
 
 def _finished(store: Store, config: TrainConfig, n_tests: int) -> bool:
-    """Done and validated with every checksum verified; failed runs count as finished."""
+    """Done and validated with every checksum verified; failed runs count as finished.
+
+    A run with a damaged record or artifact is not finished: training rebuilds it (see
+    ``pipeline._open_member``) and validation runs again.
+    """
     folder = store.run_dir(config.run_id)
     try:
         record = read_run_json(folder)
-    except NotFoundError:
+    except (NotFoundError, CorruptArtifactError):
         return False
     if record.get("status") == "failed":
         return True
-    if record.get("status") != "done":
+    if record.get("status") != "done" or damaged_artifacts(folder, record, TRAINING_ARTIFACTS):
         return False
-    for relative in (ACTOR_FILE, EPISODES_PARQUET, EPISODES_MCAP):
-        verified_bytes(folder, record, relative)  # a damaged training artifact is reported, not retrained silently
+    _drop_damaged_checkpoint(folder, record)
     return is_evaluated(folder, record, n_tests)
+
+
+def _drop_damaged_checkpoint(folder: Path, record: dict) -> None:
+    """A finished run does not need its checkpoint: a damaged one is removed, as ``ddrive store gc`` would."""
+    checkpoint = (record.get("progress") or {}).get("checkpoint")
+    if not checkpoint:
+        return
+    try:
+        read_verified(folder / checkpoint["file"], checkpoint["sha256"])
+    except CorruptArtifactError as error:
+        try:
+            with run_lock(folder):
+                log.warning("%s; run %s is finished and does not need it: removed", error, record["run_id"])
+                (folder / checkpoint["file"]).unlink(missing_ok=True)
+                record["progress"]["checkpoint"] = None
+                write_run_json(folder, record)
+        except BusyError:
+            pass
 
 
 def _write_record(path, identity, spec, shard_index, shard_count, configs, store, started_at, wall_seconds) -> list[dict]:
@@ -235,16 +287,18 @@ def _write_record(path, identity, spec, shard_index, shard_count, configs, store
         except (NotFoundError, CorruptArtifactError):
             record = {}
         runs.append({"run_id": config.run_id, "status": record.get("status", "pending"), "reason": record.get("reason"), "eval": record.get("eval")})
-    atomic_write_json(
-        path,
-        {
-            "sweep_id": identity,
-            "spec": spec.to_dict(),
-            "shard": f"{shard_index}/{shard_count}",
-            "started": started_at,
-            "updated": now_iso(),
-            "wall_seconds": wall_seconds,
-            "runs": runs,
-        },
-    )
+    with file_lock(path.with_name(f".{path.name}.lock"), True, f"sweep record {path.name}"):
+        remove_temp_files(path.parent, path.name)
+        atomic_write_json(
+            path,
+            {
+                "sweep_id": identity,
+                "spec": spec.to_dict(),
+                "shard": f"{shard_index}/{shard_count}",
+                "started": started_at,
+                "updated": now_iso(),
+                "wall_seconds": wall_seconds,
+                "runs": runs,
+            },
+        )
     return runs

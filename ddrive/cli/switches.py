@@ -1,0 +1,32 @@
+"""The recipe switches as command-line options, shared by ``ddrive train`` and ``ddrive sweep``."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Optional
+
+import typer
+
+RecipeOption = Annotated[str, typer.Option(help="Recipe: paper (the faithful reproduction), parking (recommended: paper+floor+anneal+repeat+scale; give it --steps 160000 transitions), or paper+SWITCH+… with switches floor, anneal, repeat, gamma, scale, wide, batch (docs/results/recipes/). The options below override it.")]
+NoiseFloorOption = Annotated[Optional[float], typer.Option(help="σ anneals to this fraction of itself instead of 0 (recipe switch floor: 0.2).")]
+AnnealOption = Annotated[Optional[int], typer.Option(help="Steps over which σ anneals (paper: 800; switch anneal: 8000).")]
+RepeatOption = Annotated[Optional[int], typer.Option(help="Hold each action for N steps of ΔT = 5 ms, one transition per action (paper: 1; switch repeat: 10).")]
+GammaOption = Annotated[Optional[float], typer.Option(help="Discount factor per transition (paper: 0.99; switch gamma: 0.998).")]
+RewardScaleOption = Annotated[Optional[float], typer.Option(help="Multiply rewards by this before replay (paper: 1; switch scale: 0.1).")]
+HiddenOption = Annotated[Optional[str], typer.Option(help="Hidden layer sizes, comma-separated (paper: actor 16,16,16 and critic 32,32,32; switch wide: 64,64).")]
+BatchOption = Annotated[Optional[int], typer.Option(help="Minibatch size (paper: 32; switch batch: 128).")]
+
+
+def switch_overrides(
+    noise_floor: float | None, noise_anneal_steps: int | None, action_repeat: int | None, gamma: float | None,
+    reward_scale: float | None, actor_hidden: str | None, critic_hidden: str | None, batch_size: int | None,
+) -> dict[str, Any]:
+    """The switches given on the command line, as TrainConfig fields."""
+    from ddrive.cli.common import parse_ints
+
+    values = {
+        "noise_floor": noise_floor, "noise_anneal_steps": noise_anneal_steps, "action_repeat": action_repeat, "gamma": gamma,
+        "reward_scale": reward_scale, "batch_size": batch_size,
+        "actor_hidden": parse_ints(actor_hidden, "--actor-hidden") if actor_hidden is not None else None,
+        "critic_hidden": parse_ints(critic_hidden, "--critic-hidden") if critic_hidden is not None else None,
+    }
+    return {k: v for k, v in values.items() if v is not None}

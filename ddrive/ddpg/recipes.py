@@ -1,0 +1,66 @@
+"""Recipes: named sets of training switches on top of the paper's DDPG.
+
+A recipe is ``paper`` (the faithful reproduction, every switch off) or ``paper`` plus
+switches joined with ``+``, e.g. ``paper+repeat+floor``; a named recipe such as
+``parking`` stands for its switches. Every switch is also a field of ``TrainConfig``, so
+an ablation is one sweep over recipes (``ddrive sweep --recipes paper,paper+repeat,…``),
+and any switch can be set on its own from the command line.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ddrive.errors import ConfigError, choice_error
+
+SWITCHES: dict[str, dict[str, Any]] = {
+    "floor": {"noise_floor": 0.2},
+    "anneal": {"noise_anneal_steps": 8_000},
+    "repeat": {"action_repeat": 10},
+    "gamma": {"gamma": 0.998},
+    "scale": {"reward_scale": 0.1},
+    "wide": {"actor_hidden": (64, 64), "critic_hidden": (64, 64)},
+    "batch": {"batch_size": 128},
+}
+"""Each switch and the fields it sets (see docs/results/recipes/ for what each one does)."""
+
+NAMED: dict[str, tuple[str, ...]] = {
+    "paper": (),
+    "parking": ("floor", "anneal", "repeat", "scale"),
+}
+"""Named recipes and their switches. ``parking`` is the recommended one: the best combination
+of the ablation in docs/results/recipes/ (gamma and wide made it worse, batch was not measured)."""
+
+
+def recipe_fields(recipe: str) -> dict[str, Any]:
+    """The TrainConfig fields a recipe sets, including its canonical ``recipe`` label."""
+    switches = recipe_switches(recipe)
+    fields: dict[str, Any] = {}
+    for switch in switches:
+        fields.update(SWITCHES[switch])
+    return fields | {"recipe": canonical_name(recipe)}
+
+
+def recipe_switches(recipe: str) -> tuple[str, ...]:
+    """The switches of ``recipe`` in their canonical order."""
+    if not isinstance(recipe, str) or not recipe.strip():
+        raise ConfigError(f"recipe must be a name like 'paper', 'parking' or 'paper+repeat', got {recipe!r}")
+    parts = [p.strip() for p in recipe.split("+")]
+    switches: list[str] = []
+    for part in parts:
+        if part in NAMED:
+            switches += NAMED[part]
+        elif part in SWITCHES:
+            switches.append(part)
+        else:
+            raise choice_error("recipe part", part, [*NAMED, *SWITCHES])
+    return tuple(s for s in SWITCHES if s in switches)
+
+
+def canonical_name(recipe: str) -> str:
+    """``paper``, a named recipe whose switches these are, or ``paper+<switches>``."""
+    switches = recipe_switches(recipe)
+    for name, named in NAMED.items():
+        if switches == tuple(s for s in SWITCHES if s in named):
+            return name
+    return "+".join(("paper", *switches))

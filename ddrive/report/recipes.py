@@ -1,0 +1,192 @@
+"""The recipe comparison: success and indicators per recipe beside the reference controller,
+learning curves and trajectories (``ddrive report --recipes``)."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from ddrive.controllers import make_controller
+from ddrive.env import RobotSpec
+from ddrive.errors import CorruptArtifactError, NotFoundError
+from ddrive.evaluate import validate
+from ddrive.logs import mcap_log
+from ddrive.store import Store, atomic_write_bytes, read_run_json, verified_bytes
+
+log = logging.getLogger("ddrive")
+
+INDICATOR_KEYS = ("mean_J_xy", "mean_J_q", "mean_J_qk", "mean_J_a")
+
+
+@dataclass
+class _Run:
+    run_id: str
+    folder: Path
+    config: dict[str, Any]
+    eval: dict[str, Any]
+    train_seconds: float
+
+
+def _runs(store: Store) -> list[_Run]:
+    runs = []
+    for run_id in store.run_ids():
+        folder = store.run_dir(run_id)
+        try:
+            record = read_run_json(folder)
+        except CorruptArtifactError as error:
+            log.warning("%s; the run is left out", error)
+            continue
+        if record.get("status") == "done" and record.get("eval"):
+            runs.append(_Run(run_id, folder, record["config"], record["eval"], record["timings"].get("train_seconds", 0.0)))
+    return runs
+
+
+def _key(run: _Run) -> tuple:
+    c = run.config
+    return (c.get("recipe", "paper"), c["input_type"], c["cost"], c["noise"], c["delta"])
+
+
+def recipe_rows(store: Store) -> list[dict[str, Any]]:
+    """One row per (recipe, input, cost, noise, δ): the mean over seeds of every indicator,
+    success and escape rates, and the training cost in transitions, ΔT steps and seconds."""
+    groups: dict[tuple, list[_Run]] = {}
+    for run in _runs(store):
+        groups.setdefault(_key(run), []).append(run)
+    if not groups:
+        raise NotFoundError(f"no validated runs in store {store.root}")
+    rows = []
+    for key, runs in sorted(groups.items()):
+        c = runs[0].config
+        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key))
+        row |= {"seeds": len(runs), "tests": sum(r.eval["tests"] for r in runs)}
+        for name in ("success_rate", "escape_rate", *INDICATOR_KEYS):
+            row[name] = float(np.mean([r.eval[name] for r in runs]))
+        row |= {
+            "transitions": c["steps"],
+            "dt_steps": c["steps"] * c.get("action_repeat", 1),
+            "train_seconds_per_run": float(np.mean([r.train_seconds for r in runs])),
+            "run_ids": [r.run_id for r in runs],
+        }
+        rows.append(row)
+    return rows
+
+
+def controller_rows(combos: set[tuple[str, float]], n_tests: int, controller: str = "aicardi") -> list[dict[str, Any]]:
+    """The reference controller on the same start states, per (input, δ)."""
+    rows = []
+    for input_type, delta in sorted(combos):
+        means = validate(make_controller(controller, input_type), RobotSpec(input_type, "c1", delta), n_tests).means()
+        rows.append({"controller": controller, "input_type": input_type, "delta": delta} | means)
+    return rows
+
+
+def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Path:
+    """Training-episode success (the episode ended in Q_s) against simulated time, per recipe and input."""
+    from ddrive.report.figures import _pyplot, _save
+
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, input_type in zip(axes, ("U", "Omega")):
+        for row in [r for r in rows if r["input_type"] == input_type]:
+            curves = []
+            for run_id in row["run_ids"]:
+                folder = store.run_dir(run_id)
+                try:
+                    table = pq.read_table(_verified(folder, "train/episodes.parquet"))
+                except (CorruptArtifactError, NotFoundError) as error:
+                    log.warning("%s; left out of the learning curves", error)
+                    continue
+                repeat = read_run_json(folder)["config"].get("action_repeat", 1)
+                t = (np.asarray(table["first_step"]) + 1) * repeat * 0.005
+                curves.append((t, np.asarray(table["in_goal"], dtype=float)))
+            if not curves:
+                continue
+            horizon = max(t[-1] for t, _ in curves)
+            grid = np.linspace(0, horizon, 60)
+            rates = [np.interp(grid, t, _trailing_mean(g, 20)) for t, g in curves]
+            style = "-" if len(ax.lines) < 10 else "--"
+            ax.plot(grid / 60, np.mean(rates, axis=0), style, label=f"{row['recipe']} {row['cost']} {row['noise']}")
+        ax.set(title=f"{input_type}: training episodes that end in Q_s", xlabel="simulated time (min)", ylabel="fraction (20-episode mean)")
+        ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def _trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """The mean of each value and the up to ``window − 1`` before it."""
+    sums = np.cumsum(np.concatenate([[0.0], values]))
+    i = np.arange(1, len(values) + 1)
+    return (sums[i] - sums[np.maximum(i - window, 0)]) / np.minimum(i, window)
+
+
+def trajectories(store: Store, row: dict[str, Any], path: Path) -> Path:
+    """The validation paths of every seed of one row."""
+    from ddrive.report.figures import _pyplot, _save
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    for run_id in row["run_ids"]:
+        try:
+            data = _verified(store.run_dir(run_id), "eval/tests.mcap")
+        except (CorruptArtifactError, NotFoundError) as error:
+            log.warning("%s; left out of the trajectories", error)
+            continue
+        paths: dict[int, list[tuple[float, float]]] = {}
+        for _, _, _, message in mcap_log.read_messages(data, topics=["/ddrive/step"]):
+            paths.setdefault(message["test"], []).append((message["x"], message["y"]))
+        for points in paths.values():
+            xy = np.array(points)
+            ax.plot(xy[:, 0], xy[:, 1], lw=0.7, color="tab:blue", alpha=0.6)
+            ax.plot(xy[0, 0], xy[0, 1], ".", color="tab:gray")
+    ax.plot(0, 0, "k*", markersize=12)
+    ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=f"{row['recipe']} · {row['input_type']} {row['cost']} {row['noise']} δ={row['delta']}")
+    return _save(fig, path)
+
+
+def _verified(folder: Path, relative: str) -> Any:
+    """The artifact's bytes after its checksum (a file object for Parquet)."""
+    import io
+
+    data = verified_bytes(folder, read_run_json(folder), relative)
+    return io.BytesIO(data) if relative.endswith(".parquet") else data
+
+
+def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") -> dict[str, Any]:
+    """Write recipes.md, its figures and recipes.json into ``out``; return the rows."""
+    import json
+
+    rows = recipe_rows(store)
+    n_tests = max(r["tests"] // r["seeds"] for r in rows)
+    references = controller_rows({(r["input_type"], r["delta"]) for r in rows}, n_tests, controller)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = {"learning": learning_curves(store, rows, out / "recipes-learning.png")}
+    for input_type in ("U", "Omega"):
+        candidates = [r for r in rows if r["input_type"] == input_type]
+        if candidates:
+            best = max(candidates, key=lambda r: (r["success_rate"], -r["mean_J_xy"]))
+            figures[f"best-{input_type}"] = trajectories(store, best, out / f"recipes-best-{input_type}.png")
+    atomic_write_bytes(out / "recipes.md", _markdown(rows, references, figures, out).encode())
+    result = {"rows": [{k: v for k, v in r.items() if k != "run_ids"} for r in rows], "references": references, "figures": {k: str(v) for k, v in figures.items()}}
+    atomic_write_bytes(out / "recipes.json", (json.dumps(result, indent=1) + "\n").encode())
+    return result
+
+
+def _markdown(rows: list[dict], references: list[dict], figures: dict[str, Path], out: Path) -> str:
+    lines = ["# Recipes", "", "Means over seeds of 10 validation tests each (the paper's start states, default limits).", ""]
+    lines += ["| recipe | input | cost | noise | δ | seeds | success | escaped | J̄_xy | J̄_q | J̄_qk | J̄_a | transitions | ΔT steps | train s/run |", "|" + "---|" * 15]
+    for r in rows:
+        lines.append(
+            f"| {r['recipe']} | {r['input_type']} | {r['cost']} | {r['noise']} | {r['delta']} | {r['seeds']} | {r['success_rate']:.0%} | {r['escape_rate']:.0%} | "
+            f"{r['mean_J_xy']:.3f} | {r['mean_J_q']:.2f} | {r['mean_J_qk']:.0f} | {r['mean_J_a']:.0f} | {r['transitions']:,} | {r['dt_steps']:,} | {r['train_seconds_per_run']:.0f} |"
+        )
+    lines += ["", "Reference controller on the same start states:", "", "| controller | input | δ | success | J̄_xy | J̄_q | J̄_qk | J̄_a |", "|---|---|---|---|---|---|---|---|"]
+    for r in references:
+        lines.append(f"| {r['controller']} | {r['input_type']} | {r['delta']} | {r['success_rate']:.0%} | {r['mean_J_xy']:.3f} | {r['mean_J_q']:.2f} | {r['mean_J_qk']:.0f} | {r['mean_J_a']:.0f} |")
+    lines.append("")
+    for name, path in figures.items():
+        lines += [f"![{name}]({Path(path).relative_to(out)})", ""]
+    return "\n".join(lines)

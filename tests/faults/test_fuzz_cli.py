@@ -1,0 +1,115 @@
+"""Fuzz the command line with hypothesis: numbers, NaN, infinities, negatives, huge values,
+empty strings, unicode and paths with '..' for every option of every command. Each either
+stops with a nonzero exit code and one ``error:`` line, never a traceback, or hands only
+valid arguments to the library (stubbed here so that nothing trains). Run ids from the
+command line never resolve outside the store."""
+
+from __future__ import annotations
+
+import string
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from ddrive.cli import app
+from ddrive.ddpg.config import TrainConfig
+from ddrive.errors import DDriveError
+from ddrive.store import Store
+
+pytestmark = pytest.mark.faults
+
+
+class Reached(DDriveError):
+    """The library was reached: the command line was valid."""
+
+    exit_code = 90
+
+
+def _reached(*args, **kwargs):
+    for value in [*args, *kwargs.values()]:
+        if isinstance(value, TrainConfig):
+            TrainConfig.from_dict(value.to_dict())  # a valid config round-trips
+    raise Reached("reached the library")
+
+
+STUBS = [
+    "ddrive.pipeline.train", "ddrive.pipeline.evaluate_run", "ddrive.pipeline.evaluate_controller",
+    "ddrive.sweep.runner.run_sweep", "ddrive.report.build.build_report", "ddrive.export.exporter.export_run",
+    "ddrive.demo.constant_action_rollout",
+]
+
+NASTY = st.one_of(
+    st.sampled_from(["nan", "-nan", "inf", "-inf", "-1", "0", "1e400", "-1e400", "1e30", "99999999999999999999999", "", " ", "..", "../..",
+                     "../../etc/passwd", "/", "./..", "a/../../b", "c0", "c9", "U,", ",", ",,", "0/0", "1/0", "3/2", "-1/2", "1.5", "0x10", "½", "∞", "c８"]),
+    st.text(max_size=12),
+    st.integers(min_value=-(10**30), max_value=10**30).map(str),
+    st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False).map(repr),  # torch flushes denormals process-wide
+)
+
+COMMANDS = {
+    "train": ["--input", "--cost", "--noise", "--delta", "--seed", "--steps", "--profile", "--spawn", "--store", "--checkpoint-every", "--log-every"],
+    "eval": ["RUN", "--tests", "--controller", "--input", "--delta", "--store"],
+    "sweep": ["--inputs", "--costs", "--noises", "--deltas", "--seeds", "--steps", "--profile", "--store", "--jobs", "--shard", "--tests", "--checkpoint-every", "--log-every", "--backend"],
+    "report": ["--store", "--out", "--where", "--focus", "--controller"],
+    "export": ["RUN", "--format", "--out", "--store"],
+    "store show": ["RUN", "--store"],
+    "store ls": ["--store"],
+    "store verify": ["--store"],
+    "env rollout": ["--action", "--input", "--cost", "--delta", "--profile", "--steps", "--start", "--seed", "--every"],
+}
+
+
+@st.composite
+def command_lines(draw):
+    command = draw(st.sampled_from(sorted(COMMANDS)))
+    options = draw(st.lists(st.sampled_from(COMMANDS[command]), min_size=1, max_size=3, unique=True))
+    argv = command.split()
+    for option in options:
+        value = draw(NASTY)
+        argv += [value] if option == "RUN" else [option, value]
+    if "RUN" in COMMANDS[command] and "RUN" not in options:
+        argv.insert(len(command.split()), "latest")
+    return argv
+
+
+@pytest.fixture
+def stubbed(monkeypatch, tmp_path):
+    for target in STUBS:
+        monkeypatch.setattr(target, _reached)
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(argv=command_lines())
+def test_bad_command_lines_get_one_line_errors(stubbed, argv):
+    before = sorted(p.relative_to(stubbed) for p in stubbed.rglob("*"))
+    result = CliRunner().invoke(app, argv)
+    assert "Traceback" not in result.output, (argv, result.output)
+    assert result.exception is None or isinstance(result.exception, SystemExit), (argv, repr(result.exception))
+    if result.exit_code != 0:
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and lines[0].startswith("error: "), (argv, result.stderr)
+    else:  # only the read-only store commands and the rollout can succeed, and on nothing
+        assert argv[0] in ("store", "env"), (argv, result.output)
+    after = sorted(p.relative_to(stubbed) for p in stubbed.rglob("*"))
+    assert after == before, (argv, "wrote files")
+
+
+RUN_IDS = st.one_of(st.text(max_size=40), st.text(alphabet=string.ascii_letters + "./-_\\", max_size=40), st.sampled_from(["..", ".", "../x", "x/..", "/etc", "~", "a\x00b"]))
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(run_id=RUN_IDS)
+def test_run_ids_never_resolve_outside_the_store(tmp_path, run_id):
+    root = tmp_path / "store"
+    (root / "runs").mkdir(parents=True, exist_ok=True)
+    store = Store(root)
+    try:
+        folder = store.run_dir(run_id)
+    except DDriveError:
+        return
+    assert Path(folder).resolve().parent == (root / "runs").resolve()

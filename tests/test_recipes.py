@@ -1,0 +1,117 @@
+"""Recipes and their switches: parsing, config identity, held actions, the noise floor, reward scaling."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from ddrive.ddpg.config import PAPER_DEFAULTS, TrainConfig
+from ddrive.ddpg.recipes import canonical_name, recipe_fields, recipe_switches
+from ddrive.env import BatchedDiffDrive, RobotSpec
+from ddrive.errors import ConfigError
+from ddrive.model import DEFAULT_PARAMS, euler_step
+from ddrive.noise import annealed_sigma
+from ddrive.rollout import held_policy
+from ddrive.sweep.grid import SweepSpec
+
+
+def test_recipe_names_are_canonical_and_bad_ones_refused():
+    assert canonical_name("paper") == "paper" and recipe_fields("paper") == {"recipe": "paper"}
+    assert canonical_name("paper+floor+repeat") == canonical_name("paper+repeat+floor") == "paper+floor+repeat"
+    assert canonical_name("paper+scale+repeat+anneal+floor") == "parking"
+    assert recipe_fields("parking") == {"noise_floor": 0.2, "noise_anneal_steps": 8_000, "action_repeat": 10, "reward_scale": 0.1, "recipe": "parking"}
+    assert recipe_fields("paper+repeat") == {"action_repeat": 10, "recipe": "paper+repeat"}
+    with pytest.raises(ConfigError, match="unknown recipe part 'td9'"):
+        recipe_switches("paper+td9")
+    with pytest.raises(ConfigError, match="noise_floor"):
+        TrainConfig(noise_floor=1.5)
+    with pytest.raises(ConfigError, match="action_repeat"):
+        TrainConfig(action_repeat=0)
+
+
+def test_paper_runs_keep_the_ids_they_had_before_recipes_existed():
+    config = TrainConfig(cost="c3", seed=2)
+    old_fields = {k: v for k, v in config.to_dict().items() if k not in PAPER_DEFAULTS}
+    old_hash = hashlib.sha256(json.dumps(old_fields, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    assert config.config_hash() == old_hash and config.run_id.endswith(old_hash[:8])
+    other = TrainConfig(cost="c3", seed=2, **recipe_fields("paper+floor"))
+    assert other.config_hash() != old_hash and other.run_id.startswith("paper_floor-U-c3")
+
+
+def test_sweep_recipes_are_an_axis():
+    spec = SweepSpec(inputs=("U",), costs=("c1",), noises=("gaussian",), deltas=(1.0,), seeds=2, recipes=("paper", "paper+batch"))
+    configs = spec.configs()
+    assert [(c.recipe, c.batch_size, c.seed) for c in configs] == [("paper", 32, 0), ("paper", 32, 1), ("paper+batch", 128, 0), ("paper+batch", 128, 1)]
+    assert "recipes" not in SweepSpec().to_dict()  # the paper sweep keeps its id
+
+
+def test_noise_floor_stops_the_annealing():
+    sigma, anneal = np.array([1.0, 0.5]), np.array([800.0, 800.0])
+    assert annealed_sigma(sigma, anneal, 400, np.array([0.2, 0.2])).tolist() == [0.5, 0.25]
+    assert annealed_sigma(sigma, anneal, 780, np.array([0.2, 0.0])).tolist() == pytest.approx([0.2, 0.5 * 20 / 800])
+    assert annealed_sigma(sigma, anneal, 10_000, np.array([0.2, 0.0])).tolist() == [0.2, 0.0]
+
+
+def test_a_held_action_is_that_many_euler_steps_and_the_rewards_add_up():
+    specs = [RobotSpec("U", "c1", 1.0), RobotSpec("U", "c1", 1.0), RobotSpec("Omega", "c2", 0.8)]
+    held, single = BatchedDiffDrive(specs, [1, 2, 3]), BatchedDiffDrive(specs, [1, 2, 3])
+    start = np.array([[0.3, 0.5, -0.2], [0.0, 2.493, 0.0], [-2.0, 0.1, 0.4]])
+    held.reset(start)
+    single.reset(start)
+    actions = np.array([[0.4, 0.3], [0.0, 1.0], [5.0, -3.0]])  # robot 1 drives out of the world (|x| < 2.5) within the period
+    repeat = np.array([4, 4, 1])
+    out = held.step_held(actions, repeat)
+    total, state, ended = np.zeros(3), start.copy(), np.zeros(3, bool)
+    for k in range(4):
+        step = single.step(np.where((~ended & (k < repeat))[:, None], actions, 0.0))
+        live = ~ended & (k < repeat)
+        total[live] += step.reward[live]
+        state[live] = step.final_state[live]
+        ended |= live & (step.terminated | step.truncated)
+    expected0 = start[0]
+    for _ in range(4):
+        expected0 = euler_step(expected0, actions[0], DEFAULT_PARAMS.dt)
+    np.testing.assert_allclose(out.final_state[0], expected0, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(out.reward, total)
+    assert out.terminated.tolist() == [False, True, False]
+    assert out.episode_step.tolist() == [4, int(out.episode_step[1]), 1] and 1 <= out.episode_step[1] < 4
+    assert held.episode_step.tolist() == [4, 0, 1]  # the robots that waited kept their clocks
+    np.testing.assert_array_equal(out.state[2], out.final_state[2])  # the Ω robot (period 1) waited in place
+
+
+def test_held_policy_asks_every_k_calls():
+    calls = []
+
+    def policy(states):
+        calls.append(states.copy())
+        return states[:, :2] * 0 + len(calls)
+
+    act = held_policy(policy, 3)
+    outputs = [act(np.full((2, 3), float(i)))[0, 0] for i in range(7)]
+    assert outputs == [1, 1, 1, 2, 2, 2, 3] and [c[0, 0] for c in calls] == [0.0, 3.0, 6.0]
+    assert held_policy(policy, 1) is policy
+
+
+def test_a_run_with_held_actions_validates_and_exports_with_the_same_period(tmp_path):
+    from ddrive.export.exporter import export_run
+    from ddrive.logs import mcap_log
+    from ddrive.pipeline import TrainOptions, evaluate_run, train
+    from ddrive.store import Store, read_run_json, verified_bytes
+
+    store = Store(tmp_path / "store")
+    config = TrainConfig(steps=300, cost="c3", **recipe_fields("paper+repeat+floor"))
+    result = train(config, store, TrainOptions(checkpoint_every=150, log_every=1))
+    evaluate_run(result.run_id, store, 2)
+    record = read_run_json(result.path)
+    changes = set()
+    previous = {}
+    for _, _, _, m in mcap_log.read_messages(verified_bytes(result.path, record, "eval/tests.mcap"), topics=["/ddrive/step"]):
+        if m["action"] is not None and previous.get(m["test"]) is not None and m["action"] != previous[m["test"]]:
+            changes.add(m["k"] % 10)
+        previous[m["test"]] = m["action"]
+    assert changes <= {0}  # the action changes only at the start of a 10-step control period
+    exported = export_run(result.run_id, store, ["onnx"], tmp_path / "export")
+    assert exported.closed_loop["same_success_and_escape"]  # onnxruntime, holding actions the same way, agrees
