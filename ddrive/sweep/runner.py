@@ -103,6 +103,9 @@ def run_sweep(
     started_at, started = now_iso(), time.perf_counter()
     _write_record(record_path, identity, spec, shard_index, shard_count, configs, store, started_at, None)
     pending = [c for c in configs if not _finished(store, c, n_tests)]
+    for config in configs:
+        if config not in pending:
+            _drop_damaged_checkpoint(store.run_dir(config.run_id))
     tracker = _Tracker(len(configs), len(configs) - len(pending), configs[0].steps if configs else 0, on_progress)
     chunks = [pending[i::jobs] for i in range(jobs) if pending[i::jobs]]
     payload = [([c.to_dict() for c in chunk], str(store.root), asdict(options), n_tests) for chunk in chunks]
@@ -257,12 +260,12 @@ def _finished(store: Store, config: TrainConfig, n_tests: int) -> bool:
         return True
     if record.get("status") != "done" or damaged_artifacts(folder, record, TRAINING_ARTIFACTS):
         return False
-    _drop_damaged_checkpoint(folder, record)
     return is_evaluated(folder, record, n_tests)
 
 
-def _drop_damaged_checkpoint(folder: Path, record: dict) -> None:
+def _drop_damaged_checkpoint(folder: Path) -> None:
     """A finished run does not need its checkpoint: a damaged one is removed, as ``ddrive store gc`` would."""
+    record = read_run_json(folder)
     checkpoint = (record.get("progress") or {}).get("checkpoint")
     if not checkpoint:
         return
@@ -271,10 +274,12 @@ def _drop_damaged_checkpoint(folder: Path, record: dict) -> None:
     except CorruptArtifactError as error:
         try:
             with run_lock(folder):
-                log.warning("%s; run %s is finished and does not need it: removed", error, record["run_id"])
-                (folder / checkpoint["file"]).unlink(missing_ok=True)
-                record["progress"]["checkpoint"] = None
-                write_run_json(folder, record)
+                record = read_run_json(folder)  # again, under the lock: another process may have written it
+                if (record.get("progress") or {}).get("checkpoint") == checkpoint:
+                    log.warning("%s; run %s is finished and does not need it: removed", error, record["run_id"])
+                    (folder / checkpoint["file"]).unlink(missing_ok=True)
+                    record["progress"]["checkpoint"] = None
+                    write_run_json(folder, record)
         except BusyError:
             pass
 
