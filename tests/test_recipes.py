@@ -115,3 +115,27 @@ def test_a_run_with_held_actions_validates_and_exports_with_the_same_period(tmp_
     assert changes <= {0}  # the action changes only at the start of a 10-step control period
     exported = export_run(result.run_id, store, ["onnx"], tmp_path / "export")
     assert exported.closed_loop["same_success_and_escape"]  # onnxruntime, holding actions the same way, agrees
+
+
+def test_recipe_report_groups_runs_by_recipe_and_averages_their_seeds(tmp_path):
+    from ddrive.pipeline import TrainOptions, evaluate_run, train
+    from ddrive.report.recipes import build_recipe_report
+    from ddrive.store import Store, read_run_json
+
+    store = Store(tmp_path / "store")
+    evals = {}
+    for recipe in ("paper", "paper+floor"):
+        for seed in (0, 1):
+            result = train(TrainConfig(steps=900, cost="c2", seed=seed, **recipe_fields(recipe)), store, TrainOptions(checkpoint_every=900, log_every=1))
+            evaluate_run(result.run_id, store, 2)
+            evals.setdefault(recipe, []).append(read_run_json(result.path)["eval"])
+    summary = build_recipe_report(store, tmp_path / "out")
+    rows = {r["recipe"]: r for r in summary["rows"]}
+    assert sorted(rows) == ["paper", "paper+floor"]
+    for recipe, runs in evals.items():
+        assert rows[recipe]["seeds"] == 2 and rows[recipe]["tests"] == 4
+        assert rows[recipe]["mean_J_xy"] == pytest.approx(np.mean([e["mean_J_xy"] for e in runs]), rel=1e-12)
+        assert rows[recipe]["success_rate"] == pytest.approx(np.mean([e["success_rate"] for e in runs]))
+    assert {r["input_type"] for r in summary["references"]} == {"U"} and summary["references"][0]["success_rate"] == 1.0
+    text = (tmp_path / "out" / "recipes.md").read_text()
+    assert "| paper+floor | U | c2 |" in text and all((tmp_path / "out" / f).stat().st_size > 1000 for f in ("recipes-learning.png", "recipes-best-U.png"))

@@ -101,6 +101,8 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
                 except (CorruptArtifactError, NotFoundError) as error:
                     log.warning("%s; left out of the learning curves", error)
                     continue
+                if table.num_rows == 0:  # no episode has ended yet
+                    continue
                 repeat = read_run_json(folder)["config"].get("action_repeat", 1)
                 t = (np.asarray(table["first_step"]) + 1) * repeat * 0.005
                 curves.append((t, np.asarray(table["in_goal"], dtype=float)))
@@ -112,7 +114,8 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
             style = "-" if len(ax.lines) < 10 else "--"
             ax.plot(grid / 60, np.mean(rates, axis=0), style, label=f"{row['recipe']} {row['cost']} {row['noise']}")
         ax.set(title=f"{input_type}: training episodes that end in Q_s", xlabel="simulated time (min)", ylabel="fraction (20-episode mean)")
-        ax.legend(fontsize=7)
+        if ax.lines:
+            ax.legend(fontsize=7)
     return _save(fig, path)
 
 
