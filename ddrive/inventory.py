@@ -134,10 +134,17 @@ def _collect_run(folder: Path, report: GcReport) -> None:
         record = read_run_json(folder)
     except (CorruptArtifactError, NotFoundError):
         return  # never delete what a damaged record might still need
+    if record.get("status") in ("done", "failed") and (folder / "checkpoints").is_dir():
+        report.bytes_freed += drop_checkpoints(folder, record)
+        report.removed.append(str(folder / "checkpoints"))
+
+
+def drop_checkpoints(folder: Path, record: dict[str, Any]) -> int:
+    """Delete a finished run's checkpoints and forget them in its record; return the bytes freed.
+    Hold the run's lock."""
     checkpoints = folder / "checkpoints"
-    if record.get("status") in ("done", "failed") and checkpoints.is_dir():
-        report.bytes_freed += _size(checkpoints)
-        report.removed.append(str(checkpoints))
-        shutil.rmtree(checkpoints)
-        record.setdefault("progress", {})["checkpoint"] = None
-        write_run_json(folder, record)
+    freed = _size(checkpoints) if checkpoints.is_dir() else 0
+    shutil.rmtree(checkpoints, ignore_errors=True)
+    record.setdefault("progress", {})["checkpoint"] = None
+    write_run_json(folder, record)
+    return freed

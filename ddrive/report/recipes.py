@@ -3,6 +3,7 @@ learning curves and trajectories (``ddrive report --recipes``)."""
 
 from __future__ import annotations
 
+import io
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,14 +97,15 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
             curves = []
             for run_id in row["run_ids"]:
                 folder = store.run_dir(run_id)
+                record = read_run_json(folder)
                 try:
-                    table = pq.read_table(_verified(folder, "train/episodes.parquet"))
+                    table = pq.read_table(io.BytesIO(verified_bytes(folder, record, "train/episodes.parquet")))
                 except (CorruptArtifactError, NotFoundError) as error:
                     log.warning("%s; left out of the learning curves", error)
                     continue
                 if table.num_rows == 0:  # no episode has ended yet
                     continue
-                repeat = read_run_json(folder)["config"].get("action_repeat", 1)
+                repeat = record["config"].get("action_repeat", 1)
                 t = (np.asarray(table["first_step"]) + 1) * repeat * 0.005
                 curves.append((t, np.asarray(table["in_goal"], dtype=float)))
             if not curves:
@@ -134,7 +136,8 @@ def trajectories(store: Store, row: dict[str, Any], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
     for run_id in row["run_ids"]:
         try:
-            data = _verified(store.run_dir(run_id), "eval/tests.mcap")
+            folder = store.run_dir(run_id)
+            data = verified_bytes(folder, read_run_json(folder), "eval/tests.mcap")
         except (CorruptArtifactError, NotFoundError) as error:
             log.warning("%s; left out of the trajectories", error)
             continue
@@ -148,14 +151,6 @@ def trajectories(store: Store, row: dict[str, Any], path: Path) -> Path:
     ax.plot(0, 0, "k*", markersize=12)
     ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=f"{row['recipe']} · {row['input_type']} {row['cost']} {row['noise']} δ={row['delta']}")
     return _save(fig, path)
-
-
-def _verified(folder: Path, relative: str) -> Any:
-    """The artifact's bytes after its checksum (a file object for Parquet)."""
-    import io
-
-    data = verified_bytes(folder, read_run_json(folder), relative)
-    return io.BytesIO(data) if relative.endswith(".parquet") else data
 
 
 def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") -> dict[str, Any]:

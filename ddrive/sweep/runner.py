@@ -25,6 +25,7 @@ from ddrive.errors import (
     NotFoundError,
 )
 from ddrive.evaluate import DEFAULT_TESTS
+from ddrive.inventory import drop_checkpoints
 from ddrive.pipeline import (
     TRAINING_ARTIFACTS,
     TrainOptions,
@@ -42,7 +43,6 @@ from ddrive.store import (
     read_verified,
     remove_temp_files,
     run_lock,
-    write_run_json,
 )
 from ddrive.sweep.grid import SweepSpec, shard, sweep_id
 
@@ -277,9 +277,7 @@ def _drop_damaged_checkpoint(folder: Path) -> None:
                 record = read_run_json(folder)  # again, under the lock: another process may have written it
                 if (record.get("progress") or {}).get("checkpoint") == checkpoint:
                     log.warning("%s; run %s is finished and does not need it: removed", error, record["run_id"])
-                    (folder / checkpoint["file"]).unlink(missing_ok=True)
-                    record["progress"]["checkpoint"] = None
-                    write_run_json(folder, record)
+                    drop_checkpoints(folder, record)
         except BusyError:
             pass
 
