@@ -199,28 +199,49 @@ class BatchedDiffDrive:
         episode ends; one BatchStep for the whole period, with the rewards summed.
 
         A robot whose period is over (or whose episode ended and restarted) waits: its state
-        and episode clock are put back after each further step of the others.
+        and episode clock stay as they are while the others take further steps.
         """
         first = self.step(actions)
         if repeat.max() == 1:
             return first
-        reward, final_state, goal = first.reward.copy(), first.final_state.copy(), first.in_goal.copy()
+        reward, final_state = first.reward.copy(), first.final_state.copy()
         terminated, truncated, episode_step = first.terminated.copy(), first.truncated.copy(), first.episode_step.copy()
         active = ~(terminated | truncated) & (repeat > 1)
-        zero = np.zeros_like(first.applied_action)
         for k in range(1, int(repeat.max())):
             if not active.any():
                 break
-            waiting = self.state.copy()
-            out = self.step(np.where(active[:, None], actions, zero))
-            self.state[~active] = waiting[~active]
-            self.episode_step[~active] -= 1
-            reward[active] += out.reward[active]
-            final_state[active], goal[active], episode_step[active] = out.final_state[active], out.in_goal[active], out.episode_step[active]
-            terminated |= active & out.terminated
-            truncated |= active & out.truncated
-            active &= ~(out.terminated | out.truncated) & (repeat > k + 1)
+            now_terminated, now_truncated = self._held_substep(first.omega_v, active, reward, final_state, episode_step)
+            terminated |= now_terminated
+            truncated |= now_truncated
+            active &= ~(now_terminated | now_truncated) & (repeat > k + 1)
+        goal = in_goal(final_state, self._delta_arg)
         return BatchStep(self.state, final_state, reward, terminated, truncated, first.applied_action, first.omega_v, goal, first.episode_index, episode_step)
+
+    def _held_substep(
+        self, omega_v: np.ndarray, active: np.ndarray, reward: np.ndarray, final_state: np.ndarray, episode_step: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One more ΔT of the held body velocities for the ``active`` robots, adding into
+        ``reward``, ``final_state`` and ``episode_step`` in place; returns which of them
+        terminated and which hit the time limit (then restarted). The arithmetic is ``step``'s:
+        the same Euler step, cost and world limits."""
+        q_prev = self.state
+        q_next = euler_step(q_prev, omega_v, self.params.dt)
+        step_reward = self._reward(q_next, q_prev)
+        terminated = outside_world(q_next, self.params) & active
+        self.episode_step[active] += 1
+        truncated = (self.episode_step >= self.params.max_episode_steps) & ~terminated & active
+        reward[active] += step_reward[active]
+        final_state[active] = q_next[active]
+        episode_step[active] = self.episode_step[active]
+        state = np.where(active[:, None], q_next, q_prev)
+        ended = terminated | truncated
+        if ended.any():
+            robots = np.flatnonzero(ended)
+            self.episode_index[robots] += 1
+            self.episode_step[robots] = 0
+            state[robots] = self.start_states(robots, self.episode_index[robots])
+        self.state = state
+        return terminated, truncated
 
     def _reward(self, q_next: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
         if len(self._cost_groups) == 1:

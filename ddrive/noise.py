@@ -50,6 +50,8 @@ class NoiseParams:
     anneal_steps: int = 800
     floor: float = 0.0
     """σ never anneals below floor·σ (0: the noise vanishes)."""
+    scale: tuple[float, ...] = (1.0, 1.0)
+    """σ of each action component is σ·scale[i] (the relative-noise switch scales by the action limits)."""
 
 
 def annealed_sigma(sigma: np.ndarray, anneal_steps: np.ndarray, step: int, floor: np.ndarray | float = 0.0) -> np.ndarray:
@@ -64,17 +66,18 @@ class BatchedNoise:
     def __init__(self, params: Sequence[NoiseParams], seeds: Sequence[int], action_dim: int = 2) -> None:
         self.action_dim = action_dim
         self.is_ou = np.array([p.kind is NoiseKind.OU for p in params])
-        self.sigma = np.array([p.sigma for p in params], dtype=float)
+        self.sigma = np.array([p.sigma for p in params], dtype=float)[:, None] * np.array([p.scale for p in params], dtype=float)
         self.theta = np.array([p.theta for p in params], dtype=float)[:, None]
         self.mu = np.array([p.mu for p in params], dtype=float)[:, None]
         self.dt = np.array([p.dt for p in params], dtype=float)[:, None]
-        self.anneal_steps = np.array([p.anneal_steps for p in params], dtype=float)
-        self.floor = np.array([p.floor for p in params], dtype=float)
+        self.anneal_steps = np.array([p.anneal_steps for p in params], dtype=float)[:, None]
+        self.floor = np.array([p.floor for p in params], dtype=float)[:, None]
         self._step_keys = rng.stream_keys(seeds, STEP_STREAM)
         self._reset_keys = rng.stream_keys(seeds, RESET_STREAM)
         self.ou_state = np.zeros((len(params), action_dim))
 
     def sigma_at(self, step: int) -> np.ndarray:
+        """σ_n of every member and action component, (P, action_dim)."""
         return annealed_sigma(self.sigma, self.anneal_steps, step, self.floor)
 
     def restart(self, members: np.ndarray, episodes: np.ndarray, step: int) -> None:
@@ -82,14 +85,14 @@ class BatchedNoise:
         if not self.is_ou.any() or len(members) == 0:
             return
         z = rng.normals(self._reset_keys[members], episodes, self.action_dim)
-        sigma = self.sigma_at(step)[members, None]
+        sigma = self.sigma_at(step)[members]
         restarted = self.mu[members] + sigma * z
         self.ou_state[members] = np.where(self.is_ou[members, None], restarted, self.ou_state[members])
 
     def sample(self, step: int) -> np.ndarray:
         """The noise of global step ``step``, (P, action_dim); advances the OU state."""
         z = rng.normals(self._step_keys, step, self.action_dim)
-        sigma = self.sigma_at(step)[:, None]
+        sigma = self.sigma_at(step)
         gaussian = self.mu + sigma * z
         if not self.is_ou.any():
             return gaussian

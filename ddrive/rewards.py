@@ -65,15 +65,28 @@ def thresholds(delta: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if delta_arr.ndim == 0:
         v = vicinity(float(delta_arr))
         return np.asarray(v.d_s), np.asarray(v.alpha_s)
+    key = (delta_arr.shape, delta_arr.tobytes())
+    cached = _THRESHOLDS.get(key)
+    if cached is not None:
+        return cached
     d_s = np.full(delta_arr.shape, np.nan)
     alpha_s = np.full(delta_arr.shape, np.nan)
-    for key, v in VICINITY.items():
-        match = delta_arr == key
+    for value, v in VICINITY.items():
+        match = delta_arr == value
         d_s[match], alpha_s[match] = v.d_s, v.alpha_s
     if np.isnan(d_s).any():
         bad = delta_arr[np.isnan(d_s)].flat[0]
         raise choice_error("delta", float(bad), DELTAS)
+    d_s.setflags(write=False)
+    alpha_s.setflags(write=False)
+    if len(_THRESHOLDS) >= 256:
+        _THRESHOLDS.clear()
+    _THRESHOLDS[key] = (d_s, alpha_s)
     return d_s, alpha_s
+
+
+_THRESHOLDS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+"""Thresholds of δ arrays already seen (read-only): a population asks for the same ones every step."""
 
 
 def in_goal(q: np.ndarray, delta: float | np.ndarray) -> np.ndarray:

@@ -72,11 +72,11 @@ def atomic_write_bytes(path: Path, data: bytes) -> str:
     try:
         os.fchmod(fd, 0o666 & ~_UMASK)
         with os.fdopen(fd, "wb") as f:
-            half = len(data) // 2
-            f.write(data[:half])
+            view, half = memoryview(data), len(data) // 2
+            f.write(view[:half])
             f.flush()
             faults.point(f"{kind}:partial")
-            f.write(data[half:])
+            f.write(view[half:])
             f.flush()
             os.fsync(f.fileno())
         faults.point(f"{kind}:synced")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from ddrive.ddpg.recipes import canonical_name, recipe_fields, recipe_switches
 from ddrive.env import BatchedDiffDrive, RobotSpec
 from ddrive.errors import ConfigError
 from ddrive.model import DEFAULT_PARAMS, euler_step
-from ddrive.noise import annealed_sigma
+from ddrive.noise import BatchedNoise, annealed_sigma
 from ddrive.rollout import held_policy
 from ddrive.sweep.grid import SweepSpec
 
@@ -53,6 +54,21 @@ def test_noise_floor_stops_the_annealing():
     assert annealed_sigma(sigma, anneal, 400, np.array([0.2, 0.2])).tolist() == [0.5, 0.25]
     assert annealed_sigma(sigma, anneal, 780, np.array([0.2, 0.0])).tolist() == pytest.approx([0.2, 0.5 * 20 / 800])
     assert annealed_sigma(sigma, anneal, 10_000, np.array([0.2, 0.0])).tolist() == [0.2, 0.0]
+
+
+def test_relative_noise_scales_sigma_by_each_action_limit():
+    config = TrainConfig(input_type="Omega", **recipe_fields("paper+relnoise"))
+    wheel = 1.0 / DEFAULT_PARAMS.wheel_radius  # the bounded wheel-speed limit, 38.46 rad/s
+    assert config.noise_params.sigma == 0.3 and config.noise_params.scale == pytest.approx((wheel, wheel))
+    assert TrainConfig(input_type="U", noise_relative=True, noise_sigma=0.5).noise_params.scale == (math.pi, 1.0)
+    assert TrainConfig(input_type="Omega").noise_params.scale == (1.0, 1.0)  # the paper: 1 rad/s per wheel
+    members = [TrainConfig(input_type="U", noise_relative=True, noise_sigma=0.3, noise_floor=0.2, seed=s) for s in range(4000)]
+    noise = BatchedNoise([c.noise_params for c in members], [c.seed for c in members])
+    std_start, std_late = noise.sample(0).std(axis=0), noise.sample(5000).std(axis=0)
+    np.testing.assert_allclose(std_start, [0.3 * math.pi, 0.3], rtol=0.05)
+    np.testing.assert_allclose(std_late, [0.2 * 0.3 * math.pi, 0.2 * 0.3], rtol=0.05)  # annealed to its floor
+    with pytest.raises(ConfigError, match="noise_relative"):
+        TrainConfig(noise_relative="yes")
 
 
 def test_a_held_action_is_that_many_euler_steps_and_the_rewards_add_up():

@@ -14,6 +14,8 @@ from ddrive.cli.switches import (
     GammaOption,
     HiddenOption,
     NoiseFloorOption,
+    NoiseRelativeOption,
+    NoiseSigmaOption,
     RecipeOption,
     RepeatOption,
     RewardScaleOption,
@@ -41,6 +43,8 @@ def train(
     log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap.")] = 10,
     log_all: Annotated[bool, typer.Option("--log-all", help="Log every training episode to MCAP (same as --log-every 1).")] = False,
     recipe: RecipeOption = "paper",
+    noise_sigma: NoiseSigmaOption = None,
+    noise_relative: NoiseRelativeOption = None,
     noise_floor: NoiseFloorOption = None,
     noise_anneal_steps: AnnealOption = None,
     action_repeat: RepeatOption = None,
@@ -60,7 +64,7 @@ def train(
     from ddrive.pipeline import train as train_run
     from ddrive.store import Store
 
-    switches = switch_overrides(noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
+    switches = switch_overrides(noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
     config = TrainConfig(
         input_type=input_type.value, cost=cost, noise=noise.value, delta=delta, seed=seed, steps=steps,
         profile=profile.value, spawn=spawn.value, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),

@@ -14,6 +14,8 @@ from ddrive.cli.switches import (
     GammaOption,
     HiddenOption,
     NoiseFloorOption,
+    NoiseRelativeOption,
+    NoiseSigmaOption,
     RepeatOption,
     RewardScaleOption,
 )
@@ -41,6 +43,8 @@ def sweep(
     backend: Annotated[str, typer.Option(help="local (processes on this machine) or ray (tasks on a Ray cluster; pip install 'ddrive[ray]').")] = "local",
     address: Annotated[Optional[str], typer.Option(help="With --backend ray: the cluster address (default: start a local Ray instance).")] = None,
     recipes: Annotated[str, typer.Option(help="Comma-separated recipes, an axis like the others: paper, parking, paper+SWITCH+… (see ddrive train --help).")] = "paper",
+    noise_sigma: NoiseSigmaOption = None,
+    noise_relative: NoiseRelativeOption = None,
     noise_floor: NoiseFloorOption = None,
     noise_anneal_steps: AnnealOption = None,
     action_repeat: RepeatOption = None,
@@ -59,7 +63,7 @@ def sweep(
     from ddrive.sweep.grid import SweepSpec, parse_shard
     from ddrive.sweep.runner import run_sweep
 
-    switches = switch_overrides(noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
+    switches = switch_overrides(noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
     if paper:
         spec = SweepSpec(profile=profile.value, recipes=tuple(_split(recipes)), overrides=switches)
     else:

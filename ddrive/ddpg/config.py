@@ -68,6 +68,9 @@ class TrainConfig:
     transition and one gradient step per action, the rewards of the held steps summed."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this before they enter the replay memory."""
+    noise_relative: bool = False
+    """σ is a fraction of each action component's limit (σ_i = σ·limit_i) instead of an
+    absolute value in the action's units (the paper: 1 rad/s or m/s for U and for Ω alike)."""
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -104,6 +107,8 @@ class TrainConfig:
         if not (isinstance(self.noise_floor, (int, float)) and 0.0 <= self.noise_floor <= 1.0):
             raise ConfigError(f"noise_floor must be a fraction in [0, 1], got {self.noise_floor!r}")
         _positive_finite("reward_scale", self.reward_scale)
+        if not isinstance(self.noise_relative, bool):
+            raise ConfigError(f"noise_relative must be true or false, got {self.noise_relative!r}")
         if not isinstance(self.recipe, str) or not self.recipe:
             raise ConfigError(f"recipe must be a non-empty name, got {self.recipe!r}")
         for name in ("actor_hidden", "critic_hidden"):
@@ -117,7 +122,8 @@ class TrainConfig:
     @property
     def noise_params(self) -> NoiseParams:
         sigma = DEFAULT_SIGMA[self.noise] if self.noise_sigma is None else self.noise_sigma
-        return NoiseParams(self.noise, sigma, self.ou_theta, 0.0, self.ou_dt, self.noise_anneal_steps, self.noise_floor)
+        scale = tuple(float(x) for x in self.robot.action_limits(self.input_type)) if self.noise_relative else (1.0, 1.0)
+        return NoiseParams(self.noise, sigma, self.ou_theta, 0.0, self.ou_dt, self.noise_anneal_steps, self.noise_floor, scale)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of every field (enums as their values)."""
@@ -164,7 +170,7 @@ class TrainConfig:
         )
 
 
-PAPER_DEFAULTS = {"recipe": "paper", "noise_floor": 0.0, "action_repeat": 1, "reward_scale": 1.0}
+PAPER_DEFAULTS = {"recipe": "paper", "noise_floor": 0.0, "action_repeat": 1, "reward_scale": 1.0, "noise_relative": False}
 """Fields added for recipes, at the values that make a run the paper's."""
 
 

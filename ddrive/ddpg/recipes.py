@@ -15,6 +15,7 @@ from ddrive.errors import ConfigError, choice_error
 
 SWITCHES: dict[str, dict[str, Any]] = {
     "floor": {"noise_floor": 0.2},
+    "relnoise": {"noise_relative": True, "noise_sigma": 0.3},
     "anneal": {"noise_anneal_steps": 8_000},
     "repeat": {"action_repeat": 10},
     "gamma": {"gamma": 0.998},

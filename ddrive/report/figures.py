@@ -77,7 +77,7 @@ def fig4_noise(path: Path, steps: int = 1200) -> Path:
         noise.restart(np.array([0]), np.array([0]), 0)
         samples = np.array([noise.sample(n)[0, 0] for n in range(steps)])
         ax.plot(samples, linewidth=0.8, label="noise on action 0")
-        ax.plot([float(noise.sigma_at(n)[0]) for n in range(steps)], "k--", label="σ_n")
+        ax.plot([float(noise.sigma_at(n)[0, 0]) for n in range(steps)], "k--", label="σ_n")
         ax.set(xlabel="global step n", ylabel="noise (action units)", title=f"{kind.value}: σ = {sigma}, annealed to 0 at n = 800")
         ax.legend(fontsize=8)
     fig.suptitle("Fig. 4 — exploration noise realisations")
