@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import platform
+import struct
 import time
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -365,8 +366,6 @@ def _finish(member: _Member, trainer, index: int, step_table: np.ndarray) -> Non
 
 def actor_bytes(config: TrainConfig, arrays: dict[str, np.ndarray]) -> bytes:
     """The actor as safetensors bytes, with what a deployment needs in its metadata."""
-    from safetensors.numpy import save
-
     from ddrive.model import effective_limits
 
     metadata = {
@@ -378,9 +377,25 @@ def actor_bytes(config: TrainConfig, arrays: dict[str, np.ndarray]) -> bytes:
         "profile": config.profile.value,
         "action_limits": json.dumps([float(v) for v in effective_limits(config.input_type, config.profile, config.robot)]),
         "state_layout": json.dumps(["theta", "x", "y"]),
+        "observation": config.observation,
         "ddrive_version": ddrive.__version__,
     }
-    return save({name: np.ascontiguousarray(a, dtype=np.float32) for name, a in arrays.items()}, metadata=metadata)
+    return safetensors_bytes(arrays, metadata)
+
+
+def safetensors_bytes(arrays: dict[str, np.ndarray], metadata: dict[str, str]) -> bytes:
+    """float32 tensors in the safetensors format, byte for byte the same for the same input:
+    names and metadata in sorted order (the safetensors library orders its header at random)."""
+    header: dict[str, Any] = {"__metadata__": dict(sorted(metadata.items()))}
+    chunks, offset = [], 0
+    for name in sorted(arrays):
+        data = np.ascontiguousarray(arrays[name], dtype="<f4")
+        header[name] = {"dtype": "F32", "shape": list(data.shape), "data_offsets": [offset, offset + data.nbytes]}
+        chunks.append(data.tobytes())
+        offset += data.nbytes
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)  # the tensor data starts 8-byte aligned
+    return struct.pack("<Q", len(text)) + text + b"".join(chunks)
 
 
 def load_actor(folder: Path, record: dict[str, Any]) -> dict[str, np.ndarray]:
@@ -477,7 +492,7 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
             runs.append((i, folder, record, run_config(record, folder)))
         groups: dict[tuple, list] = {}
         for run in runs:
-            groups.setdefault((run[3].robot, run[3].actor_hidden, run[3].action_repeat), []).append(run)
+            groups.setdefault((run[3].robot, run[3].actor_hidden, run[3].action_repeat, run[3].observation), []).append(run)
         for group in groups.values():
             started = time.perf_counter()
             configs = [config for *_, config in group]

@@ -149,6 +149,65 @@ def test_one_ddpg_update_matches_a_hand_written_reference(profile):
     assert not torch.equal(trainer.nets.actor, before["actor"])
 
 
+def test_one_td3_update_matches_a_hand_written_reference():
+    """Twin critics regress to the smaller target value of the smoothed target action; the
+    actor and the targets move only every second update (TD3, policy_delay = 2)."""
+    from ddrive import rng
+    from ddrive.ddpg.recipes import recipe_fields
+
+    configs = [TrainConfig(input_type=i, seed=s, steps=1000, warmup_steps=0, **recipe_fields("paper+td3")) for i, s in (("U", 0), ("Omega", 1))]
+    trainer = PopulationTrainer(configs)
+    gen = np.random.default_rng(1)
+    for _ in range(64):
+        trainer.replay.add(gen.normal(size=(2, 3)), gen.normal(size=(2, 2)) * 3, gen.normal(size=2) * 10, gen.normal(size=(2, 3)), (gen.random(2) < 0.2).astype(float))
+    names = ("actor", "critic", "actor_target", "critic_target")
+    trainer.step = 5  # update 5 of a delay of 2: the critics only
+    before = {name: getattr(trainer.nets, name).clone() for name in names}
+    indices = trainer.replay.sample_indices(32, 5)
+    trainer._learn()
+    assert torch.equal(trainer.nets.actor, before["actor"]) and torch.equal(trainer.nets.actor_target, before["actor_target"])
+    assert torch.equal(trainer.nets.critic_target, before["critic_target"])
+    for m, config in enumerate(configs):
+        rows = trainer.replay.data[m, indices[m]]
+        s, a, r, s2, d = rows[:, :3], rows[:, 3:5], rows[:, 5:6], rows[:, 6:9], rows[:, 9:10]
+        limits = torch.tensor(config.robot.action_limits(config.input_type), dtype=torch.float32)
+        actor_t, _ = _reference_mlp(trainer.actor_layout, before["actor_target"][m])
+        critic_t = [_reference_mlp(trainer.critic_layout, before["critic_target"][m + 2 * k])[0] for k in (0, 1)]
+        z = torch.tensor(rng.normals(rng.stream_keys([config.seed], "td3-smoothing"), 5, 64)[0].reshape(32, 2), dtype=torch.float32)
+        with torch.no_grad():
+            smoothed = limits * torch.tanh(actor_t(s2)) + torch.clamp(0.2 * limits * z, -0.5 * limits, 0.5 * limits)
+            smoothed = torch.maximum(torch.minimum(smoothed, limits), -limits)
+            x2 = torch.cat([s2, smoothed], dim=1)
+            y = r + 0.99 * (1 - d) * torch.minimum(critic_t[0](x2), critic_t[1](x2))
+        for k in (0, 1):
+            critic, critic_params = _reference_mlp(trainer.critic_layout, before["critic"][m + 2 * k])
+            (0.5 * ((y - critic(torch.cat([s, a], dim=1))) ** 2).mean()).backward()
+            torch.nn.utils.clip_grad_norm_(critic_params, 1.0)
+            zeros = [torch.zeros_like(p) for p in critic_params]
+            new_critic, _, _ = _keras_adam(critic_params, zeros, zeros, 1, 1e-3)
+            assert torch.allclose(trainer.nets.critic[m + 2 * k], _flat_of(new_critic), atol=1e-6)
+    trainer.step = 6  # the next update: the actor under the updated first critic, then every target
+    critics_before = trainer.nets.critic.clone()
+    indices = trainer.replay.sample_indices(32, 6)
+    trainer._learn()
+    for m, config in enumerate(configs):
+        s = trainer.replay.data[m, indices[m]][:, :3]
+        limits = torch.tensor(config.robot.action_limits(config.input_type), dtype=torch.float32)
+        actor, actor_params = _reference_mlp(trainer.actor_layout, before["actor"][m])
+        critic1, _ = _reference_mlp(trainer.critic_layout, trainer.nets.critic[m])
+        for p in critic1.parameters():
+            p.requires_grad_(False)
+        (-critic1(torch.cat([s, limits * torch.tanh(actor(s))], dim=1)).mean()).backward()
+        torch.nn.utils.clip_grad_norm_(actor_params, 1.0)
+        zeros = [torch.zeros_like(p) for p in actor_params]
+        new_actor, _, _ = _keras_adam(actor_params, zeros, zeros, 1, 1e-3)
+        assert torch.allclose(trainer.nets.actor[m], _flat_of(new_actor), atol=1e-6)
+        assert torch.allclose(trainer.nets.actor_target[m], 0.001 * _flat_of(new_actor) + 0.999 * before["actor_target"][m], atol=1e-7)
+        for row in (m, m + 2):
+            assert torch.allclose(trainer.nets.critic_target[row], 0.001 * trainer.nets.critic[row] + 0.999 * before["critic_target"][row], atol=1e-7)
+    assert not torch.equal(trainer.nets.critic, critics_before)
+
+
 def test_adam_step_is_keras_form():
     params, grad = torch.tensor([[1.0, -2.0]]), torch.tensor([[0.5, -0.1]])
     state = AdamState.zeros_like(params)

@@ -16,7 +16,7 @@ from ddrive.cli import app
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.trainer import PopulationTrainer
 from ddrive.evaluate import validate
-from ddrive.pipeline import TrainOptions, evaluate_run, train
+from ddrive.pipeline import TrainOptions, evaluate_run, safetensors_bytes, train
 from ddrive.rollout import constant_policy
 from ddrive.store import Store, read_run_json
 
@@ -39,7 +39,21 @@ def test_same_config_and_seed_give_identical_runs(tmp_path):
     actor_a, actor_b = _actor(a.path), _actor(b.path)
     assert all(np.array_equal(actor_a[k], actor_b[k]) for k in actor_a)
     assert (a.path / "train/episodes.parquet").read_bytes() == (b.path / "train/episodes.parquet").read_bytes()
+    assert (a.path / "actor.safetensors").read_bytes() == (b.path / "actor.safetensors").read_bytes()
     assert evaluate_run(a.run_id, Store(tmp_path / "a")).rows == evaluate_run(b.run_id, Store(tmp_path / "b")).rows
+
+
+def test_actor_files_are_standard_safetensors_with_a_sorted_header():
+    from safetensors import safe_open
+    from safetensors.numpy import load
+
+    arrays = {"l1.weight": np.arange(6, dtype=np.float32).reshape(2, 3), "l0.bias": np.array([0.5, -1.0], dtype=np.float32)}
+    data = safetensors_bytes(arrays, {"b": "2", "a": "1"})
+    assert data == safetensors_bytes(dict(reversed(arrays.items())), {"a": "1", "b": "2"})
+    loaded = load(data)
+    assert sorted(loaded) == ["l0.bias", "l1.weight"] and all(np.array_equal(loaded[k], arrays[k]) for k in arrays)
+    header_size = int.from_bytes(data[:8], "little")
+    assert header_size % 8 == 0 and data[8 : 8 + header_size].startswith(b'{"__metadata__":{"a":"1","b":"2"}')
 
 
 def test_sigkill_then_rerun_resumes_to_the_uninterrupted_actor(tmp_path):

@@ -133,6 +133,43 @@ def test_a_run_with_held_actions_validates_and_exports_with_the_same_period(tmp_
     assert exported.closed_loop["same_success_and_escape"]  # onnxruntime, holding actions the same way, agrees
 
 
+def test_sincos_features_are_continuous_where_theta_wraps():
+    import torch
+
+    from ddrive.ddpg.policy import features
+
+    states = torch.tensor([[math.pi / 2, 0.3, -0.4], [math.pi, 1.0, 2.0], [-math.pi, 1.0, 2.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    out = features(states, "sincos")
+    np.testing.assert_allclose(out[0].numpy(), [1.0, 0.0, 0.3, -0.4], atol=1e-15)
+    np.testing.assert_allclose(out[1].numpy(), out[2].numpy(), atol=1e-15)  # θ = π and θ = −π are one pose
+    np.testing.assert_array_equal(out[3].numpy(), [0.0, 1.0, 0.0, 0.0])
+    assert features(states, "raw") is states
+    assert TrainConfig(observation="sincos").population_key() != TrainConfig().population_key()
+    with pytest.raises(ConfigError, match="unknown observation 'polar'"):
+        TrainConfig(observation="polar")
+
+
+def test_a_sincos_run_trains_and_exports_in_every_format_taking_the_raw_state(tmp_path):
+    from ddrive.ddpg.policy import ActorPolicy
+    from ddrive.export.exporter import export_run
+    from ddrive.export.onnx_format import OnnxPolicy
+    from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
+    from ddrive.store import Store, read_run_json
+
+    store = Store(tmp_path / "store")
+    config = TrainConfig(input_type="Omega", steps=400, cost="c1", **recipe_fields("paper+sincos"))
+    result = train(config, store, TrainOptions(checkpoint_every=400, log_every=1))
+    assert read_run_json(result.path)["config"]["observation"] == "sincos"
+    assert evaluate_run(result.run_id, store, 2).means["mean_J_xy"] > 0
+    exported = export_run(result.run_id, store, ["onnx", "torchscript", "c"], tmp_path / "export")
+    assert set(exported.parity) == {"onnx", "torchscript", "c"} and max(exported.parity.values()) <= 1e-5
+    onnx = OnnxPolicy((tmp_path / "export" / "actor.onnx").read_bytes())
+    states = np.array([[math.pi, 0.4, -0.2], [-math.pi, 0.4, -0.2], [0.5, -1.0, 0.3]])
+    torch_actions = ActorPolicy(config, load_actor(result.path, read_run_json(result.path)))(states)
+    np.testing.assert_allclose(onnx(states), torch_actions, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(onnx(states[:1]), onnx(states[1:2]), rtol=1e-5, atol=1e-5)  # continuous through ±π
+
+
 def test_recipe_report_groups_runs_by_recipe_and_averages_their_seeds(tmp_path):
     from ddrive.pipeline import TrainOptions, evaluate_run, train
     from ddrive.report.recipes import build_recipe_report
@@ -155,3 +192,26 @@ def test_recipe_report_groups_runs_by_recipe_and_averages_their_seeds(tmp_path):
     assert {r["input_type"] for r in summary["references"]} == {"U"} and summary["references"][0]["success_rate"] == 1.0
     text = (tmp_path / "out" / "recipes.md").read_text()
     assert "| paper+floor | U | c2 |" in text and all((tmp_path / "out" / f).stat().st_size > 1000 for f in ("recipes-learning.png", "recipes-best-U.png"))
+
+
+def test_td3_members_learn_alone_what_they_learn_together_and_resume_exactly():
+    import torch
+
+    from ddrive.ddpg.trainer import PopulationTrainer
+
+    td3 = recipe_fields("paper+td3")
+    member = TrainConfig(input_type="Omega", cost="c3", seed=2, steps=600, **td3)
+    others = [TrainConfig(input_type="U", cost="c8", seed=5, steps=600, **(td3 | {"target_noise": 0.4})), TrainConfig(cost="c1", seed=7, steps=600, **td3)]
+    alone, together = PopulationTrainer([member]), PopulationTrainer([others[0], member, others[1]])
+    alone.run()
+    together.run()
+    assert together.nets.critic.shape[0] == 6  # two critics per member
+    assert torch.equal(alone.nets.actor[0], together.nets.actor[1])
+    assert torch.equal(alone.nets.critic[[0, 1]], together.nets.critic[[1, 4]])  # member 1's critics are rows 1 and P + 1
+    first_half = PopulationTrainer([member])
+    first_half.run(300)
+    resumed = PopulationTrainer([member])
+    resumed.load_member_states(list(first_half.member_states()))
+    resumed.run()
+    for name in ("actor", "critic", "actor_target", "critic_target"):
+        assert torch.equal(getattr(resumed.nets, name), getattr(alone.nets, name)), name

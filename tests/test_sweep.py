@@ -162,3 +162,15 @@ def test_ray_backend_matches_the_local_backend(tmp_path, clean_sweep):
     assert result.exit_code == 0, result.output
     assert _same_actors(_actors(tmp_path), _actors(clean_sweep))
     assert _evals(tmp_path) == _evals(clean_sweep)
+
+
+def test_the_default_jobs_follow_the_cpu_affinity_not_the_machine(monkeypatch):
+    import os
+
+    from ddrive.sweep import runner
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 64)
+    assert runner.available_cores() == 1
+    monkeypatch.delattr(os, "sched_getaffinity")
+    assert runner.available_cores() == 64

@@ -16,6 +16,7 @@ from ddrive.cli.switches import (
     NoiseFloorOption,
     NoiseRelativeOption,
     NoiseSigmaOption,
+    ObservationOption,
     RecipeOption,
     RepeatOption,
     RewardScaleOption,
@@ -43,6 +44,7 @@ def train(
     log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap.")] = 10,
     log_all: Annotated[bool, typer.Option("--log-all", help="Log every training episode to MCAP (same as --log-every 1).")] = False,
     recipe: RecipeOption = "paper",
+    observation: ObservationOption = None,
     noise_sigma: NoiseSigmaOption = None,
     noise_relative: NoiseRelativeOption = None,
     noise_floor: NoiseFloorOption = None,
@@ -64,7 +66,7 @@ def train(
     from ddrive.pipeline import train as train_run
     from ddrive.store import Store
 
-    switches = switch_overrides(noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
+    switches = switch_overrides(observation, noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
     config = TrainConfig(
         input_type=input_type.value, cost=cost, noise=noise.value, delta=delta, seed=seed, steps=steps,
         profile=profile.value, spawn=spawn.value, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),

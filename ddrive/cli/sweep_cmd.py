@@ -16,6 +16,7 @@ from ddrive.cli.switches import (
     NoiseFloorOption,
     NoiseRelativeOption,
     NoiseSigmaOption,
+    ObservationOption,
     RepeatOption,
     RewardScaleOption,
 )
@@ -35,7 +36,7 @@ def sweep(
     profile: Annotated[ProfileChoice, typer.Option(help="bounded (tanh actor, clipped actions) or paper (linear actor, unbounded).")] = ProfileChoice.bounded,
     paper: Annotated[bool, typer.Option("--paper", help="The paper's grid: 2 inputs × 8 costs × 2 noises × 3 δ × 4 seeds = 384 runs of 160,000 steps (overrides the axes and --steps).")] = False,
     store: StoreOption = DEFAULT_STORE,
-    jobs: Annotated[Optional[int], typer.Option(help="Worker processes, each training a population on its share of the cores (default: one per core).")] = None,
+    jobs: Annotated[Optional[int], typer.Option(help="Worker processes, each training a population on its share of the cores (default: one per core this process may use, from its CPU affinity, e.g. under taskset or Slurm).")] = None,
     shard: Annotated[Optional[str], typer.Option(help="Take shard I of N of the grid, 'I/N' with 0 <= I < N, for job arrays; the N shards cover the grid exactly.")] = None,
     tests: Annotated[int, typer.Option(help="Validation tests per run.")] = 10,
     checkpoint_every: Annotated[int, typer.Option(help="Checkpoint every run every N steps; rerun the same command to resume.")] = 10_000,
@@ -43,6 +44,7 @@ def sweep(
     backend: Annotated[str, typer.Option(help="local (processes on this machine) or ray (tasks on a Ray cluster; pip install 'ddrive[ray]').")] = "local",
     address: Annotated[Optional[str], typer.Option(help="With --backend ray: the cluster address (default: start a local Ray instance).")] = None,
     recipes: Annotated[str, typer.Option(help="Comma-separated recipes, an axis like the others: paper, parking, paper+SWITCH+… (see ddrive train --help).")] = "paper",
+    observation: ObservationOption = None,
     noise_sigma: NoiseSigmaOption = None,
     noise_relative: NoiseRelativeOption = None,
     noise_floor: NoiseFloorOption = None,
@@ -63,7 +65,7 @@ def sweep(
     from ddrive.sweep.grid import SweepSpec, parse_shard
     from ddrive.sweep.runner import run_sweep
 
-    switches = switch_overrides(noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
+    switches = switch_overrides(observation, noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
     if paper:
         spec = SweepSpec(profile=profile.value, recipes=tuple(_split(recipes)), overrides=switches)
     else:

@@ -6,10 +6,11 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-RecipeOption = Annotated[str, typer.Option(help="Recipe: paper (the faithful reproduction), parking (recommended: paper+floor+anneal+repeat+scale; give it --steps 160000 transitions), or paper+SWITCH+… with switches floor, relnoise, anneal, repeat, gamma, scale, wide, batch (docs/results/recipes/). The options below override it.")]
+RecipeOption = Annotated[str, typer.Option(help="Recipe: paper (the faithful reproduction), parking (recommended for U: paper+floor+anneal+repeat+scale, best with --steps 320000 transitions), parking+relnoise (recommended for Omega), or paper+SWITCH+… with switches floor, relnoise, sincos, td3, anneal, repeat, gamma, scale, wide, batch (docs/results/recipes/). The options below override it.")]
 NoiseFloorOption = Annotated[Optional[float], typer.Option(help="σ anneals to this fraction of itself instead of 0 (recipe switch floor: 0.2).")]
 NoiseSigmaOption = Annotated[Optional[float], typer.Option(help="σ of the exploration noise (paper: 1 for gaussian, 0.5 for ou; switch relnoise: 0.3 of each action's limit).")]
 NoiseRelativeOption = Annotated[Optional[bool], typer.Option("--noise-relative/--noise-absolute", help="σ as a fraction of each action's limit (switch relnoise) or in the action's own units (paper).", show_default=False)]
+ObservationOption = Annotated[Optional[str], typer.Option(help="What the networks see: raw [θ, x, y] (paper) or sincos [sin θ, cos θ, x, y] (switch sincos); exports take [θ, x, y] either way.", show_default=False)]
 AnnealOption = Annotated[Optional[int], typer.Option(help="Steps over which σ anneals (paper: 800; switch anneal: 8000).")]
 RepeatOption = Annotated[Optional[int], typer.Option(help="Hold each action for N steps of ΔT = 5 ms, one transition per action (paper: 1; switch repeat: 10).")]
 GammaOption = Annotated[Optional[float], typer.Option(help="Discount factor per transition (paper: 0.99; switch gamma: 0.998).")]
@@ -19,14 +20,14 @@ BatchOption = Annotated[Optional[int], typer.Option(help="Minibatch size (paper:
 
 
 def switch_overrides(
-    noise_sigma: float | None, noise_relative: bool | None, noise_floor: float | None, noise_anneal_steps: int | None, action_repeat: int | None, gamma: float | None,
+    observation: str | None, noise_sigma: float | None, noise_relative: bool | None, noise_floor: float | None, noise_anneal_steps: int | None, action_repeat: int | None, gamma: float | None,
     reward_scale: float | None, actor_hidden: str | None, critic_hidden: str | None, batch_size: int | None,
 ) -> dict[str, Any]:
     """The switches given on the command line, as TrainConfig fields."""
     from ddrive.cli.common import parse_ints
 
     values = {
-        "noise_sigma": noise_sigma, "noise_relative": noise_relative, "noise_floor": noise_floor, "noise_anneal_steps": noise_anneal_steps, "action_repeat": action_repeat, "gamma": gamma,
+        "observation": observation, "noise_sigma": noise_sigma, "noise_relative": noise_relative, "noise_floor": noise_floor, "noise_anneal_steps": noise_anneal_steps, "action_repeat": action_repeat, "gamma": gamma,
         "reward_scale": reward_scale, "batch_size": batch_size,
         "actor_hidden": parse_ints(actor_hidden, "--actor-hidden") if actor_hidden is not None else None,
         "critic_hidden": parse_ints(critic_hidden, "--critic-hidden") if critic_hidden is not None else None,

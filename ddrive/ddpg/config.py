@@ -9,10 +9,14 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from ddrive.env import RobotSpec
-from ddrive.errors import ConfigError
+from ddrive.errors import ConfigError, choice_error
 from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Spawn
 from ddrive.noise import DEFAULT_SIGMA, NoiseKind, NoiseParams
 from ddrive.rewards import check_cost, check_delta
+
+
+OBSERVATIONS = ("raw", "sincos")
+"""What the networks may see of the state [θ, x, y] (see ``ddrive.ddpg.policy.features``)."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +72,18 @@ class TrainConfig:
     transition and one gradient step per action, the rewards of the held steps summed."""
     reward_scale: float = 1.0
     """Rewards are multiplied by this before they enter the replay memory."""
+    observation: str = "raw"
+    """What the networks see of the state: raw ``[θ, x, y]`` (the paper) or sincos
+    ``[sin θ, cos θ, x, y]``, continuous where θ wraps at ±π. Exports still take [θ, x, y]."""
+    twin_critics: bool = False
+    """TD3: two critics, the target the smaller of their target values (DDPG: one critic)."""
+    policy_delay: int = 1
+    """TD3: the actor and every target network update once per this many critic updates."""
+    target_noise: float = 0.0
+    """TD3 target-policy smoothing: Gaussian noise of this fraction of each action's scale
+    (its limit, or 1 when unbounded), clipped at ``target_noise_clip``, added to the target
+    actor's action in the critic target (DDPG: 0)."""
+    target_noise_clip: float = 0.5
     noise_relative: bool = False
     """σ is a fraction of each action component's limit (σ_i = σ·limit_i) instead of an
     absolute value in the action's units (the paper: 1 rad/s or m/s for U and for Ω alike)."""
@@ -107,6 +123,15 @@ class TrainConfig:
         if not (isinstance(self.noise_floor, (int, float)) and 0.0 <= self.noise_floor <= 1.0):
             raise ConfigError(f"noise_floor must be a fraction in [0, 1], got {self.noise_floor!r}")
         _positive_finite("reward_scale", self.reward_scale)
+        _int_at_least("policy_delay", self.policy_delay, 1)
+        for name in ("target_noise", "target_noise_clip"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not isinstance(self.twin_critics, bool):
+            raise ConfigError(f"twin_critics must be true or false, got {self.twin_critics!r}")
+        if self.observation not in OBSERVATIONS:
+            raise choice_error("observation", self.observation, OBSERVATIONS)
         if not isinstance(self.noise_relative, bool):
             raise ConfigError(f"noise_relative must be true or false, got {self.noise_relative!r}")
         if not isinstance(self.recipe, str) or not self.recipe:
@@ -166,11 +191,15 @@ class TrainConfig:
         as often as its longest period needs). Everything else may differ between members."""
         return (
             self.steps, self.warmup_steps, self.batch_size, self.memory_size, self.actor_hidden, self.critic_hidden,
-            self.actor_lr, self.critic_lr, self.adam_epsilon, self.robot, self.action_repeat,
+            self.actor_lr, self.critic_lr, self.adam_epsilon, self.robot, self.action_repeat, self.observation,
+            self.twin_critics, self.policy_delay,
         )
 
 
-PAPER_DEFAULTS = {"recipe": "paper", "noise_floor": 0.0, "action_repeat": 1, "reward_scale": 1.0, "noise_relative": False}
+PAPER_DEFAULTS = {
+    "recipe": "paper", "noise_floor": 0.0, "action_repeat": 1, "reward_scale": 1.0, "noise_relative": False, "observation": "raw",
+    "twin_critics": False, "policy_delay": 1, "target_noise": 0.0, "target_noise_clip": 0.5,
+}
 """Fields added for recipes, at the values that make a run the paper's."""
 
 

@@ -38,12 +38,25 @@ class ActorHead:
         return squashed if self.all_bounded else torch.where(self.bounded, squashed, grad)
 
 
+FEATURE_DIM = {"raw": OBS_DIM, "sincos": OBS_DIM + 1}
+"""The networks' input width for each observation kind."""
+
+
+def features(states: torch.Tensor, observation: str) -> torch.Tensor:
+    """What the networks see of states [..., 3] = [θ, x, y]: the states themselves (raw) or
+    [sin θ, cos θ, x, y] (sincos)."""
+    if observation == "raw":
+        return states
+    theta = states[..., :1]
+    return torch.cat([torch.sin(theta), torch.cos(theta), states[..., 1:]], dim=-1)
+
+
 def actor_layout(config: TrainConfig) -> MLPLayout:
-    return MLPLayout((OBS_DIM, *config.actor_hidden, ACTION_DIM))
+    return MLPLayout((FEATURE_DIM[config.observation], *config.actor_hidden, ACTION_DIM))
 
 
 def critic_layout(config: TrainConfig) -> MLPLayout:
-    return MLPLayout((OBS_DIM + ACTION_DIM, *config.critic_hidden, 1))
+    return MLPLayout((FEATURE_DIM[config.observation] + ACTION_DIM, *config.critic_hidden, 1))
 
 
 class ActorPolicy:
@@ -55,8 +68,10 @@ class ActorPolicy:
         configs = [configs] if isinstance(configs, TrainConfig) else list(configs)
         arrays = [arrays] if isinstance(arrays, dict) else list(arrays)
         layouts = {actor_layout(c) for c in configs}
-        if len(layouts) != 1:
-            raise ValueError("actors of one policy must share their layer sizes")
+        observations = {c.observation for c in configs}
+        if len(layouts) != 1 or len(observations) != 1:
+            raise ValueError("actors of one policy must share their layer sizes and observation")
+        self.observation = observations.pop()
         self.layout = layouts.pop()
         self.flat = torch.stack([self.layout.from_named_arrays(a) for a in arrays])
         self.layers = self.layout.layers(self.flat)
@@ -66,5 +81,5 @@ class ActorPolicy:
         n_runs = self.flat.shape[0]
         with torch.no_grad():
             x = torch.from_numpy(np.asarray(states, dtype=np.float32)).reshape(n_runs, -1, 3)
-            z, _ = forward(self.layers, x)
+            z, _ = forward(self.layers, features(x, self.observation))
             return self.head(z).reshape(-1, 2).double().numpy()

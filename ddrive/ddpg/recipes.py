@@ -16,6 +16,8 @@ from ddrive.errors import ConfigError, choice_error
 SWITCHES: dict[str, dict[str, Any]] = {
     "floor": {"noise_floor": 0.2},
     "relnoise": {"noise_relative": True, "noise_sigma": 0.3},
+    "sincos": {"observation": "sincos"},
+    "td3": {"twin_critics": True, "policy_delay": 2, "target_noise": 0.2, "target_noise_clip": 0.5},
     "anneal": {"noise_anneal_steps": 8_000},
     "repeat": {"action_repeat": 10},
     "gamma": {"gamma": 0.998},
@@ -29,8 +31,9 @@ NAMED: dict[str, tuple[str, ...]] = {
     "paper": (),
     "parking": ("floor", "anneal", "repeat", "scale"),
 }
-"""Named recipes and their switches. ``parking`` is the recommended one: the best combination
-of the ablation in docs/results/recipes/ (gamma and wide made it worse, batch was not measured)."""
+"""Named recipes and their switches. ``parking`` is the recommended one for U (the best
+combination of the ablation in docs/results/recipes/); for Ω add ``relnoise``
+(``parking+relnoise``): the paper's σ = 1 rad/s is 2.6 % of a wheel's speed range."""
 
 
 def recipe_fields(recipe: str) -> dict[str, Any]:

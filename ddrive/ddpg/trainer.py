@@ -18,14 +18,16 @@ import torch
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.networks import MLPLayout, backward, forward
 from ddrive.ddpg.optim import AdamState, adam_step_, clip_grad_norm_
-from ddrive.ddpg.policy import ActorHead, actor_layout, critic_layout
+from ddrive.ddpg.policy import FEATURE_DIM, ActorHead, actor_layout, critic_layout, features
 from ddrive.ddpg.recorder import EpisodeRecorder
-from ddrive.ddpg.replay import OBS_DIM, ReplayMemory
+from ddrive.ddpg.replay import ReplayMemory
+from ddrive import rng
 from ddrive.env import BatchedDiffDrive
 from ddrive.errors import ConfigError
 from ddrive.noise import BatchedNoise
 
 CHECKPOINT_FORMAT = 1
+SMOOTHING_STREAM = "td3-smoothing"
 
 
 def _column(values: Sequence[float], *shape: int) -> torch.Tensor:
@@ -80,8 +82,13 @@ class PopulationTrainer:
         self.replay = ReplayMemory(self.n_members, first.memory_size, seeds)
         self.recorder = EpisodeRecorder(self.n_members, log_every)
         self.head = ActorHead(configs)
+        self.observation = first.observation
+        self.feature_dim = FEATURE_DIM[first.observation]
         actor = self.actor_layout.glorot_uniform(seeds, "actor-init")
         critic = self.critic_layout.glorot_uniform(seeds, "critic-init")
+        self.twin = first.twin_critics
+        if self.twin:  # TD3: critic 2 of member m is row P + m of the critic tensors
+            critic = torch.cat([critic, self.critic_layout.glorot_uniform(seeds, "critic2-init")])
         self.nets = Networks(
             self.actor_layout, self.critic_layout, actor, critic, actor.clone(), critic.clone(), AdamState.zeros_like(actor), AdamState.zeros_like(critic)
         )
@@ -92,6 +99,13 @@ class PopulationTrainer:
         self.tau = _column([c.tau for c in configs], 1)
         self.actor_lr, self.critic_lr, self.eps = first.actor_lr, first.critic_lr, first.adam_epsilon
         self.clip = _column([c.grad_clip_norm for c in configs], 1)
+        self.critic_tau, self.critic_clip = (torch.cat([self.tau] * 2), torch.cat([self.clip] * 2)) if self.twin else (self.tau, self.clip)
+        self.policy_delay = first.policy_delay
+        self.target_noise = _column([c.target_noise for c in configs], 1, 1)
+        self.target_noise_clip = _column([c.target_noise_clip for c in configs], 1, 1)
+        self.smoothing = any(c.target_noise > 0 for c in configs)
+        self._smoothing_keys = rng.stream_keys(seeds, SMOOTHING_STREAM)
+        self.q1_layers = self.critic_layout.layers(self.nets.critic[: self.n_members]) if self.twin else self.nets.critic_layers
         self.warmup = first.warmup_steps
         self.batch_size = first.batch_size
         self.step = 0
@@ -106,7 +120,7 @@ class PopulationTrainer:
         """The actor's action for each member's state (P, 3) → (P, 2), without noise."""
         with torch.no_grad():
             x = torch.from_numpy(states.astype(np.float32))[:, None, :]
-            z, _ = forward(self.nets.actor_layers, x)
+            z, _ = forward(self.nets.actor_layers, features(x, self.observation))
             return self.head(z)[:, 0, :].double().numpy()
 
     def train_step(self) -> None:
@@ -129,31 +143,62 @@ class PopulationTrainer:
             self._check_finite()
 
     def _learn(self) -> None:
+        """One critic step (both critics under TD3) and, every ``policy_delay``-th time, one
+        actor step and the soft target updates."""
         nets, batch = self.nets, self.replay.sample(self.batch_size, self.step)
         n = float(self.batch_size)
+        obs, next_obs = features(batch.obs, self.observation), features(batch.next_obs, self.observation)
         with torch.no_grad():
-            next_action = self.head(forward(nets.actor_target_layers, batch.next_obs)[0])
-            next_q, _ = forward(nets.critic_target_layers, torch.cat([batch.next_obs, next_action], dim=2))
+            next_action = self.head(forward(nets.actor_target_layers, next_obs)[0])
+            if self.smoothing:
+                next_action = self._smoothed(next_action)
+            next_q, _ = forward(nets.critic_target_layers, self._both(torch.cat([next_obs, next_action], dim=2)))
+            if self.twin:
+                next_q = torch.minimum(next_q[: self.n_members], next_q[self.n_members :])
             target = batch.reward + self.gamma * (1.0 - batch.done) * next_q
             # critic: minimise 0.5·mean((y − Q)²)
-            q, cache = forward(nets.critic_layers, torch.cat([batch.obs, batch.action], dim=2), keep=True)
-            error = q - target
+            q, cache = forward(nets.critic_layers, self._both(torch.cat([obs, batch.action], dim=2)), keep=True)
+            error = q - self._both(target)
             critic_grad, _ = backward(nets.critic_layers, cache, error / n)
-            clip_grad_norm_(critic_grad, self.clip)
+            clip_grad_norm_(critic_grad, self.critic_clip)
             adam_step_(nets.critic, critic_grad, nets.critic_adam, self.critic_lr, self.eps)
-            # actor: maximise mean Q(s, π(s)) under the updated critic
-            z, actor_cache = forward(nets.actor_layers, batch.obs, keep=True)
-            q_pi, cache = forward(nets.critic_layers, torch.cat([batch.obs, self.head(z)], dim=2), keep=True)
-            _, grad_input = backward(nets.critic_layers, cache, torch.full_like(q_pi, -1.0 / n), want_params=False, want_input=True)
-            actor_grad, _ = backward(nets.actor_layers, actor_cache, self.head.backward(z, grad_input[..., OBS_DIM:]))
-            clip_grad_norm_(actor_grad, self.clip)
-            adam_step_(nets.actor, actor_grad, nets.actor_adam, self.actor_lr, self.eps)
-            nets.actor_target.lerp_(nets.actor, self.tau)
-            nets.critic_target.lerp_(nets.critic, self.tau)
             critic_loss = 0.5 * (error**2).mean(dim=(1, 2))
-            actor_loss = -q_pi.mean(dim=(1, 2))
+            if self.twin:
+                critic_loss = critic_loss.view(2, self.n_members).mean(dim=0)
+            actor_loss = self.last_losses[1]
+            if (self.step - self.warmup) % self.policy_delay == 0:
+                actor_loss = self._actor_step(obs)
             self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
             self.last_losses = (critic_loss, actor_loss)
+
+    def _actor_step(self, obs: torch.Tensor) -> torch.Tensor:
+        """Maximise mean Q(s, π(s)) under the updated (first) critic, then move the targets."""
+        nets, n = self.nets, float(self.batch_size)
+        z, actor_cache = forward(nets.actor_layers, obs, keep=True)
+        q_pi, cache = forward(self.q1_layers, torch.cat([obs, self.head(z)], dim=2), keep=True)
+        _, grad_input = backward(self.q1_layers, cache, torch.full_like(q_pi, -1.0 / n), want_params=False, want_input=True)
+        actor_grad, _ = backward(nets.actor_layers, actor_cache, self.head.backward(z, grad_input[..., self.feature_dim :]))
+        clip_grad_norm_(actor_grad, self.clip)
+        adam_step_(nets.actor, actor_grad, nets.actor_adam, self.actor_lr, self.eps)
+        nets.actor_target.lerp_(nets.actor, self.tau)
+        nets.critic_target.lerp_(nets.critic, self.critic_tau)
+        return -q_pi.mean(dim=(1, 2))
+
+    def _both(self, x: torch.Tensor) -> torch.Tensor:
+        """The critics' input: ``x`` [P, …] for one critic, stacked twice [2P, …] for twins."""
+        return torch.cat([x, x]) if self.twin else x
+
+    def _smoothed(self, action: torch.Tensor) -> torch.Tensor:
+        """TD3's target-policy smoothing: clipped Gaussian noise in units of each action's scale,
+        from the member's own stream at this step; bounded actions stay inside their limits."""
+        p, b, k = action.shape
+        z = torch.from_numpy(rng.normals(self._smoothing_keys, self.step, b * k).astype(np.float32)).view(p, b, k)
+        scale = self.head.scale
+        bound = self.target_noise_clip * scale
+        noisy = action + torch.maximum(torch.minimum(z * self.target_noise * scale, bound), -bound)
+        if not self.head.any_bounded:
+            return noisy
+        return torch.where(self.head.bounded, torch.maximum(torch.minimum(noisy, scale), -scale), noisy)
 
     def run(self, until: int | None = None, on_progress: ProgressFn | None = None, progress_every: int = 250) -> None:
         """Train until global step ``until`` (default: the configured steps)."""
@@ -189,7 +234,7 @@ class PopulationTrainer:
         nets = self.nets
         bad = self._nonfinite.clone()
         for flat in (nets.actor, nets.critic, nets.actor_target, nets.critic_target):
-            bad |= ~torch.isfinite(flat).all(dim=1)
+            bad |= ~torch.isfinite(flat).all(dim=1).view(-1, self.n_members).all(dim=0)
         for m in torch.nonzero(bad).flatten().tolist():
             self._fail(m, f"a loss or weight became NaN or infinite by step {self.step}")
 
@@ -210,21 +255,26 @@ class PopulationTrainer:
         for m in range(self.n_members):
             yield self._member_state(m, records[m])
 
+    def _critic_rows(self, member: int) -> "int | list[int]":
+        """The member's rows of the critic tensors: its one critic, or its two under TD3."""
+        return [member, self.n_members + member] if self.twin else member
+
     def _member_state(self, member: int, record: dict) -> dict:
-        nets = self.nets
+        nets, rows = self.nets, self._critic_rows(member)
         return {
             "format": CHECKPOINT_FORMAT,
             "step": self.step,
             "config_hash": self.configs[member].config_hash(),
             "actor": nets.actor[member].clone(),
-            "critic": nets.critic[member].clone(),
+            "critic": nets.critic[rows].clone(),
             "actor_target": nets.actor_target[member].clone(),
-            "critic_target": nets.critic_target[member].clone(),
+            "critic_target": nets.critic_target[rows].clone(),
             "actor_m": nets.actor_adam.m[member].clone(),
             "actor_v": nets.actor_adam.v[member].clone(),
-            "critic_m": nets.critic_adam.m[member].clone(),
-            "critic_v": nets.critic_adam.v[member].clone(),
+            "critic_m": nets.critic_adam.m[rows].clone(),
+            "critic_v": nets.critic_adam.v[rows].clone(),
             "adam_t": nets.actor_adam.t,
+            "critic_adam_t": nets.critic_adam.t,
             "replay": self.replay.member_rows(member),
             "replay_position": self.replay.position,
             "replay_size": self.replay.size,
@@ -247,16 +297,18 @@ class PopulationTrainer:
                 raise ConfigError(f"checkpoint of member {m} does not belong to run {config.run_id}")
         nets = self.nets
         for m, s in enumerate(states):
-            nets.actor[m], nets.critic[m] = s["actor"], s["critic"]
-            nets.actor_target[m], nets.critic_target[m] = s["actor_target"], s["critic_target"]
+            rows = self._critic_rows(m)
+            nets.actor[m], nets.critic[rows] = s["actor"], s["critic"]
+            nets.actor_target[m], nets.critic_target[rows] = s["actor_target"], s["critic_target"]
             nets.actor_adam.m[m], nets.actor_adam.v[m] = s["actor_m"], s["actor_v"]
-            nets.critic_adam.m[m], nets.critic_adam.v[m] = s["critic_m"], s["critic_v"]
+            nets.critic_adam.m[rows], nets.critic_adam.v[rows] = s["critic_m"], s["critic_v"]
             self.replay.load_member_rows(m, s["replay"], s["replay_position"], s["replay_size"])
             self.noise.ou_state[m] = s["ou_state"].numpy()
             self._nonfinite[m] = s["nonfinite"]
             self.failed[m] = s["failed"] or None
         self.recorder.load_member_states([{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in s["recorder"].items()} for s in states])
-        nets.actor_adam.t = nets.critic_adam.t = states[0]["adam_t"]
+        nets.actor_adam.t = states[0]["adam_t"]
+        nets.critic_adam.t = states[0].get("critic_adam_t", nets.actor_adam.t)  # they differ under TD3's delay
         self.env.set_state(
             np.stack([s["env_state"].numpy() for s in states]),
             np.array([s["episode_index"] for s in states]),

@@ -34,6 +34,11 @@ class DeployableActor:
     limits: np.ndarray
     """[2] float32: the symmetric action bound (inf for the paper profile)."""
 
+    @property
+    def sincos(self) -> bool:
+        """The first layer takes [sin θ, cos θ, x, y], computed inside the export from [θ, x, y]."""
+        return self.config.observation == "sincos"
+
     @classmethod
     def from_arrays(cls, run_id: str, config: TrainConfig, arrays: dict[str, np.ndarray]) -> "DeployableActor":
         layout = actor_layout(config)
@@ -59,12 +64,15 @@ class DeployableActor:
             "profile": c.profile.value,
             "control_period_s": repr(c.robot.dt * c.action_repeat),
             "recipe": c.recipe,
+            "observation": c.observation,
         }
 
 
 def reference_float64(actor: DeployableActor, states: np.ndarray) -> np.ndarray:
     """The actor's weights evaluated in float64: the reference of the C export, which sums in double."""
     h = np.asarray(states, dtype=np.float64)
+    if actor.sincos:
+        h = np.column_stack([np.sin(h[:, 0]), np.cos(h[:, 0]), h[:, 1:]])
     for i, (w, b) in enumerate(actor.weights):
         h = h @ w.astype(np.float64) + b.astype(np.float64)
         if i < len(actor.weights) - 1:

@@ -60,7 +60,7 @@ def source(actor: DeployableActor) -> str:
         " * float for a single-precision FPU, at the cost of float32 rounding in the sums). */\n"
         f'#include "{HEADER_NAME}"\n'
     ]
-    if actor.bounded:
+    if actor.bounded or actor.sincos:
         parts.append("#include <math.h>\n")
     parts.append("\n#ifndef DDRIVE_ACCUM\n#define DDRIVE_ACCUM double\n#endif\n\n")
     for i, (w, b) in enumerate(actor.weights):
@@ -85,13 +85,18 @@ static void dense(const DDRIVE_ACCUM *in, int n_in, const float *w, const float 
 
 void ddrive_actor(const float state[3], float action[2])
 {{
-    DDRIVE_ACCUM s[3], a[{widest}], h[{widest}];
+    DDRIVE_ACCUM s[4], a[{widest}], h[{widest}];
     int k;
-    for (k = 0; k < 3; ++k) {{
-        s[k] = (DDRIVE_ACCUM)state[k];
-    }}
 """
     )
+    if actor.sincos:
+        parts.append(
+            "    s[0] = (DDRIVE_ACCUM)sin((double)state[0]); /* the observation [sin theta, cos theta, x, y] */\n"
+            "    s[1] = (DDRIVE_ACCUM)cos((double)state[0]);\n"
+            "    s[2] = (DDRIVE_ACCUM)state[1];\n    s[3] = (DDRIVE_ACCUM)state[2];\n"
+        )
+    else:
+        parts.append("    for (k = 0; k < 3; ++k) {\n        s[k] = (DDRIVE_ACCUM)state[k];\n    }\n")
     buffers = ["s", "a", "h"]
     last = len(actor.weights) - 1
     for i, (w, _) in enumerate(actor.weights):

@@ -1,4 +1,5 @@
-"""ONNX export: a hand-built graph (MatMul, Add, Relu, Tanh, Mul, Clip) with a dynamic batch axis."""
+"""ONNX export: a hand-built graph (MatMul, Add, Relu, Tanh, Mul, Min, Max; Split, Sin, Cos,
+Concat for sincos observations) with a dynamic batch axis."""
 
 from __future__ import annotations
 
@@ -16,6 +17,15 @@ def build_model(actor: DeployableActor):
 
     nodes, initializers = [], []
     current = "state"
+    if actor.sincos:  # [θ, x, y] → [sin θ, cos θ, x, y]
+        initializers.append(numpy_helper.from_array(np.array([1, 2], dtype=np.int64), "state_split"))
+        nodes += [
+            helper.make_node("Split", ["state", "state_split"], ["theta", "position"], axis=1),
+            helper.make_node("Sin", ["theta"], ["sin_theta"]),
+            helper.make_node("Cos", ["theta"], ["cos_theta"]),
+            helper.make_node("Concat", ["sin_theta", "cos_theta", "position"], ["features"], axis=1),
+        ]
+        current = "features"
     last = len(actor.weights) - 1
     for i, (w, b) in enumerate(actor.weights):
         initializers += [numpy_helper.from_array(w, f"l{i}.weight"), numpy_helper.from_array(b, f"l{i}.bias")]

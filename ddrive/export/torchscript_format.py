@@ -27,11 +27,15 @@ def build_module(actor: DeployableActor):
                     linear.bias.copy_(torch.from_numpy(b))
                 self.layers.append(linear)
             self.bounded = actor.bounded
+            self.sincos = actor.sincos
             limit = actor.limits if actor.bounded else np.ones(2, dtype=np.float32)
             self.register_buffer("limit", torch.from_numpy(limit.astype(np.float32)))
 
         def forward(self, state: torch.Tensor) -> torch.Tensor:
             h = state
+            if self.sincos:
+                theta = state[:, :1]
+                h = torch.cat([torch.sin(theta), torch.cos(theta), state[:, 1:]], dim=1)
             n = len(self.layers)
             for i, layer in enumerate(self.layers):
                 h = layer(h)

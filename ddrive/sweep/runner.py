@@ -88,7 +88,7 @@ def run_sweep(
     on_progress: ProgressFn | None = None,
 ) -> SweepResult:
     """Train and validate the shard's runs; return what each run ended as."""
-    cores = os.cpu_count() or 1
+    cores = available_cores()
     jobs = cores if jobs is None else jobs
     if jobs < 1:
         raise ConfigError(f"jobs must be >= 1, got {jobs}")
@@ -131,6 +131,14 @@ def run_sweep(
     for run in runs:
         counts[run["status"]] = counts.get(run["status"], 0) + 1
     return SweepResult(identity, record_path, runs, time.perf_counter() - started, counts)
+
+
+def available_cores() -> int:
+    """The cores this process may run on: its CPU affinity (taskset, Slurm, cgroups), not the machine's count."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def work_chunk(config_dicts: list[dict], store_root: str, options: dict, n_tests: int, report: Callable[[tuple], None]) -> list[tuple[str, str]]:
