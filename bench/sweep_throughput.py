@@ -65,7 +65,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=600, help="timed steps of each population")
     parser.add_argument("--sb3-steps", type=int, default=1500, help="timed steps of each SB3 process")
-    parser.add_argument("--rounds", type=int, default=2, help="alternate ddrive and SB3 this many times (the machine's speed drifts)")
+    parser.add_argument("--rounds", type=int, default=5, help="alternate ddrive and SB3 this many times (the machine's speed drifts)")
     args = parser.parse_args()
     rounds = []
     for r in range(args.rounds):

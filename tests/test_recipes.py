@@ -23,6 +23,7 @@ def test_recipe_names_are_canonical_and_bad_ones_refused():
     assert canonical_name("paper") == "paper" and recipe_fields("paper") == {"recipe": "paper"}
     assert canonical_name("paper+floor+repeat") == canonical_name("paper+repeat+floor") == "paper+floor+repeat"
     assert canonical_name("paper+scale+repeat+anneal+floor") == "parking"
+    assert canonical_name("paper+floor+relnoise+anneal+repeat+scale") == canonical_name("relnoise+parking") == "parking+relnoise"
     assert recipe_fields("parking") == {"noise_floor": 0.2, "noise_anneal_steps": 8_000, "action_repeat": 10, "reward_scale": 0.1, "recipe": "parking"}
     assert recipe_fields("paper+repeat") == {"action_repeat": 10, "recipe": "paper+repeat"}
     with pytest.raises(ConfigError, match="unknown recipe part 'td9'"):
@@ -215,3 +216,19 @@ def test_td3_members_learn_alone_what_they_learn_together_and_resume_exactly():
     resumed.run()
     for name in ("actor", "critic", "actor_target", "critic_target"):
         assert torch.equal(getattr(resumed.nets, name), getattr(alone.nets, name)), name
+
+
+def test_the_recipe_report_groups_older_spellings_with_their_recipe_and_keeps_budgets_apart():
+    from pathlib import Path
+
+    from ddrive.report.recipes import _key, _Run, curve_rows
+
+    def run(recipe, steps, seed=0):
+        config = {"recipe": recipe, "input_type": "U", "cost": "c8", "noise": "gaussian", "delta": 1.0, "steps": steps, "seed": seed}
+        return _Run(f"{recipe}-{steps}-{seed}", Path("."), config, {}, 0.0)
+
+    assert _key(run("paper+floor+anneal+repeat+scale", 160_000)) == _key(run("parking", 160_000))
+    assert _key(run("paper+floor+relnoise+anneal+repeat+scale+td3", 1))[0] == "parking+relnoise+td3"
+    assert _key(run("parking", 160_000)) != _key(run("parking", 320_000))
+    rows = [{"input_type": "U", "recipe": f"r{i}", "success_rate": i / 10} for i in range(9)] + [{"input_type": "U", "recipe": "paper", "success_rate": 0.0}]
+    assert [r["recipe"] for r in curve_rows(rows, "U")] == ["r8", "r7", "r6", "r5", "r4", "r3", "paper"]

@@ -6,7 +6,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 
-RecipeOption = Annotated[str, typer.Option(help="Recipe: paper (the faithful reproduction), parking (recommended for U: paper+floor+anneal+repeat+scale, best with --steps 320000 transitions), parking+relnoise (recommended for Omega), or paper+SWITCH+… with switches floor, relnoise, sincos, td3, anneal, repeat, gamma, scale, wide, batch (docs/results/recipes/). The options below override it.")]
+RecipeOption = Annotated[str, typer.Option(help="Recipe: paper (the faithful reproduction), parking+relnoise+td3 (recommended: parks U and Omega), parking (paper+floor+anneal+repeat+scale), or paper/parking+SWITCH+… with switches floor, relnoise, sincos, td3, anneal, repeat, gamma, scale, wide, batch (docs/results/recipes/). The options below override it.")]
 NoiseFloorOption = Annotated[Optional[float], typer.Option(help="σ anneals to this fraction of itself instead of 0 (recipe switch floor: 0.2).")]
 NoiseSigmaOption = Annotated[Optional[float], typer.Option(help="σ of the exploration noise (paper: 1 for gaussian, 0.5 for ou; switch relnoise: 0.3 of each action's limit).")]
 NoiseRelativeOption = Annotated[Optional[bool], typer.Option("--noise-relative/--noise-absolute", help="σ as a fraction of each action's limit (switch relnoise) or in the action's own units (paper).", show_default=False)]

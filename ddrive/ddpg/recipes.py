@@ -31,9 +31,10 @@ NAMED: dict[str, tuple[str, ...]] = {
     "paper": (),
     "parking": ("floor", "anneal", "repeat", "scale"),
 }
-"""Named recipes and their switches. ``parking`` is the recommended one for U (the best
-combination of the ablation in docs/results/recipes/); for Ω add ``relnoise``
-(``parking+relnoise``): the paper's σ = 1 rad/s is 2.6 % of a wheel's speed range."""
+"""Named recipes and their switches. ``parking`` is the first combination of the ablation in
+docs/results/recipes/ that parks U; the recommended recipe is ``parking+relnoise+td3``,
+which parks U and Ω (Ω needs ``relnoise``: the paper's σ = 1 rad/s is 2.6 % of a wheel's
+speed range)."""
 
 
 def recipe_fields(recipe: str) -> dict[str, Any]:
@@ -62,9 +63,12 @@ def recipe_switches(recipe: str) -> tuple[str, ...]:
 
 
 def canonical_name(recipe: str) -> str:
-    """``paper``, a named recipe whose switches these are, or ``paper+<switches>``."""
+    """``paper``, a named recipe whose switches these are, a named recipe plus the switches it
+    lacks (``parking+relnoise``), or ``paper+<switches>``."""
     switches = recipe_switches(recipe)
+    base, base_switches = "paper", ()
     for name, named in NAMED.items():
-        if switches == tuple(s for s in SWITCHES if s in named):
-            return name
-    return "+".join(("paper", *switches))
+        if set(named) <= set(switches) and len(named) > len(base_switches):
+            base, base_switches = name, named
+    rest = [s for s in switches if s not in base_switches]
+    return "+".join((base, *rest))

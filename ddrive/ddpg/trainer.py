@@ -5,6 +5,9 @@ random streams; the member axis only batches the arithmetic. A single ``ddrive t
 population of one. The update follows keras-rl's DDPGAgent: one environment step, then,
 once the global step exceeds the warm-up, one critic step and one actor step on the same
 minibatch (the actor against the freshly updated critic), then soft target updates.
+With the TD3 switches (``twin_critics``, ``policy_delay``, ``target_noise``) the same loop
+trains two critics against the smaller of their target values of a smoothed target action,
+and the actor and the targets every ``policy_delay``-th update; DDPG is the special case.
 """
 
 from __future__ import annotations

@@ -13,6 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from ddrive.controllers import make_controller
+from ddrive.ddpg.recipes import canonical_name
 from ddrive.env import RobotSpec
 from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.evaluate import validate
@@ -48,8 +49,9 @@ def _runs(store: Store) -> list[_Run]:
 
 
 def _key(run: _Run) -> tuple:
+    """Recipes by their canonical name (runs labeled before a name existed join it), and budget."""
     c = run.config
-    return (c.get("recipe", "paper"), c["input_type"], c["cost"], c["noise"], c["delta"])
+    return (canonical_name(c.get("recipe", "paper")), c["input_type"], c["cost"], c["noise"], c["delta"], c["steps"])
 
 
 def recipe_rows(store: Store) -> list[dict[str, Any]]:
@@ -57,13 +59,15 @@ def recipe_rows(store: Store) -> list[dict[str, Any]]:
     success and escape rates, and the training cost in transitions, ΔT steps and seconds."""
     groups: dict[tuple, list[_Run]] = {}
     for run in _runs(store):
-        groups.setdefault(_key(run), []).append(run)
+        group = groups.setdefault(_key(run), [])
+        if all(other.config["seed"] != run.config["seed"] for other in group):  # one run per seed
+            group.append(run)
     if not groups:
         raise NotFoundError(f"no validated runs in store {store.root}")
     rows = []
     for key, runs in sorted(groups.items()):
         c = runs[0].config
-        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key))
+        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5]))
         row |= {"seeds": len(runs), "tests": sum(r.eval["tests"] for r in runs)}
         for name in ("success_rate", "escape_rate", *INDICATOR_KEYS):
             row[name] = float(np.mean([r.eval[name] for r in runs]))
@@ -86,14 +90,26 @@ def controller_rows(combos: set[tuple[str, float]], n_tests: int, controller: st
     return rows
 
 
+CURVES_PER_INPUT = 6
+"""The learning-curve figure shows this many groups per input (the best by validation
+success), and the paper's recipe."""
+
+
+def curve_rows(rows: list[dict[str, Any]], input_type: str) -> list[dict[str, Any]]:
+    """The groups of one input whose learning curves are drawn: the best few, then paper's."""
+    mine = [r for r in rows if r["input_type"] == input_type]
+    best = sorted(mine, key=lambda r: -r["success_rate"])[:CURVES_PER_INPUT]
+    return best + [r for r in mine if r["recipe"] == "paper" and r not in best]
+
+
 def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Path:
     """Training-episode success (the episode ended in Q_s) against simulated time, per recipe and input."""
     from ddrive.report.figures import _pyplot, _save
 
     plt = _pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     for ax, input_type in zip(axes, ("U", "Omega")):
-        for row in [r for r in rows if r["input_type"] == input_type]:
+        for row in curve_rows(rows, input_type):
             curves = []
             for run_id in row["run_ids"]:
                 folder = store.run_dir(run_id)
@@ -113,11 +129,11 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
             horizon = max(t[-1] for t, _ in curves)
             grid = np.linspace(0, horizon, 60)
             rates = [np.interp(grid, t, _trailing_mean(g, 20)) for t, g in curves]
-            style = "-" if len(ax.lines) < 10 else "--"
-            ax.plot(grid / 60, np.mean(rates, axis=0), style, label=f"{row['recipe']} {row['cost']} {row['noise']}")
+            label = f"{row['recipe']} {row['cost']}, {row['transitions']:,} tr. ({row['success_rate']:.0%})"
+            ax.plot(grid / 60, np.mean(rates, axis=0), "-" if row["recipe"] != "paper" else "k--", label=label)
         ax.set(title=f"{input_type}: training episodes that end in Q_s", xlabel="simulated time (min)", ylabel="fraction (20-episode mean)")
         if ax.lines:
-            ax.legend(fontsize=7)
+            ax.legend(fontsize=6.5, loc="upper left", title="best groups (validation success)", title_fontsize=7)
     return _save(fig, path)
 
 
