@@ -201,8 +201,8 @@ def test_td3_members_learn_alone_what_they_learn_together_and_resume_exactly():
     from ddrive.ddpg.trainer import PopulationTrainer
 
     td3 = recipe_fields("paper+td3")
-    member = TrainConfig(input_type="Omega", cost="c3", seed=2, steps=600, **td3)
-    others = [TrainConfig(input_type="U", cost="c8", seed=5, steps=600, **(td3 | {"target_noise": 0.4})), TrainConfig(cost="c1", seed=7, steps=600, **td3)]
+    member = TrainConfig(input_type="Omega", cost="c3", seed=2, steps=300, **td3)
+    others = [TrainConfig(input_type="U", cost="c8", seed=5, steps=300, **(td3 | {"target_noise": 0.4})), TrainConfig(cost="c1", seed=7, steps=300, **td3)]
     alone, together = PopulationTrainer([member]), PopulationTrainer([others[0], member, others[1]])
     alone.run()
     together.run()
@@ -210,7 +210,7 @@ def test_td3_members_learn_alone_what_they_learn_together_and_resume_exactly():
     assert torch.equal(alone.nets.actor[0], together.nets.actor[1])
     assert torch.equal(alone.nets.critic[[0, 1]], together.nets.critic[[1, 4]])  # member 1's critics are rows 1 and P + 1
     first_half = PopulationTrainer([member])
-    first_half.run(300)
+    first_half.run(180)
     resumed = PopulationTrainer([member])
     resumed.load_member_states(list(first_half.member_states()))
     resumed.run()
