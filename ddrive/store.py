@@ -196,12 +196,27 @@ def read_run_json(folder: Path) -> dict[str, Any]:
         raise CorruptArtifactError(f"{path} is not valid JSON ({error.__class__.__name__}); the run record is corrupt") from None
     if not isinstance(data, dict) or data.get("format") != RUN_FORMAT or "run_id" not in data:
         raise CorruptArtifactError(f"{path} is not a ddrive run record")
+    if RECORD_CHECKSUM in data and data[RECORD_CHECKSUM] != record_digest(data):
+        raise CorruptArtifactError(f"{path} does not match its own checksum; the run record is corrupt")
     return data
 
 
 def write_run_json(folder: Path, record: dict[str, Any]) -> None:
+    """Write the run record atomically, with a checksum of its own content (``record_sha256``)."""
     record["updated"] = now_iso()
+    record[RECORD_CHECKSUM] = record_digest(record)
     atomic_write_json(folder / RUN_FILE, record)
+
+
+RECORD_CHECKSUM = "record_sha256"
+"""The run record's checksum of itself: damage that still parses as JSON (a flipped bit in a
+key or a number) is detected too. Records written before it existed are read without it."""
+
+
+def record_digest(record: dict[str, Any]) -> str:
+    """sha256 of the record's canonical JSON, its own checksum left out."""
+    body = {k: v for k, v in record.items() if k != RECORD_CHECKSUM}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
 
 
 def record_artifact(folder: Path, record: dict[str, Any], relative: str, sha256: str) -> None:

@@ -154,6 +154,9 @@ def test_corrupt_actor_and_run_json_are_reported(tmp_path):
     _assert_one_line_error(_cli("eval", result.run_id, "--store", str(tmp_path)), 4, "actor.safetensors does not match its checksum")
     actor.write_bytes(bytes(data[:100]))
     _assert_one_line_error(_cli("eval", result.run_id, "--store", str(tmp_path)), 4, "does not match its checksum")
+    text = (result.path / "run.json").read_text()
+    (result.path / "run.json").write_text(text.replace('"timings"', '"dimings"', 1))  # one flipped bit, still JSON
+    _assert_one_line_error(_cli("eval", result.run_id, "--store", str(tmp_path)), 4, "run.json does not match its own checksum")
     (result.path / "run.json").write_text("{ not json")
     _assert_one_line_error(_cli("eval", result.run_id, "--store", str(tmp_path)), 4, "run.json is not valid JSON")
 

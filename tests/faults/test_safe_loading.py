@@ -20,7 +20,7 @@ from ddrive.cli import app
 from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import WriteError
 from ddrive.pipeline import TrainOptions, train
-from ddrive.store import Store, read_run_json
+from ddrive.store import Store, read_run_json, write_run_json
 
 pytestmark = pytest.mark.faults
 
@@ -46,7 +46,7 @@ def _plant(folder, relative, data: bytes, checkpoint: bool) -> None:
         record["progress"]["checkpoint"]["sha256"] = digest
     else:
         record["artifacts"][relative] = {"sha256": digest, "bytes": len(data)}
-    (folder / "run.json").write_text(json.dumps(record))
+    write_run_json(folder, record)  # an attacker who can write files can recompute every checksum
 
 
 def test_a_pickle_planted_as_the_actor_is_refused(tmp_path):
