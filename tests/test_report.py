@@ -20,9 +20,9 @@ from ddrive.rollout import rollout
 from ddrive.store import RUN_FORMAT, Store, atomic_write_bytes, write_run_json
 
 
-def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, success=None, mcap=False):
+def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, success=None, mcap=False, recipe=None):
     """A done, validated run whose tests have J_xy = J_q = J_qk = J_a = the given values."""
-    run_id = f"{input_type}-{cost}-{noise}-d{delta}-s{seed}-synthetic"
+    run_id = f"{recipe + '-' if recipe else ''}{input_type}-{cost}-{noise}-d{delta}-s{seed}-synthetic"
     folder = store.run_dir(run_id)
     n = len(j_values)
     factors = {"run_id": run_id, "input_type": input_type, "cost": cost, "noise": noise, "delta": delta, "seed": seed, "profile": "bounded"}
@@ -30,6 +30,8 @@ def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, succe
     columns |= {name: list(map(float, j_values)) for name in ("J_xy", "J_q", "J_qk", "J_a")}
     columns |= {"final_d": [0.1] * n, "final_alpha": [0.1] * n, "success": success or [False] * n, "escaped": [False] * n}
     record = {"format": RUN_FORMAT, "run_id": run_id, "status": "done", "artifacts": {}, "timings": {}}
+    if recipe:
+        record["config"] = {"recipe": recipe}
     sha = atomic_write_bytes(folder / "eval/tests.parquet", table_bytes(build_table(TESTS_SCHEMA, columns, factors)))
     record["artifacts"]["eval/tests.parquet"] = {"sha256": sha}
     episodes = {"episode": [0, 1], "first_step": [0, 800], "length": [800, 800], "return": [-80.0, -40.0], "mean_reward": [-0.1, -0.05],
@@ -71,6 +73,12 @@ def test_every_cell_is_the_mean_computed_by_hand_and_missing_groups_are_missing(
     assert tables["combinations"].row(input_type="Omega", cost="c1", noise="ou", delta=1.2).n == 0
     text = report.markdown.read_text()
     assert "| c1 | missing | — | 0.43 |" in text
+
+
+def test_runs_of_other_recipes_stay_out_of_the_papers_tables(store, tmp_path):
+    make_run(store, "U", "c8", "gaussian", 0.8, 1, [100, 100, 100], recipe="parking")
+    combo = {t.name: t for t in build_report(store, tmp_path / "out").tables}["combinations"].row(input_type="U", cost="c8", noise="gaussian", delta=0.8)
+    assert combo.n == 3 and combo.ours["J_xy"] == pytest.approx(2.0)
 
 
 def test_claims_flip_when_the_data_flips(tmp_path):

@@ -43,14 +43,19 @@ def _filter(where: dict[str, list]):
 
 
 def verified_files(store: Store, relative: str) -> list[Path]:
-    """The ``relative`` file of every run that has it and whose checksum verifies; damaged ones are reported and left out."""
-    files = []
+    """The ``relative`` file of every run of the paper's recipe that has it and whose checksum
+    verifies; damaged ones are reported and left out, runs of other recipes are counted and
+    left out (``ddrive report --recipes`` compares recipes)."""
+    files, other_recipes = [], 0
     for run_id in store.run_ids():
         folder = store.run_dir(run_id)
         try:
             record = read_run_json(folder)
         except CorruptArtifactError as error:
             log.warning("%s; the run is left out of the report", error)
+            continue
+        if record.get("config", {}).get("recipe", "paper") != "paper":
+            other_recipes += 1
             continue
         entry = record.get("artifacts", {}).get(relative)
         if entry is None:
@@ -60,6 +65,8 @@ def verified_files(store: Store, relative: str) -> list[Path]:
             log.warning("%s does not match its checksum; the run is left out of the report", path)
             continue
         files.append(path)
+    if other_recipes:
+        log.info("%d runs of other recipes than paper are left out of the paper's tables (see ddrive report --recipes)", other_recipes)
     return files
 
 
