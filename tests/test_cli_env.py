@@ -68,6 +68,7 @@ def test_help_is_fast_and_does_not_import_torch():
         (["train", "--steps", "abc"], "Invalid value for '--steps'"),
         (["trian"], "No such command 'trian'"),
         (["env", "rollout", "--bogus"], "No such option: --bogus"),
+        (["--bogus"], "No such option: --bogus"),
     ],
 )
 def test_bad_command_lines_are_one_line_errors(args, message):
@@ -75,3 +76,8 @@ def test_bad_command_lines_are_one_line_errors(args, message):
     assert result.exit_code == 2
     assert result.stderr.startswith("error: ") and message in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.output
+
+
+def test_bare_ddrive_prints_the_help():
+    result = runner.invoke(app, [])
+    assert result.exit_code == 2 and "Usage: ddrive" in result.stdout and "error" not in result.stderr

@@ -26,17 +26,30 @@ _USAGE_ERROR = typer.BadParameter.__mro__[1]
 """click's UsageError (vendored by newer Typer): bad options, values and commands."""
 
 
+def _usage_failure(error: Exception) -> typer.Exit:
+    where = getattr(error, "ctx", None)
+    hint = f" (see {where.command_path} --help)" if where is not None else ""
+    return _fail(f"{error.format_message()}{hint}", 2)  # type: ignore[attr-defined]
+
+
 class ErrorBoundaryGroup(TyperGroup):
     """Turns expected library errors and bad command lines into a one-line message and an
     exit code, never a traceback."""
+
+    def parse_args(self, ctx: typer.Context, args: list[str]) -> list[str]:  # type: ignore[override]
+        """The top-level options (``ddrive --bogus``) fail here, before ``invoke``."""
+        try:
+            return super().parse_args(ctx, args)
+        except _USAGE_ERROR as error:
+            if not error.format_message():  # bare ``ddrive``: the help is already printed
+                raise
+            raise _usage_failure(error) from None
 
     def invoke(self, ctx: typer.Context):  # type: ignore[override]
         try:
             return super().invoke(ctx)
         except _USAGE_ERROR as error:
-            where = getattr(error, "ctx", None)
-            hint = f" (see {where.command_path} --help)" if where is not None else ""
-            raise _fail(f"{error.format_message()}{hint}", 2) from None
+            raise _usage_failure(error) from None
         except DDriveError as error:
             raise _fail(str(error), error.exit_code) from None
         except OSError as error:
