@@ -18,13 +18,19 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 import torch
 
+from ddrive import rng
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.networks import MLPLayout, backward, forward
 from ddrive.ddpg.optim import AdamState, adam_step_, clip_grad_norm_
-from ddrive.ddpg.policy import FEATURE_DIM, ActorHead, actor_layout, critic_layout, features
+from ddrive.ddpg.policy import (
+    FEATURE_DIM,
+    ActorHead,
+    actor_layout,
+    critic_layout,
+    features,
+)
 from ddrive.ddpg.recorder import EpisodeRecorder
 from ddrive.ddpg.replay import ReplayMemory
-from ddrive import rng
 from ddrive.env import BatchedDiffDrive
 from ddrive.errors import ConfigError
 from ddrive.noise import BatchedNoise
@@ -39,7 +45,8 @@ def _column(values: Sequence[float], *shape: int) -> torch.Tensor:
 
 @dataclass
 class Networks:
-    """Online and target parameters and Adam states, all flat [P, n], with cached layer views."""
+    """Online and target parameters and Adam states, all flat [P, n] (the critics [2P, n] with
+    TD3's twin critics), with cached layer views."""
 
     actor_layout: MLPLayout
     critic_layout: MLPLayout
