@@ -20,6 +20,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import json
+import logging
 import os
 import re
 import tempfile
@@ -37,6 +38,7 @@ from ddrive.errors import (
 )
 
 RUN_FILE = "run.json"
+log = logging.getLogger(__name__)
 LOCK_FILE = ".lock"
 RUN_FORMAT = 1
 TEMP_MARK = ".tmp-"
@@ -153,6 +155,16 @@ class Store:
         if not self.runs_dir.is_dir():
             return []
         return sorted(p.name for p in self.runs_dir.iterdir() if (p / RUN_FILE).is_file())
+
+    def readable_records(self) -> Iterator[tuple[Path, dict[str, Any]]]:
+        """(folder, run record) of every run whose record can be read; an unreadable record is
+        logged as a warning naming it, and its run is left out."""
+        for run_id in self.run_ids():
+            folder = self.run_dir(run_id)
+            try:
+                yield folder, read_run_json(folder)
+            except CorruptArtifactError as error:
+                log.warning("%s; the run is left out", error)
 
     def resolve(self, ref: str) -> Path:
         """A run directory from a run id, a path to a run directory, or ``latest``."""

@@ -9,9 +9,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
 
-from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
+from ddrive.errors import ConfigError, NotFoundError
 from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA
-from ddrive.store import Store, read_run_json, sha256_file
+from ddrive.store import Store, sha256_file
 
 log = logging.getLogger("ddrive")
 
@@ -47,13 +47,7 @@ def verified_files(store: Store, relative: str) -> list[Path]:
     verifies; damaged ones are reported and left out, runs of other recipes are counted and
     left out (``ddrive report --recipes`` compares recipes)."""
     files, other_recipes = [], 0
-    for run_id in store.run_ids():
-        folder = store.run_dir(run_id)
-        try:
-            record = read_run_json(folder)
-        except CorruptArtifactError as error:
-            log.warning("%s; the run is left out of the report", error)
-            continue
+    for folder, record in store.readable_records():
         if record.get("config", {}).get("recipe", "paper") != "paper":
             other_recipes += 1
             continue

@@ -36,15 +36,9 @@ class _Run:
 
 def _runs(store: Store) -> list[_Run]:
     runs = []
-    for run_id in store.run_ids():
-        folder = store.run_dir(run_id)
-        try:
-            record = read_run_json(folder)
-        except CorruptArtifactError as error:
-            log.warning("%s; the run is left out", error)
-            continue
+    for folder, record in store.readable_records():
         if record.get("status") == "done" and record.get("eval"):
-            runs.append(_Run(run_id, folder, record["config"], record["eval"], record["timings"].get("train_seconds", 0.0)))
+            runs.append(_Run(folder.name, folder, record["config"], record["eval"], record["timings"].get("train_seconds", 0.0)))
     return runs
 
 
