@@ -67,6 +67,9 @@ def test_bad_axes_are_refused():
         SweepSpec(costs=("c1", "c9"))
     with pytest.raises(ConfigError, match="listed twice"):
         SweepSpec(deltas=(0.8, 0.8))
+    assert SweepSpec(seeds=1041).size == 96 * 1041 <= 100_000  # the paper's axes with 1,041 seeds still fit
+    with pytest.raises(ConfigError, match="the grid has 96,000,000,000 runs, more than 100,000"):
+        SweepSpec(seeds=10**9)  # refused before the grid is built (it would not fit in memory)
 
 
 def _sweep_command(store: Path, *extra: str) -> list[str]:

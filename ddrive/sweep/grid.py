@@ -15,6 +15,10 @@ from ddrive.noise import NoiseKind
 from ddrive.rewards import COSTS, DELTAS, check_cost, check_delta
 
 
+MAX_RUNS = 100_000
+"""The largest grid one sweep may have (its run list is built in memory; the paper's has 384)."""
+
+
 @dataclass(frozen=True)
 class SweepSpec:
     """The axes of a sweep; every combination is one run. ``--paper`` is the default grid."""
@@ -43,10 +47,17 @@ class SweepSpec:
         set_("recipes", _unique("recipe", tuple(canonical_name(r) for r in self.recipes)))
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
             raise ConfigError(f"seeds must be an integer >= 1, got {self.seeds!r}")
+        if self.size > MAX_RUNS:
+            raise ConfigError(f"the grid has {self.size:,} runs, more than {MAX_RUNS:,}; split it into several sweeps (fewer seeds or axes)")
         fixed = {"input_type", "cost", "noise", "delta", "seed", "steps", "profile", "recipe"}
         if fixed & set(self.overrides):
             raise ConfigError(f"overrides may not set the sweep's axes: {sorted(fixed & set(self.overrides))}")
         self.configs()  # validates steps and overrides
+
+    @property
+    def size(self) -> int:
+        """The number of runs of the grid, without building it."""
+        return len(self.recipes) * len(self.inputs) * len(self.costs) * len(self.noises) * len(self.deltas) * self.seeds
 
     def configs(self) -> list[TrainConfig]:
         """Every run of the grid, ordered by recipe, input, cost, noise, δ, seed."""

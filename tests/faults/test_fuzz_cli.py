@@ -2,7 +2,9 @@
 empty strings, unicode and paths with '..' for every option of every command. Each either
 stops with a nonzero exit code and one ``error:`` line, never a traceback, or hands only
 valid arguments to the library (stubbed here so that nothing trains). Run ids from the
-command line never resolve outside the store."""
+command line never resolve outside the store. Derandomized: every run tries the same
+command lines, so CI is reproducible (a random run once found ``sweep --seeds <huge>``
+building a grid of billions of runs in memory, now refused)."""
 
 from __future__ import annotations
 
@@ -83,7 +85,7 @@ def stubbed(monkeypatch, tmp_path):
     return tmp_path
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(argv=command_lines())
 def test_bad_command_lines_get_one_line_errors(stubbed, argv):
     before = sorted(p.relative_to(stubbed) for p in stubbed.rglob("*"))
@@ -102,7 +104,7 @@ def test_bad_command_lines_get_one_line_errors(stubbed, argv):
 RUN_IDS = st.one_of(st.text(max_size=40), st.text(alphabet=string.ascii_letters + "./-_\\", max_size=40), st.sampled_from(["..", ".", "../x", "x/..", "/etc", "~", "a\x00b"]))
 
 
-@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=500, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(run_id=RUN_IDS)
 def test_run_ids_never_resolve_outside_the_store(tmp_path, run_id):
     root = tmp_path / "store"
