@@ -107,7 +107,7 @@ def test_sweep_resumes_after_sigkill_to_the_uninterrupted_results(tmp_path, clea
                 steps.append(json.loads(path.read_text())["progress"]["step"])
             except (ValueError, KeyError):
                 pass
-        if steps and max(steps) >= 1000:
+        if len(steps) == 4 and min(steps) >= 500 and max(steps) >= 1000:  # every run has a checkpoint (both workers started)
             process.send_signal(signal.SIGKILL)
             killed = True
             break
