@@ -34,6 +34,7 @@ def ddrive_rate(steps: int) -> float:
 
 def sb3_rate(steps: int) -> float:
     from stable_baselines3 import DDPG
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
 
     env = DiffDriveEnv("U", "c8", 0.8)
@@ -54,6 +55,7 @@ def sb3_rate(steps: int) -> float:
         device="cpu",
         verbose=0,
     )
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default logger leaves a folder in /tmp per call
     model.learn(200)
     start = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)

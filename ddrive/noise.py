@@ -72,7 +72,7 @@ class BatchedNoise:
         self.dt = np.array([p.dt for p in params], dtype=float)[:, None]
         self.anneal_steps = np.array([p.anneal_steps for p in params], dtype=float)[:, None]
         self.floor = np.array([p.floor for p in params], dtype=float)[:, None]
-        self._step_keys = rng.stream_keys(seeds, STEP_STREAM)
+        self._step_draws = rng.StepDraws(rng.stream_keys(seeds, STEP_STREAM), action_dim, normal=True)
         self._reset_keys = rng.stream_keys(seeds, RESET_STREAM)
         self.ou_state = np.zeros((len(params), action_dim))
 
@@ -91,7 +91,7 @@ class BatchedNoise:
 
     def sample(self, step: int) -> np.ndarray:
         """The noise of global step ``step``, (P, action_dim); advances the OU state."""
-        z = rng.normals(self._step_keys, step, self.action_dim)
+        z = self._step_draws.at(step)
         sigma = self.sigma_at(step)
         gaussian = self.mu + sigma * z
         if not self.is_ou.any():

@@ -55,8 +55,43 @@ def uniforms(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarr
 
 def normals(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarray:
     """Standard normals, shape (len(keys), n), by Box–Muller on ``uniforms(keys, counters, 2·⌈n/2⌉)``."""
-    pairs = (n + 1) // 2
-    u = uniforms(keys, counters, 2 * pairs)
-    radius = np.sqrt(-2.0 * np.log1p(-u[:, :pairs]))
-    angle = _TWO_PI * u[:, pairs:]
-    return np.concatenate([radius * np.cos(angle), radius * np.sin(angle)], axis=1)[:, :n]
+    return _box_muller(uniforms(keys, counters, 2 * ((n + 1) // 2)), n)
+
+
+def _box_muller(u: np.ndarray, n: int) -> np.ndarray:
+    """Normals [..., n] from uniforms [..., 2·⌈n/2⌉]: radii from the first half, angles from the second."""
+    pairs = u.shape[-1] // 2
+    radius = np.sqrt(-2.0 * np.log1p(-u[..., :pairs]))
+    angle = _TWO_PI * u[..., pairs:]
+    return np.concatenate([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)[..., :n]
+
+
+def uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarray:
+    """``uniforms(keys, c, n)`` for the counters c = first … first + count − 1 at once, shape (count, len(keys), n)."""
+    keys = np.asarray(keys, dtype=np.uint64)
+    position = (np.uint64(int(first) * n) + np.arange(1, count * n + 1, dtype=np.uint64)).reshape(count, 1, n)
+    with np.errstate(over="ignore"):
+        bits = _mix64(keys[None, :, None] + position * _GOLDEN)
+    return (bits >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+class StepDraws:
+    """The draws of width ``n`` of many streams at consecutive counters (one counter a training
+    step), made ``block`` counters at a time: ``at(c)`` is exactly ``uniforms(keys, c, n)``, or
+    ``normals(keys, c, n)`` with ``normal``, at a fraction of the per-call cost. A pure cache: it
+    holds no state that a resumed run would need."""
+
+    def __init__(self, keys: np.ndarray, n: int, normal: bool = False, block: int = 32) -> None:
+        self.keys, self.n, self.normal, self.block = np.asarray(keys, dtype=np.uint64), n, normal, block
+        self._first, self._draws = 0, np.zeros((0, len(self.keys), n))
+
+    def at(self, counter: int) -> np.ndarray:
+        """The draws of every stream at ``counter``, shape (len(keys), n)."""
+        offset = counter - self._first
+        if not 0 <= offset < len(self._draws):
+            self._first, offset = counter, 0
+            if self.normal:
+                self._draws = _box_muller(uniform_blocks(self.keys, counter, self.block, 2 * ((self.n + 1) // 2)), self.n)
+            else:
+                self._draws = uniform_blocks(self.keys, counter, self.block, self.n)
+        return self._draws[offset]

@@ -24,6 +24,18 @@ def test_normals_are_standard_and_streams_differ():
     assert rng.stream_key(0, "a") != rng.stream_key(0, "b") != rng.stream_key(1, "a")
 
 
+@pytest.mark.parametrize("n, normal", [(2, True), (3, True), (32, False), (64, True)])
+def test_step_draws_equal_the_per_step_draws_across_blocks(n, normal):
+    keys = rng.stream_keys(range(300), "blocks")
+    draws, alone = rng.StepDraws(keys, n, normal, block=7), rng.StepDraws(keys[5:6], n, normal, block=7)
+    per_step = rng.normals if normal else rng.uniforms
+    # forwards through several blocks, then jumps back and ahead (a resumed or restarted run)
+    for counter in [*range(23), 3, 1000, 1006, 1007, 0]:
+        expected = per_step(keys, counter, n)
+        assert draws.at(counter).tobytes() == expected.tobytes()
+        assert alone.at(counter).tobytes() == expected[5:6].tobytes()
+
+
 def test_annealing_by_hand():
     sigma, anneal = np.array([1.0, 0.5]), np.array([800.0, 800.0])
     assert annealed_sigma(sigma, anneal, 0).tolist() == [1.0, 0.5]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -56,12 +57,13 @@ class MLPLayout:
     def n_layers(self) -> int:
         return len(self.sizes) - 1
 
-    def layers(self, flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
-        """Views (W [P, in, out], b [P, 1, out]) into a flat [P, n_params] tensor."""
+    def layers(self, flat: torch.Tensor) -> "Layers":
+        """Views (W [P, in, out], b [P, 1, out], Wᵀ [P, out, in]) into a flat [P, n_params] tensor."""
         p = flat.shape[0]
         views = []
         for (w, b), fan_in, fan_out in zip(self.slices, self.sizes[:-1], self.sizes[1:]):
-            views.append((flat[:, w].view(p, fan_in, fan_out), flat[:, b].view(p, 1, fan_out)))
+            weight = flat[:, w].view(p, fan_in, fan_out)
+            views.append(Layer(weight, flat[:, b].view(p, 1, fan_out), weight.transpose(1, 2)))
         return views
 
     def glorot_uniform(self, seeds: list[int], stream: str) -> torch.Tensor:
@@ -97,35 +99,44 @@ class ForwardCache:
     inputs: list[torch.Tensor]
 
 
-Layers = list[tuple[torch.Tensor, torch.Tensor]]
-"""(W [P, in, out], b [P, 1, out]) views of a flat tensor, from ``MLPLayout.layers``."""
+class Layer(NamedTuple):
+    """Views of one layer of every member in a flat tensor; the transposed view is made once,
+    because the passes below use it every step."""
+
+    w: torch.Tensor
+    b: torch.Tensor
+    w_t: torch.Tensor
+
+
+Layers = list[Layer]
+"""The layer views of a flat tensor, from ``MLPLayout.layers``."""
 
 
 def forward(layers: Layers, x: torch.Tensor, keep: bool = False) -> tuple[torch.Tensor, ForwardCache | None]:
     """x [P, B, in] → linear output [P, B, out]; with ``keep`` also the cache for ``backward``."""
     h = x
     inputs = []
-    for i, (w, b) in enumerate(layers):
+    for i, layer in enumerate(layers):
         if keep:
             inputs.append(h)
-        z = _affine(h, w, b)
+        z = _affine(h, layer)
         h = torch.relu_(z) if i < len(layers) - 1 else z
     return h, (ForwardCache(inputs) if keep else None)
 
 
 def layers_padding(layers: Layers) -> int:
     """The zero padding at the end of each flat row behind these layer views."""
-    n_weights = sum(w[0].numel() + b[0].numel() for w, b in layers)
+    n_weights = sum(fan_in * fan_out + fan_out for _, fan_in, fan_out in (layer.w.shape for layer in layers))
     return -(-n_weights // ROW_ALIGN) * ROW_ALIGN - n_weights
 
 
-def _affine(h: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def _affine(h: torch.Tensor, layer: Layer) -> torch.Tensor:
     """h·W + b per member. A single output column goes through multiply-and-sum: batched
     matrix-vector products round differently with the number of members, and a member must
     compute the same numbers in any population."""
-    if w.shape[2] == 1:
-        return (h * w.transpose(1, 2)).sum(dim=-1, keepdim=True).add_(b)
-    return torch.bmm(h, w).add_(b)
+    if layer.w.shape[2] == 1:
+        return (h * layer.w_t).sum(dim=-1, keepdim=True).add_(layer.b)
+    return torch.bmm(h, layer.w).add_(layer.b)
 
 
 def backward(
@@ -140,15 +151,15 @@ def backward(
     grads: list[torch.Tensor] = []
     g = grad_out
     for i in range(len(layers) - 1, -1, -1):
-        w, _ = layers[i]
+        w_t = layers[i].w_t
         h_in = cache.inputs[i]
-        narrow = w.shape[2] == 1
+        narrow = w_t.shape[1] == 1
         if want_params:
             grads.append(g.sum(dim=1).reshape(p, -1))
             weight_grad = (h_in * g).sum(dim=1) if narrow else torch.bmm(h_in.transpose(1, 2), g)
             grads.append(weight_grad.reshape(p, -1))
         if i > 0 or want_input:
-            g = g * w.transpose(1, 2) if narrow else torch.bmm(g, w.transpose(1, 2))
+            g = g * w_t if narrow else torch.bmm(g, w_t)
             if i > 0:  # through the ReLU, in place: g is a fresh product
                 g = torch.ops.aten.threshold_backward.grad_input(g, h_in, 0, grad_input=g)
     grad_params = None

@@ -34,6 +34,7 @@ class ReplayMemory:
         self.position = 0
         self.size = 0
         self._keys = rng.stream_keys(seeds, REPLAY_STREAM)
+        self._draws: rng.StepDraws | None = None
         self._row_offsets = np.arange(n_members, dtype=np.int64)[:, None] * capacity
 
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray, next_obs: np.ndarray, done: np.ndarray) -> None:
@@ -46,7 +47,9 @@ class ReplayMemory:
 
     def sample_indices(self, batch_size: int, step: int) -> torch.Tensor:
         """Uniform indices [P, B] into the stored transitions, from each member's stream at ``step``."""
-        u = rng.uniforms(self._keys, step, batch_size)
+        if self._draws is None or self._draws.n != batch_size:
+            self._draws = rng.StepDraws(self._keys, batch_size)
+        u = self._draws.at(step)
         return torch.from_numpy((u * self.size).astype(np.int64))
 
     def sample(self, batch_size: int, step: int) -> Batch:

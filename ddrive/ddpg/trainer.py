@@ -30,7 +30,7 @@ from ddrive.ddpg.policy import (
     features,
 )
 from ddrive.ddpg.recorder import EpisodeRecorder
-from ddrive.ddpg.replay import ReplayMemory
+from ddrive.ddpg.replay import ACTION_DIM, ReplayMemory
 from ddrive.env import BatchedDiffDrive
 from ddrive.errors import ConfigError
 from ddrive.noise import BatchedNoise
@@ -114,7 +114,7 @@ class PopulationTrainer:
         self.target_noise = _column([c.target_noise for c in configs], 1, 1)
         self.target_noise_clip = _column([c.target_noise_clip for c in configs], 1, 1)
         self.smoothing = any(c.target_noise > 0 for c in configs)
-        self._smoothing_keys = rng.stream_keys(seeds, SMOOTHING_STREAM)
+        self._smoothing_draws = rng.StepDraws(rng.stream_keys(seeds, SMOOTHING_STREAM), first.batch_size * ACTION_DIM, normal=True)
         self.q1_layers = self.critic_layout.layers(self.nets.critic[: self.n_members]) if self.twin else self.nets.critic_layers
         self.warmup = first.warmup_steps
         self.batch_size = first.batch_size
@@ -202,7 +202,7 @@ class PopulationTrainer:
         """TD3's target-policy smoothing: clipped Gaussian noise in units of each action's scale,
         from the member's own stream at this step; bounded actions stay inside their limits."""
         p, b, k = action.shape
-        z = torch.from_numpy(rng.normals(self._smoothing_keys, self.step, b * k).astype(np.float32)).view(p, b, k)
+        z = torch.from_numpy(self._smoothing_draws.at(self.step).astype(np.float32)).view(p, b, k)
         scale = self.head.scale
         bound = self.target_noise_clip * scale
         noisy = action + torch.maximum(torch.minimum(z * self.target_noise * scale, bound), -bound)
