@@ -99,6 +99,26 @@ def test_a_held_action_is_that_many_euler_steps_and_the_rewards_add_up():
     np.testing.assert_array_equal(out.state[2], out.final_state[2])  # the Ω robot (period 1) waited in place
 
 
+def test_a_robot_that_waits_out_a_period_keeps_its_clock_and_restarts_once():
+    # robot 0 (period 1) reaches the time limit in the period's first step, robot 1 (period 3)
+    # in its second sub-step; both restart once and then wait, clocks at 0, while robot 2 drives on
+    specs = [RobotSpec("U", "c1", 1.0)] * 3
+    held, alone = BatchedDiffDrive(specs, [4, 5, 6]), BatchedDiffDrive(specs[:1], [5])
+    start = np.array([[0.1, 0.5, 0.5], [0.2, -0.5, 0.3], [0.0, 1.0, -1.0]])
+    limit = DEFAULT_PARAMS.max_episode_steps
+    held.set_state(start, np.array([5, 7, 2]), np.array([limit - 1, limit - 2, 10]))
+    alone.set_state(start[1:2], np.array([7]), np.array([limit - 2]))
+    actions = np.full((3, 2), 0.1)
+    out = held.step_held(actions, np.array([1, 3, 3]))
+    first, second = alone.step(actions[1:2]), alone.step(actions[1:2])
+    assert out.truncated.tolist() == [True, True, False] and not out.terminated.any()
+    assert out.episode_step.tolist() == [limit, limit, 13]
+    assert held.episode_index.tolist() == [6, 8, 2] and held.episode_step.tolist() == [0, 0, 13]
+    np.testing.assert_array_equal(held.state[:2], held.start_states(np.array([0, 1]), np.array([6, 8])))
+    assert out.reward[1] == first.reward[0] + second.reward[0]
+    np.testing.assert_array_equal(out.final_state[1], second.final_state[0])
+
+
 def test_held_policy_asks_every_k_calls():
     calls = []
 
