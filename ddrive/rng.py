@@ -49,7 +49,11 @@ def uniforms(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarr
     else:
         position = np.asarray(counters, dtype=np.uint64)[:, None] * np.uint64(n) + offsets[None, :]
     with np.errstate(over="ignore"):
-        bits = _mix64(keys[:, None] + position * _GOLDEN)
+        return _unit_floats(_mix64(keys[:, None] + position * _GOLDEN))
+
+
+def _unit_floats(bits: np.ndarray) -> np.ndarray:
+    """The top 53 bits of each 64-bit draw as a float in [0, 1)."""
     return (bits >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
@@ -71,15 +75,14 @@ def uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarr
     keys = np.asarray(keys, dtype=np.uint64)
     position = (np.uint64(int(first) * n) + np.arange(1, count * n + 1, dtype=np.uint64)).reshape(count, 1, n)
     with np.errstate(over="ignore"):
-        bits = _mix64(keys[None, :, None] + position * _GOLDEN)
-    return (bits >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+        return _unit_floats(_mix64(keys[None, :, None] + position * _GOLDEN))
 
 
 class StepDraws:
     """The draws of width ``n`` of many streams at consecutive counters (one counter a training
     step), made ``block`` counters at a time: ``at(c)`` is exactly ``uniforms(keys, c, n)``, or
     ``normals(keys, c, n)`` with ``normal``, at a fraction of the per-call cost. A pure cache: it
-    holds no state that a resumed run would need."""
+    holds no state that a resumed run would need. The arrays it returns are read-only views."""
 
     def __init__(self, keys: np.ndarray, n: int, normal: bool = False, block: int = 32) -> None:
         self.keys, self.n, self.normal, self.block = np.asarray(keys, dtype=np.uint64), n, normal, block
@@ -94,4 +97,5 @@ class StepDraws:
                 self._draws = _box_muller(uniform_blocks(self.keys, counter, self.block, 2 * ((self.n + 1) // 2)), self.n)
             else:
                 self._draws = uniform_blocks(self.keys, counter, self.block, self.n)
+            self._draws.flags.writeable = False
         return self._draws[offset]
