@@ -11,6 +11,7 @@ from ddrive.ddpg.networks import MLPLayout, backward, forward
 from ddrive.ddpg.optim import adam_step_, AdamState, clip_grad_norm_
 from ddrive.ddpg.replay import ReplayMemory
 from ddrive.ddpg.trainer import PopulationTrainer
+from native_support import ENGINES
 
 
 def test_replay_wraps_around_and_samples_only_stored_rows():
@@ -87,6 +88,23 @@ def _reference_mlp(layout, row):
     return torch.nn.Sequential(*layers), named
 
 
+def reference_critic_loss(trainer, before: dict, m: int, batch: tuple):
+    """Member m's DDPG critic loss 0.5·mean((y − Q(s, a))²) in autograd, from the networks
+    ``before`` the update, with the actor head, the actor and both networks' parameters."""
+    s, a, r, s2, d = batch
+    config = trainer.configs[m]
+    limits = torch.tensor(config.robot.action_limits(config.input_type), dtype=torch.float32)
+    head = (lambda z: limits * torch.tanh(z)) if config.profile.value == "bounded" else (lambda z: z)
+    actor, actor_params = _reference_mlp(trainer.actor_layout, before["actor"][m])
+    critic, critic_params = _reference_mlp(trainer.critic_layout, before["critic"][m])
+    actor_t, _ = _reference_mlp(trainer.actor_layout, before["actor_target"][m])
+    critic_t, _ = _reference_mlp(trainer.critic_layout, before["critic_target"][m])
+    with torch.no_grad():
+        y = r + 0.99 * (1 - d) * critic_t(torch.cat([s2, head(actor_t(s2))], dim=1))
+    loss = 0.5 * ((y - critic(torch.cat([s, a], dim=1))) ** 2).mean()
+    return loss, head, actor, actor_params, critic_params
+
+
 def _flat_of(named):
     flat = torch.cat([t.detach().T.reshape(-1) if t.dim() == 2 else t.detach() for t in named])
     return torch.cat([flat, torch.zeros(-len(flat) % 64)])  # rows are zero-padded to 64
@@ -106,9 +124,10 @@ def _keras_adam(params, m, v, t, lr, eps=1e-7):
     return out_p, out_m, out_v
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("profile", ["bounded", "paper"])
-def test_one_ddpg_update_matches_a_hand_written_reference(profile):
-    configs = [TrainConfig(input_type=i, profile=profile, seed=s, steps=1000, warmup_steps=0) for i, s in (("U", 0), ("Omega", 1))]
+def test_one_ddpg_update_matches_a_hand_written_reference(profile, engine):
+    configs = [TrainConfig(input_type=i, profile=profile, seed=s, steps=1000, warmup_steps=0, engine=engine) for i, s in (("U", 0), ("Omega", 1))]
     trainer = PopulationTrainer(configs)
     gen = np.random.default_rng(0)
     for _ in range(64):
@@ -120,15 +139,7 @@ def test_one_ddpg_update_matches_a_hand_written_reference(profile):
     for m, config in enumerate(configs):
         rows = trainer.replay.data[m, indices[m]]
         s, a, r, s2, d = rows[:, :3], rows[:, 3:5], rows[:, 5:6], rows[:, 6:9], rows[:, 9:10]
-        limits = torch.tensor(config.robot.action_limits(config.input_type), dtype=torch.float32)
-        head = (lambda z: limits * torch.tanh(z)) if profile == "bounded" else (lambda z: z)
-        actor, actor_params = _reference_mlp(trainer.actor_layout, before["actor"][m])
-        critic, critic_params = _reference_mlp(trainer.critic_layout, before["critic"][m])
-        actor_t, _ = _reference_mlp(trainer.actor_layout, before["actor_target"][m])
-        critic_t, _ = _reference_mlp(trainer.critic_layout, before["critic_target"][m])
-        with torch.no_grad():
-            y = r + 0.99 * (1 - d) * critic_t(torch.cat([s2, head(actor_t(s2))], dim=1))
-        loss = 0.5 * ((y - critic(torch.cat([s, a], dim=1))) ** 2).mean()
+        loss, head, actor, actor_params, critic_params = reference_critic_loss(trainer, before, m, (s, a, r, s2, d))
         loss.backward()
         torch.nn.utils.clip_grad_norm_(critic_params, 1.0)
         zeros = [torch.zeros_like(p) for p in critic_params]

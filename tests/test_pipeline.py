@@ -19,6 +19,7 @@ from ddrive.evaluate import validate
 from ddrive.pipeline import TrainOptions, evaluate_run, safetensors_bytes, train
 from ddrive.rollout import constant_policy
 from ddrive.store import Store, read_run_json
+from native_support import ENGINES
 
 runner = CliRunner()
 
@@ -90,10 +91,11 @@ def test_sigkill_then_rerun_resumes_to_the_uninterrupted_actor(tmp_path):
     assert [p.name for p in (run_dir / "checkpoints").iterdir()] == ["step-000006000.pt"]
 
 
-def test_a_member_learns_the_same_alone_and_in_a_mixed_population():
-    member = TrainConfig(input_type="Omega", cost="c8", noise="ou", delta=1.2, seed=3, steps=2000)
+@pytest.mark.parametrize("engine", ENGINES)
+def test_a_member_learns_the_same_alone_and_in_a_mixed_population(engine):
+    member = TrainConfig(input_type="Omega", cost="c8", noise="ou", delta=1.2, seed=3, steps=2000, engine=engine)
     others = [
-        TrainConfig(input_type=i, cost=c, noise=n, delta=d, seed=s, profile=p, steps=2000)
+        TrainConfig(input_type=i, cost=c, noise=n, delta=d, seed=s, profile=p, steps=2000, engine=engine)
         for i, c, n, d, s, p in [
             ("U", "c1", "gaussian", 0.8, 0, "bounded"),
             ("U", "c3", "ou", 1.0, 1, "paper"),

@@ -11,6 +11,7 @@ from ddrive.cli.choices import InputChoice, NoiseChoice, ProfileChoice, SpawnCho
 from ddrive.cli.switches import (
     AnnealOption,
     BatchOption,
+    EngineOption,
     GammaOption,
     HiddenOption,
     NoiseFloorOption,
@@ -55,6 +56,7 @@ def train(
     actor_hidden: HiddenOption = None,
     critic_hidden: HiddenOption = None,
     batch_size: BatchOption = None,
+    engine: EngineOption = None,
     json_output: JsonOption = False,
 ) -> None:
     """Train one DDPG run into the store, resuming it if it was interrupted."""
@@ -66,7 +68,7 @@ def train(
     from ddrive.pipeline import train as train_run
     from ddrive.store import Store
 
-    switches = switch_overrides(observation, noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
+    switches = switch_overrides(observation, noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size, engine)
     config = TrainConfig(
         input_type=input_type.value, cost=cost, noise=noise.value, delta=delta, seed=seed, steps=steps,
         profile=profile.value, spawn=spawn.value, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),

@@ -11,6 +11,7 @@ from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 from ddrive.cli.switches import (
     AnnealOption,
     BatchOption,
+    EngineOption,
     GammaOption,
     HiddenOption,
     NoiseFloorOption,
@@ -55,6 +56,7 @@ def sweep(
     actor_hidden: HiddenOption = None,
     critic_hidden: HiddenOption = None,
     batch_size: BatchOption = None,
+    engine: EngineOption = None,
     json_output: JsonOption = False,
 ) -> None:
     """Train and validate every run of a grid; rerun the same command to resume it."""
@@ -65,7 +67,7 @@ def sweep(
     from ddrive.sweep.grid import SweepSpec, parse_shard
     from ddrive.sweep.runner import run_sweep
 
-    switches = switch_overrides(observation, noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size)
+    switches = switch_overrides(observation, noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size, engine)
     if paper:
         spec = SweepSpec(profile=profile.value, recipes=tuple(_split(recipes)), overrides=switches)
     else:

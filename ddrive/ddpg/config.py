@@ -17,6 +17,8 @@ from ddrive.rewards import check_cost, check_delta
 
 OBSERVATIONS = ("raw", "sincos")
 """What the networks may see of the state [θ, x, y] (see ``ddrive.ddpg.policy.features``)."""
+ENGINES = ("torch", "native")
+"""How the gradient steps are computed (see ``TrainConfig.engine``)."""
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,11 @@ class TrainConfig:
     noise_relative: bool = False
     """σ is a fraction of each action component's limit (σ_i = σ·limit_i) instead of an
     absolute value in the action's units (the paper: 1 rad/s or m/s for U and for Ω alike)."""
+    engine: str = "torch"
+    """How the gradient steps are computed: torch (batched products over the population) or
+    native (each member's whole update in C, about twice as fast; AVX-512 and a C compiler
+    needed, DDPG only, hidden widths of 16–64 in steps of 16). The two learn the same
+    algorithm but round differently, so their runs are different runs."""
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -134,11 +141,23 @@ class TrainConfig:
             raise choice_error("observation", self.observation, OBSERVATIONS)
         if not isinstance(self.noise_relative, bool):
             raise ConfigError(f"noise_relative must be true or false, got {self.noise_relative!r}")
+        if self.engine not in ENGINES:
+            raise choice_error("engine", self.engine, ENGINES)
+        if self.engine == "native":
+            self._validate_native()
         if not isinstance(self.recipe, str) or not self.recipe:
             raise ConfigError(f"recipe must be a non-empty name, got {self.recipe!r}")
         for name in ("actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {getattr(self, name)!r}")
+
+    def _validate_native(self) -> None:
+        if self.twin_critics or self.policy_delay != 1 or self.target_noise != 0:
+            raise ConfigError("the native engine trains DDPG only (no twin critics, policy delay or target noise, so no td3 switch); use engine torch")
+        for name in ("actor_hidden", "critic_hidden"):
+            sizes = getattr(self, name)
+            if len(sizes) > 7 or any(h % 16 or h > 64 for h in sizes):
+                raise ConfigError(f"the native engine needs 1 to 7 hidden layers of 16, 32, 48 or 64 units; {name} is {list(sizes)}. Use engine torch")
 
     @property
     def robot_spec(self) -> RobotSpec:
@@ -183,7 +202,8 @@ class TrainConfig:
     def run_id(self) -> str:
         """Readable and unique: the factors, the seed and a short hash of the full config."""
         recipe = "" if self.recipe == "paper" else self.recipe.replace("+", "_") + "-"
-        return f"{recipe}{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
+        engine = "" if self.engine == "torch" else f"{self.engine}-"
+        return f"{engine}{recipe}{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
 
     def population_key(self) -> tuple:
         """Runs that share this key can train in one population: same shapes, schedule,
@@ -192,15 +212,15 @@ class TrainConfig:
         return (
             self.steps, self.warmup_steps, self.batch_size, self.memory_size, self.actor_hidden, self.critic_hidden,
             self.actor_lr, self.critic_lr, self.adam_epsilon, self.robot, self.action_repeat, self.observation,
-            self.twin_critics, self.policy_delay,
+            self.twin_critics, self.policy_delay, self.engine,
         )
 
 
 PAPER_DEFAULTS = {
     "recipe": "paper", "noise_floor": 0.0, "action_repeat": 1, "reward_scale": 1.0, "noise_relative": False, "observation": "raw",
-    "twin_critics": False, "policy_delay": 1, "target_noise": 0.0, "target_noise_clip": 0.5,
+    "twin_critics": False, "policy_delay": 1, "target_noise": 0.0, "target_noise_clip": 0.5, "engine": "torch",
 }
-"""Fields added for recipes, at the values that make a run the paper's."""
+"""Fields added after the first runs (for recipes, and the engine), at the values that make a run the paper's."""
 
 
 def _int_at_least(name: str, value: Any, low: int) -> None:

@@ -8,6 +8,7 @@ minibatch (the actor against the freshly updated critic), then soft target updat
 With the TD3 switches (``twin_critics``, ``policy_delay``, ``target_noise``) the same loop
 trains two critics against the smaller of their target values of a smoothed target action,
 and the actor and the targets every ``policy_delay``-th update; DDPG is the special case.
+The native engine (``ddrive.ddpg.native``) does the same DDPG update in C, member by member.
 """
 
 from __future__ import annotations
@@ -122,7 +123,13 @@ class PopulationTrainer:
         self.failed: list[str | None] = [None] * self.n_members
         self._nonfinite = torch.zeros(self.n_members, dtype=torch.bool)
         self.last_losses = (torch.zeros(self.n_members), torch.zeros(self.n_members))
+        self.native = self._native_update() if first.engine == "native" else None
         self._restart_noise(np.arange(self.n_members))
+
+    def _native_update(self):
+        from ddrive.ddpg.native import NativeUpdate
+
+        return NativeUpdate(self.nets, self.n_members, self.gamma, self.tau, self.clip, self.head.scale, self.head.bounded, self.actor_lr, self.critic_lr, self.eps)
 
     # --- acting and learning -------------------------------------------------------------
 
@@ -158,6 +165,11 @@ class PopulationTrainer:
         nets, batch = self.nets, self.replay.sample(self.batch_size, self.step)
         n = float(self.batch_size)
         obs, next_obs = features(batch.obs, self.observation), features(batch.next_obs, self.observation)
+        if self.native is not None:
+            critic_loss, actor_loss = self.native.step(obs, batch.action, batch.reward, next_obs, batch.done)
+            self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
+            self.last_losses = (critic_loss, actor_loss)
+            return
         with torch.no_grad():
             next_action = self.head(forward(nets.actor_target_layers, next_obs)[0])
             if self.smoothing:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from pathlib import Path
 
 import pyarrow as pa
@@ -42,11 +43,12 @@ def _filter(where: dict[str, list]):
     return expression
 
 
-def verified_files(store: Store, relative: str) -> list[Path]:
+def verified_files(store: Store, relative: str, tell: bool = True) -> list[Path]:
     """The ``relative`` file of every run of the paper's recipe that has it and whose checksum
     verifies; damaged ones are reported and left out, runs of other recipes are counted and
-    left out (``ddrive report --recipes`` compares recipes)."""
-    files, other_recipes = [], 0
+    left out (``ddrive report --recipes`` compares recipes). With ``tell``, says so in the log,
+    and warns when the runs come from more than one engine."""
+    files, other_recipes, engines = [], 0, Counter()
     for folder, record in store.readable_records():
         if record.get("config", {}).get("recipe", "paper") != "paper":
             other_recipes += 1
@@ -59,8 +61,12 @@ def verified_files(store: Store, relative: str) -> list[Path]:
             log.warning("%s does not match its checksum; the run is left out of the report", path)
             continue
         files.append(path)
-    if other_recipes:
+        engines[record.get("config", {}).get("engine", "torch")] += 1
+    if tell and other_recipes:
         log.info("%d runs of other recipes than paper are left out of the paper's tables (see ddrive report --recipes)", other_recipes)
+    if tell and len(engines) > 1:
+        counts = ", ".join(f"{n} of the {engine} engine" for engine, n in sorted(engines.items()))
+        log.warning("the tables average runs of several engines (%s), which are different runs of the same configurations; keep one store per engine", counts)
     return files
 
 
@@ -75,7 +81,7 @@ def load_tests(store: Store, where: dict[str, list] | None = None) -> pa.Table:
 
 def load_episodes(store: Store, where: dict[str, list] | None = None) -> pa.Table:
     """Every training episode of the store, as one table (empty if none)."""
-    files = verified_files(store, "train/episodes.parquet")
+    files = verified_files(store, "train/episodes.parquet", tell=False)
     if not files:
         return EPISODES_SCHEMA.empty_table()
     dataset = ds.dataset([str(f) for f in files], format="parquet", schema=EPISODES_SCHEMA)

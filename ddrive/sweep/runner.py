@@ -98,6 +98,10 @@ def run_sweep(
     options = TrainOptions(options.checkpoint_every, options.log_every, threads=max(1, cores // jobs))
     store.ensure_writable()
     configs = shard(spec.configs(), shard_index, shard_count)
+    if any(c.engine == "native" for c in configs):
+        from ddrive.ddpg.native import library
+
+        library()  # fails now, before any worker starts, if it cannot run here; builds it once
     identity = sweep_id(spec, shard_index, shard_count)
     record_path = store.root / "sweeps" / f"{identity}.json"
     started_at, started = now_iso(), time.perf_counter()

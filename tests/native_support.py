@@ -1,0 +1,23 @@
+"""Whether the native engine can run here; its kernel is built into a temporary cache for the tests."""
+
+import os
+import tempfile
+
+import pytest
+
+os.environ.setdefault("DDRIVE_NATIVE_CACHE", tempfile.mkdtemp(prefix="ddrive-native-"))
+
+
+def _why_not() -> str | None:
+    from ddrive.ddpg.native import NativeEngineError, library
+
+    try:
+        library()
+    except NativeEngineError as error:
+        return str(error)
+    return None
+
+
+WHY_NOT = _why_not()
+requires_native = pytest.mark.skipif(WHY_NOT is not None, reason=f"native engine unavailable: {WHY_NOT}")
+ENGINES = ["torch", pytest.param("native", marks=requires_native)]
