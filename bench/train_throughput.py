@@ -24,8 +24,8 @@ from ddrive.env import BatchedDiffDrive
 from ddrive.gym_env import DiffDriveEnv
 
 
-def ddrive_rate(steps: int) -> float:
-    trainer = PopulationTrainer([TrainConfig(steps=steps + 200)])
+def ddrive_rate(steps: int, engine: str = "torch") -> float:
+    trainer = PopulationTrainer([TrainConfig(steps=steps + 200, engine=engine)])
     trainer.run(200)  # past the warm-up: every timed step has a gradient step
     start = time.perf_counter()
     trainer.run(steps + 200)
@@ -99,6 +99,21 @@ def main() -> None:
     print(f"ratio ddrive / SB3               {ours / theirs:8.2f}x")
     print(f"env step: gymnasium {gym_step * 1e6:.1f} µs, batched {batched_step * 1e6:.1f} µs")
     print(f"ddrive if it stepped the gym env {through_gym:8.0f} steps/s, ratio {through_gym / theirs:.2f}x")
+    native = native_rate(args.steps)
+    if native is not None:
+        print(f"ddrive, native engine (P = 1)    {native:8.0f} env steps/s, ratio {native / theirs:.2f}x SB3, {native / ours:.2f}x torch engine")
+
+
+def native_rate(steps: int) -> float | None:
+    """The native engine's rate, or None (with the reason) where it cannot run."""
+    from ddrive.ddpg.native import NativeEngineError, library
+
+    try:
+        library()
+    except NativeEngineError as error:
+        print(f"native engine skipped: {error}")
+        return None
+    return ddrive_rate(steps, "native")
 
 
 if __name__ == "__main__":

@@ -57,8 +57,9 @@ def test_actor_files_are_standard_safetensors_with_a_sorted_header():
     assert header_size % 8 == 0 and data[8 : 8 + header_size].startswith(b'{"__metadata__":{"a":"1","b":"2"}')
 
 
-def test_sigkill_then_rerun_resumes_to_the_uninterrupted_actor(tmp_path):
-    args = ["--steps", "6000", "--checkpoint-every", "1000", "--cost", "c5", "--noise", "ou", "--seed", "2"]
+@pytest.mark.parametrize("engine", ENGINES)
+def test_sigkill_then_rerun_resumes_to_the_uninterrupted_actor(tmp_path, engine):
+    args = ["--steps", "6000", "--checkpoint-every", "1000", "--cost", "c5", "--noise", "ou", "--seed", "2", "--engine", engine]
     command = [sys.executable, "-m", "ddrive", "train", *args, "--store", str(tmp_path / "killed"), "--json"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
