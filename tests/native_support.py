@@ -1,11 +1,15 @@
 """Whether the native engine can run here; its kernel is built into a temporary cache for the tests."""
 
+import atexit
 import os
+import shutil
 import tempfile
 
 import pytest
 
-os.environ.setdefault("DDRIVE_NATIVE_CACHE", tempfile.mkdtemp(prefix="ddrive-native-"))
+if "DDRIVE_NATIVE_CACHE" not in os.environ:
+    os.environ["DDRIVE_NATIVE_CACHE"] = tempfile.mkdtemp(prefix="ddrive-native-")
+    atexit.register(shutil.rmtree, os.environ["DDRIVE_NATIVE_CACHE"], ignore_errors=True)
 
 
 def _why_not() -> str | None:
