@@ -243,11 +243,13 @@ def test_the_recipe_report_groups_older_spellings_with_their_recipe_and_keeps_bu
 
     from ddrive.report.recipes import _key, _Run, curve_rows
 
-    def run(recipe, steps, seed=0):
-        config = {"recipe": recipe, "input_type": "U", "cost": "c8", "noise": "gaussian", "delta": 1.0, "steps": steps, "seed": seed}
+    def run(recipe, steps, seed=0, **more):
+        config = {"recipe": recipe, "input_type": "U", "cost": "c8", "noise": "gaussian", "delta": 1.0, "steps": steps, "seed": seed, **more}
         return _Run(f"{recipe}-{steps}-{seed}", Path("."), config, {}, 0.0)
 
     assert _key(run("paper+floor+anneal+repeat+scale", 160_000)) == _key(run("parking", 160_000))
+    assert _key(run("parking", 160_000, engine="torch")) == _key(run("parking", 160_000))
+    assert _key(run("parking", 160_000, engine="native"))[0] == "parking@native"
     assert _key(run("paper+floor+relnoise+anneal+repeat+scale+td3", 1))[0] == "parking+relnoise+td3"
     assert _key(run("parking", 160_000)) != _key(run("parking", 320_000))
     rows = [{"input_type": "U", "recipe": f"r{i}", "success_rate": i / 10} for i in range(9)] + [{"input_type": "U", "recipe": "paper", "success_rate": 0.0}]

@@ -43,9 +43,12 @@ def _runs(store: Store) -> list[_Run]:
 
 
 def _key(run: _Run) -> tuple:
-    """Recipes by their canonical name (runs labeled before a name existed join it), and budget."""
+    """Recipes by their canonical name (runs labeled before a name existed join it) and engine
+    (a native run is labeled ``recipe@native``), and budget."""
     c = run.config
-    return (canonical_name(c.get("recipe", "paper")), c["input_type"], c["cost"], c["noise"], c["delta"], c["steps"])
+    engine = c.get("engine", "torch")
+    recipe = canonical_name(c.get("recipe", "paper")) + ("" if engine == "torch" else f"@{engine}")
+    return (recipe, c["input_type"], c["cost"], c["noise"], c["delta"], c["steps"])
 
 
 def recipe_rows(store: Store) -> list[dict[str, Any]]:

@@ -15,7 +15,8 @@
    layer at most 16 units.
 
    Built with -mavx512f -mfma -ffp-contract=off: every fused multiply-add is written out,
-   so one binary gives the same numbers on every AVX-512 machine. */
+   so one binary gives the same numbers on every AVX-512 machine with the same C library
+   (tanhf). */
 
 #include <immintrin.h>
 #include <math.h>
