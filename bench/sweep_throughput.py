@@ -66,14 +66,12 @@ def in_parallel(target, args_list) -> list:
 
 def available_engines(wanted: list[str]) -> list[str]:
     """The engines asked for that can run here (the native one needs AVX-512 and a C compiler)."""
-    from ddrive.ddpg.native import NativeEngineError, library
+    from ddrive.ddpg.native import unavailable_reason
 
-    if "native" in wanted:
-        try:
-            library()  # built once here, not in both workers at once
-        except NativeEngineError as error:
-            print(f"native engine skipped: {error}")
-            wanted = [e for e in wanted if e != "native"]
+    reason = unavailable_reason() if "native" in wanted else None  # built once here, not in both workers at once
+    if reason is not None:
+        print(f"native engine skipped: {reason}")
+        wanted = [e for e in wanted if e != "native"]
     return wanted
 
 

@@ -106,15 +106,13 @@ def main() -> None:
 
 def native_rate(steps: int) -> float | None:
     """The native engine's rate, or None (with the reason) where it cannot run."""
-    from ddrive.ddpg.native import NativeEngineError, library
+    from ddrive.ddpg.native import unavailable_reason
 
-    try:
-        library()
-    except NativeEngineError as error:
-        print(f"native engine skipped: {error}")
+    reason = unavailable_reason()
+    if reason is not None:
+        print(f"native engine skipped: {reason}")
         return None
     return ddrive_rate(steps, "native")
-
 
 if __name__ == "__main__":
     main()

@@ -7,21 +7,12 @@ import tempfile
 
 import pytest
 
+from ddrive.ddpg.native import unavailable_reason
+
 if "DDRIVE_NATIVE_CACHE" not in os.environ:
     os.environ["DDRIVE_NATIVE_CACHE"] = tempfile.mkdtemp(prefix="ddrive-native-")
     atexit.register(shutil.rmtree, os.environ["DDRIVE_NATIVE_CACHE"], ignore_errors=True)
 
-
-def _why_not() -> str | None:
-    from ddrive.ddpg.native import NativeEngineError, library
-
-    try:
-        library()
-    except NativeEngineError as error:
-        return str(error)
-    return None
-
-
-WHY_NOT = _why_not()
+WHY_NOT = unavailable_reason()
 requires_native = pytest.mark.skipif(WHY_NOT is not None, reason=f"native engine unavailable: {WHY_NOT}")
 ENGINES = ["torch", pytest.param("native", marks=requires_native)]

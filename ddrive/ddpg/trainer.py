@@ -163,13 +163,13 @@ class PopulationTrainer:
         """One critic step (both critics under TD3) and, every ``policy_delay``-th time, one
         actor step and the soft target updates."""
         nets, batch = self.nets, self.replay.sample(self.batch_size, self.step)
-        n = float(self.batch_size)
         obs, next_obs = features(batch.obs, self.observation), features(batch.next_obs, self.observation)
         if self.native is not None:
             critic_loss, actor_loss = self.native.step(obs, batch.action, batch.reward, next_obs, batch.done)
             self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
             self.last_losses = (critic_loss, actor_loss)
             return
+        n = float(self.batch_size)
         with torch.no_grad():
             next_action = self.head(forward(nets.actor_target_layers, next_obs)[0])
             if self.smoothing:

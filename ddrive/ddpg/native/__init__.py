@@ -22,7 +22,6 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from ddrive.ddpg.optim import BETA1, BETA2
@@ -62,6 +61,15 @@ def library() -> ctypes.CDLL:
     return lib
 
 
+def unavailable_reason() -> str | None:
+    """Why the native engine cannot run here, or None if it can (building the kernel if needed)."""
+    try:
+        library()
+    except NativeEngineError as error:
+        return str(error)
+    return None
+
+
 def _compiler() -> str:
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not compiler or not shutil.which(compiler):
@@ -96,8 +104,9 @@ def _pointer(t: torch.Tensor) -> ctypes.c_void_p:
     return ctypes.c_void_p(t.data_ptr())
 
 
-def _float32(values: np.ndarray | torch.Tensor) -> torch.Tensor:
-    return torch.as_tensor(np.ascontiguousarray(values, dtype=np.float32))
+def _per_member(values: torch.Tensor, n_members: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """A per-member setting [P, 1, …] as a contiguous [P, k] array for the kernel."""
+    return values.reshape(n_members, -1).to(dtype).contiguous()
 
 
 class NativeUpdate:
@@ -107,10 +116,8 @@ class NativeUpdate:
                  actor_lr: float, critic_lr: float, eps: float) -> None:
         self.lib = library()
         self.nets = nets
-        self.n_members = n_members
-        self.gamma, self.tau, self.clip = (_float32(x.reshape(n_members).numpy()) for x in (gamma, tau, clip))
-        self.scale = _float32(scale.reshape(n_members, -1).numpy())
-        self.bounded = torch.as_tensor(np.ascontiguousarray(bounded.reshape(n_members).numpy(), dtype=np.uint8))
+        self.gamma, self.tau, self.clip, self.scale = (_per_member(x, n_members) for x in (gamma, tau, clip, scale))
+        self.bounded = _per_member(bounded, n_members, torch.uint8)
         self.actor_lr, self.critic_lr, self.eps = actor_lr, critic_lr, eps
         self.actor_sizes = (ctypes.c_int * len(nets.actor_layout.sizes))(*nets.actor_layout.sizes)
         self.critic_sizes = (ctypes.c_int * len(nets.critic_layout.sizes))(*nets.critic_layout.sizes)
