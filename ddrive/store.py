@@ -43,8 +43,8 @@ LOCK_FILE = ".lock"
 RUN_FORMAT = 1
 TEMP_MARK = ".tmp-"
 _RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}$")
-_UMASK = os.umask(0)
-os.umask(_UMASK)
+UMASK = os.umask(0)
+os.umask(UMASK)
 
 
 def now_iso() -> str:
@@ -72,7 +72,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> str:
     except OSError as error:
         raise WriteError(f"cannot write {path}: {error.strerror or error}") from None
     try:
-        os.fchmod(fd, 0o666 & ~_UMASK)
+        os.fchmod(fd, 0o666 & ~UMASK)
         with os.fdopen(fd, "wb") as f:
             view, half = memoryview(data), len(data) // 2
             f.write(view[:half])
@@ -90,7 +90,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> str:
         Path(temp).unlink(missing_ok=True)
         raise
     faults.point(f"{kind}:renamed")
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
     return hashlib.sha256(data).hexdigest()
 
 
@@ -98,7 +98,8 @@ def atomic_write_json(path: Path, data: Any) -> str:
     return atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n").encode())
 
 
-def _fsync_dir(folder: Path) -> None:
+def fsync_dir(folder: Path) -> None:
+    """Flush a folder's entries (a rename into it) to disk, where the platform allows it."""
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:

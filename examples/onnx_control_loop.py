@@ -3,8 +3,9 @@
     ddrive export RUN --format onnx --out export
     python examples/onnx_control_loop.py export/actor.onnx
 
-The model maps the observation [θ, x, y] straight to the physical action of its input type;
-its metadata says which (input_type, action_units, action_limits).
+The model maps the observation [θ, x, y] (any real θ) straight to the physical action of its
+input type; its metadata says which (input_type, action_units, action_limits). It is called
+once per control period (``control_period_s``) and its action held in between, as in training.
 """
 
 from __future__ import annotations
@@ -24,10 +25,12 @@ def main(path: str, seed: int = 0) -> None:
     meta = session.get_modelmeta().custom_metadata_map
     print(f"run {meta['run_id']}: input {meta['input_type']}, actions {meta['action_units']}, limits {json.loads(meta['action_limits'])}")
     env = gym.make("ddrive/DiffDrive-v0", input_type=meta["input_type"], profile=meta["profile"])
+    hold = round(float(meta["control_period_s"]) / json.loads(meta["robot"])["dt_s"])  # env steps per call
     obs, info = env.reset(seed=seed)
     total, steps = 0.0, 0
     while True:
-        action = session.run(["action"], {"state": obs[None, :].astype(np.float32)})[0][0]
+        if steps % hold == 0:
+            action = session.run(["action"], {"state": obs[None, :].astype(np.float32)})[0][0]
         obs, reward, terminated, truncated, info = env.step(action)
         total, steps = total + reward, steps + 1
         if terminated or truncated:

@@ -1,4 +1,5 @@
-"""Exports: parity in a fresh process for each format, metadata, the closed loop, bad input."""
+"""Exports: parity in a fresh process for each format, any heading, metadata, the closed-loop
+replay, atomic and refused exports, a policy whose closed loop amplifies rounding, bad input."""
 
 import json
 import subprocess
@@ -26,7 +27,7 @@ def exported(request, tmp_path_factory):
     store = Store(tmp_path_factory.mktemp(f"export-{request.param}"))
     result = train(TrainConfig(input_type=request.param, steps=1200, seed=5), store, TrainOptions(checkpoint_every=10_000))
     evaluate_run(result.run_id, store)
-    out = result.path / "export"
+    out = store.root / "exports" / result.run_id  # the default folder, named after the run
     cli = runner.invoke(app, ["export", result.run_id, "--store", str(store.root), "--format", "all", "--json"])
     assert cli.exit_code == 0, cli.output
     record = read_run_json(result.path)
@@ -98,14 +99,60 @@ def test_onnx_metadata_and_checker(exported):
     assert float(meta["control_period_s"]) == config.robot.dt * config.action_repeat
     assert model.graph.input[0].type.tensor_type.shape.dim[0].dim_param == "batch"
     assert not list((exported["out"]).glob("*.data"))  # self-contained: no external-data sidecar
+    assert model.producer_name == "ddrive" and model.model_version == 2
+    for words in ("theta (rad)", "any real angle", "wrapped to [-pi, pi)", "x (m)", "action", "rad/s", f"every {config.robot.dt * config.action_repeat:g} s"):
+        assert words in model.doc_string
+    verification = json.loads(meta["verification"])
+    assert verification["passed"] and verification["parity"]["own_closed_loop"]["states"] > 0
 
 
-def test_export_reports_parity_and_the_closed_loop(exported):
+def test_export_reports_parity_and_the_closed_loop_in_json_and_in_the_manifest(exported):
+    import hashlib
+
     report = exported["report"]
-    assert set(report["files"]) == {"onnx", "torchscript", "c"} and report["states_checked"] >= 10_000
-    assert all(error <= 1e-5 for error in report["parity_max_error"].values())
-    loop = report["closed_loop"]
-    assert loop["tests"] == 10 and loop["max_relative_difference"] <= 1e-6 and loop["same_success_and_escape"]
+    assert set(report["files"]) == {"onnx", "torchscript", "c"} and report["states_checked"] >= 70_000
+    assert report["out"] == str(exported["out"]) and report["matches_ddrive_eval"] is True
+    for fmt, check in report["checks"].items():
+        assert check["passed"] and set(check["parity"]) == {"grid", "headings", "validation", "own_closed_loop"}
+        assert all(p["allowance_used"] <= 1 and p["states"] > 0 for p in check["parity"].values()), fmt
+        loop = check["closed_loop"]
+        assert loop["tests"] == 10 and len(loop["per_test"]) == 10 and loop["max_position_gap_m"] >= 0
+        assert loop["same_outcome_tests"] + len(loop["outcome_differences"]) == 10
+    assert report["parity_max_error"]["torchscript"] <= 1e-5 and report["parity_max_error"]["onnx"] <= 1e-5
+    assert all(p["allowance_used"] <= 1 for p in report["torch_parity"].values())  # the torch actor obeys the bound itself
+    manifest = json.loads((exported["out"] / "export.json").read_text())
+    assert manifest["checks"] == report["checks"] and manifest["torch_one_ulp"] == report["torch_one_ulp"]
+    for relative, entry in manifest["files"].items():
+        assert hashlib.sha256((exported["out"] / relative).read_bytes()).hexdigest() == entry["sha256"]
+    assert sorted(manifest["files"]) == ["actor.onnx", "actor.torchscript.pt", "c/ddrive_actor.c", "c/ddrive_actor.h"]
+    assert not [p for p in exported["out"].parent.iterdir() if p.name.startswith(".") and not p.name.endswith(".lock")]  # no staging left
+
+
+def test_every_format_takes_any_real_heading(exported, tmp_path):
+    """θ, θ ± 2π and θ + 4π are one heading: each format wraps it itself, as a robot's odometry yaw is not wrapped."""
+    import math
+
+    from ddrive.export.c_format import CPolicy
+    from ddrive.export.onnx_format import OnnxPolicy
+    from ddrive.export.torchscript_format import TorchScriptPolicy
+
+    c_dir = exported["out"] / "c"
+    base = parity_states(400, seed=3)[:200]
+    with CPolicy({p.name: p.read_text() for p in c_dir.iterdir()}) as c_policy:
+        policies = {
+            "onnx": OnnxPolicy((exported["out"] / "actor.onnx").read_bytes()),
+            "torchscript": TorchScriptPolicy((exported["out"] / "actor.torchscript.pt").read_bytes()),
+            "c": c_policy,
+        }
+        for name, policy in policies.items():
+            wrapped = policy(base)
+            for turns in (1, -1, 2):
+                turned = base.astype(np.float64).copy()
+                turned[:, 0] += 2 * math.pi * turns
+                assert parity_error(policy(turned.astype(np.float32)), wrapped) <= 1e-5, (name, turns)
+            odometry = np.array([[10.0, 0.3, -0.2]], dtype=np.float32)
+            folded = np.array([[10.0 - 4 * math.pi, 0.3, -0.2]], dtype=np.float32)
+            assert parity_error(policy(odometry), policy(folded)) <= 1e-5, name
 
 
 def test_exported_actions_respect_the_limits(exported):
@@ -115,6 +162,50 @@ def test_exported_actions_respect_the_limits(exported):
     actions = OnnxPolicy((exported["out"] / "actor.onnx").read_bytes())(far)
     limits = exported["config"].robot.action_limits(exported["config"].input_type)
     assert np.all(np.abs(actions) <= limits.astype(np.float32))  # the float32 limit
+
+
+def test_a_refused_export_writes_nothing_and_exits_7(exported, tmp_path, monkeypatch):
+    """A model that differs from the actor (here a bias moved by 1e-3) is refused, whatever the
+    format; the output folder, new or an earlier export, is left exactly as it was."""
+    from ddrive.export import onnx_format
+
+    store, run_id = str(exported["store"].root), exported["run"].run_id
+    earlier = tmp_path / "earlier"
+    assert runner.invoke(app, ["export", run_id, "--store", store, "--format", "c", "--out", str(earlier)]).exit_code == 0
+    before = {p.relative_to(earlier): p.read_bytes() for p in earlier.rglob("*") if p.is_file()}
+    original = onnx_format.build_model
+
+    def off_by_a_little(actor, extra_metadata=None):
+        weights = [(w, b) for w, b in actor.weights]
+        w, b = weights[-1]
+        weights[-1] = (w, b + np.float32(1e-3))
+        return original(type(actor)(actor.run_id, actor.config, weights, actor.bounded, actor.limits), extra_metadata)
+
+    monkeypatch.setattr(onnx_format, "build_model", off_by_a_little)
+    for out in (tmp_path / "new", earlier):
+        result = runner.invoke(app, ["export", run_id, "--store", store, "--format", "all", "--out", str(out)])
+        assert result.exit_code == 7, result.output
+        assert "the ONNX export of run" in result.stderr and "nothing was written" in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.output
+    assert not (tmp_path / "new").exists()
+    assert {p.relative_to(earlier): p.read_bytes() for p in earlier.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == [".earlier.lock", ".new.lock"]
+
+
+def test_a_folder_that_is_not_an_export_is_never_replaced(exported, tmp_path):
+    mine = tmp_path / "deploy"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    result = runner.invoke(app, ["export", exported["run"].run_id, "--store", str(exported["store"].root), "--out", str(mine)])
+    assert result.exit_code == 2 and "exists and is not a ddrive export" in result.stderr
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+
+
+def test_latest_says_which_run_it_took(exported, tmp_path):
+    result = runner.invoke(app, ["export", "latest", "--store", str(exported["store"].root), "--format", "onnx", "--out", str(tmp_path / "x")])
+    assert result.exit_code == 0, result.output
+    assert f"latest is run {exported['run'].run_id}" in result.stderr
+    assert f"→ {tmp_path / 'x'}" in "".join(result.stderr.split("\n"))
 
 
 def test_bad_input(tmp_path, exported):
@@ -145,3 +236,86 @@ def test_examples_run_against_the_export(exported, tmp_path):
     assert build.returncode == 0, build.stderr
     run = subprocess.run([str(tmp_path / "controller"), "0.5", "-0.8", "0.6"], capture_output=True, text=True)
     assert "k=  0" in run.stdout and ("final distance" in run.stdout or "left the world" in run.stdout)
+
+
+def _linear_feedback_actor(gain: np.ndarray) -> dict[str, np.ndarray]:
+    """A 3-16-16-16-2 ReLU actor that computes z = gain · [θ, x, y] exactly: relu(q) and relu(−q)
+    pass through the hidden layers and are recombined in the output layer."""
+    w0 = np.zeros((3, 16), np.float32)
+    w3 = np.zeros((16, 2), np.float32)
+    for i in range(3):
+        w0[i, 2 * i], w0[i, 2 * i + 1] = 1, -1
+        w3[2 * i], w3[2 * i + 1] = gain[:, i], -gain[:, i]
+    pass_through = np.diag((np.arange(16) < 6).astype(np.float32))
+    zeros = [np.zeros(n, np.float32) for n in (16, 16, 16, 2)]
+    return {"l0.weight": w0, "l1.weight": pass_through, "l2.weight": pass_through.copy(), "l3.weight": w3} | {f"l{i}.bias": z for i, z in enumerate(zeros)}
+
+
+def test_a_policy_that_keeps_correcting_exports_though_its_closed_loop_amplifies_rounding(tmp_path):
+    """ω = π·tanh(−160θ − 320y), v = tanh(−100x): with ΔT = 5 ms the heading loop's gain
+    π·160·ΔT ≈ 2.5 exceeds 2, so near its set point the policy corrects every step and a float32
+    ulp grows into a different trajectory, as in the recommended recipe's full-length runs. The old
+    check (indicators within 1e-6 of the torch actor's) refused such models; the export must pass
+    them, and say how far the trajectories drift and that the torch actor drifts as far from itself."""
+    from ddrive.evaluate import INDICATORS, validate
+    from ddrive.export.onnx_format import OnnxPolicy
+    from ddrive.pipeline import ACTOR_FILE, actor_bytes
+    from ddrive.store import atomic_write_bytes, record_artifact, write_run_json
+
+    store = Store(tmp_path / "store")
+    config = TrainConfig(steps=150, delta=1.0)
+    run = train(config, store)
+    arrays = _linear_feedback_actor(np.array([[-160.0, 0.0, -320.0], [0.0, -100.0, 0.0]]))
+    record = read_run_json(run.path)
+    record_artifact(run.path, record, ACTOR_FILE, atomic_write_bytes(run.path / ACTOR_FILE, actor_bytes(config, arrays)))
+    write_run_json(run.path, record)
+    evaluate_run(run.run_id, store)
+    cli = runner.invoke(app, ["export", run.run_id, "--store", str(store.root), "--format", "onnx", "--json"])
+    assert cli.exit_code == 0, cli.output
+    report = json.loads(cli.stdout)
+    onnx = OnnxPolicy((store.root / "exports" / run.run_id / "actor.onnx").read_bytes())
+    by_onnx, by_torch = validate(onnx, config.robot_spec), validate(ActorPolicy(config, arrays), config.robot_spec)
+    old = max(float(np.max(np.abs(by_onnx.indicators[n] - by_torch.indicators[n]) / np.abs(by_torch.indicators[n]))) for n in INDICATORS)
+    assert old > 1e-4  # the old check's figure: far above its 1e-6, so it would have refused this model
+    loop = report["checks"]["onnx"]["closed_loop"]
+    assert loop["max_heading_gap_rad"] > 1e-3 and loop["max_position_gap_m"] > 1e-6 and loop["identical_tests"] < 10
+    assert report["checks"]["onnx"]["parity"]["own_closed_loop"]["max_error_vs_torch"] <= 1e-5
+    assert report["torch_one_ulp"]["max_heading_gap_rad"] > 1e-3  # the torch actor itself, moved by one ulp, drifts as far
+
+
+def _float32_forward(actor, states: np.ndarray, order: str) -> np.ndarray:
+    """The actor in float32 NumPy, each dot product summed in the given order: another float32
+    implementation of the same weights, independent of torch and of every runtime."""
+    from ddrive.export.actor import wrap_heading
+
+    h = wrap_heading(states)
+    for i, (w, b) in enumerate(actor.weights):
+        products = h[:, :, None] * w[None, :, :]  # (n, in, out), each product rounded to float32
+        if order == "reversed":
+            products = products[:, ::-1]
+        z = np.zeros((len(h), w.shape[1]), np.float32) + b
+        if order == "pairwise":
+            z = z + products.sum(axis=1, dtype=np.float32)
+        else:
+            for k in range(products.shape[1]):
+                z = z + products[:, k]
+        h = np.maximum(z, np.float32(0)) if i < len(actor.weights) - 1 else z
+    return (actor.limits * np.tanh(h)).astype(np.float64) if actor.bounded else h.astype(np.float64)
+
+
+def test_the_float32_rounding_bound_holds_for_any_summation_order_and_catches_a_changed_weight(exported):
+    from ddrive.export.actor import DeployableActor, allowance_used, allowed_error, reference_float64, rounding_bound
+
+    config = exported["config"]
+    arrays = load_actor(exported["run"].path, read_run_json(exported["run"].path))
+    actor = DeployableActor.from_arrays(exported["run"].run_id, config, arrays)
+    states = parity_states(4000, seed=7)
+    exact = reference_float64(actor, states)
+    bound = rounding_bound(actor, states)
+    for order in ("sequential", "reversed", "pairwise"):
+        assert np.all(np.abs(_float32_forward(actor, states, order) - exact) <= bound), order
+    assert np.all(np.abs(ActorPolicy(config, arrays)(states.astype(float)) - exact) <= bound)
+    weights = [(w.copy(), b.copy()) for w, b in actor.weights]
+    weights[1][0][:] *= np.float32(1.001)  # a hidden layer's weights off by 0.1 %
+    changed = DeployableActor(actor.run_id, config, weights, actor.bounded, actor.limits)
+    assert allowance_used(reference_float64(changed, states), exact, allowed_error(actor, states, exact)) > 1

@@ -151,7 +151,8 @@ def test_a_run_with_held_actions_validates_and_exports_with_the_same_period(tmp_
         previous[m["test"]] = m["action"]
     assert changes <= {0}  # the action changes only at the start of a 10-step control period
     exported = export_run(result.run_id, store, ["onnx"], tmp_path / "export")
-    assert exported.closed_loop["same_success_and_escape"]  # onnxruntime, holding actions the same way, agrees
+    loop = exported.checks["onnx"].closed_loop  # onnxruntime, holding actions the same way, agrees
+    assert exported.checks["onnx"].passed and loop["tests"] == 2 and not loop["outcome_differences"]
 
 
 def test_sincos_features_are_continuous_where_theta_wraps():

@@ -11,23 +11,48 @@ from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
 
 def export(
-    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest'.")],
+    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run).")],
     format: Annotated[Optional[list[str]], typer.Option("--format", "-f", help="onnx (recommended), torchscript, c, or all; repeat it for several. Default: onnx.")] = None,
-    out: Annotated[Optional[Path], typer.Option(help="Output folder (default: <run>/export).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Output folder, replaced as a whole when every format passes (default: <store>/exports/<run_id>).")] = None,
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:
-    """Export a run's actor: state [θ, x, y] in, physical action out, checked on 12,000 states."""
+    """Export a run's actor: state [θ, x, y] in (any real θ), physical action out. Every format
+    is checked against the torch actor on 72,000+ states and in the run's validation tests;
+    a refused export writes nothing and exits 7."""
     from ddrive.cli.common import print_json, stderr_console
     from ddrive.export.exporter import export_run
     from ddrive.store import Store
 
-    result = export_run(run, Store(store), format or ["onnx"], out)
+    root = Store(store)
+    folder = root.resolve(run)
+    if run == "latest":
+        stderr_console.print(f"latest is run {folder.name}")
+    result = export_run(str(folder), root, format or ["onnx"], out)
     if json_output:
         print_json(result.to_dict())
         return
-    for fmt, files in result.files.items():
-        stderr_console.print(f"{fmt}: {', '.join(files)}  (max error {result.parity[fmt]:.2g} on {result.states_checked} states)")
-    if result.closed_loop:
-        c = result.closed_loop
-        stderr_console.print(f"closed loop through onnxruntime: {c['tests']} validation tests, indicators within {c['max_relative_difference']:.2g} relative")
+    _print_checks(result, stderr_console)
+
+
+def _print_checks(result, console) -> None:
+    baseline = result.summary["torch_one_ulp"]
+    for fmt, check in result.checks.items():
+        loop = check.closed_loop
+        states = sum(int(p["states"]) for p in check.parity.values())
+        vs_torch = max(float(p["max_error_vs_torch"]) for p in check.parity.values())
+        vs_exact = max(float(p["max_error"]) for p in check.parity.values())
+        used = max(float(p["allowance_used"]) for p in check.parity.values())
+        names = ", ".join(str(Path(f).relative_to(result.out)) for f in result.files[fmt])
+        console.print(f"[bold]{fmt}[/]: {names}")
+        console.print(
+            f"  parity: {states:,} states; largest difference {vs_torch:.2g} from the torch actor, {vs_exact:.2g} from the exact "
+            f"(float64) actor; {used:.2%} of the allowance used"
+        )
+        differences = loop["outcome_differences"]
+        outcome = "same outcome in every test" if not differences else f"{len(differences)} outcome(s) differ, from amplification"
+        console.print(
+            f"  closed loop: {loop['tests']} tests, {loop['identical_tests']} identical, largest gap {loop['max_position_gap_m']:.2g} m / "
+            f"{loop['max_heading_gap_rad']:.2g} rad, {outcome} (the torch actor moved by one ulp: {baseline['max_position_gap_m']:.2g} m)"
+        )
+    console.print(f"→ {result.out} (export.json holds every figure)")

@@ -1,8 +1,12 @@
 """Dependency-free C99: one header and one source file, weights as ``static const float``,
-``void ddrive_actor(const float state[3], float action[2])``, no allocation, no mutable state."""
+``void ddrive_actor(const float state[3], float action[2])``, no allocation, no mutable state.
+
+The export verifies the code by compiling it with strict flags into a shared library beside a
+small batch entry point, and calling that library on every checked state (``CPolicy``)."""
 
 from __future__ import annotations
 
+import ctypes
 import os
 import shutil
 import subprocess
@@ -12,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ddrive.errors import DDriveError
-from ddrive.export.actor import DeployableActor
+from ddrive.export.actor import PI, PI_FLOAT32, TWO_PI, DeployableActor
 
 HEADER_NAME = "ddrive_actor.h"
 SOURCE_NAME = "ddrive_actor.c"
@@ -43,9 +47,11 @@ def header(actor: DeployableActor) -> str:
 #define DDRIVE_WHEEL_RADIUS {actor.config.robot.wheel_radius!r} /* r (m) */
 #define DDRIVE_HALF_TRACK {actor.config.robot.half_track!r} /* b (m) */
 #define DDRIVE_DT {actor.config.robot.dt!r} /* integration step of the model (s) */
-#define DDRIVE_CONTROL_PERIOD {actor.config.robot.dt * actor.config.action_repeat!r} /* call ddrive_actor every this many seconds and hold its action */
+#define DDRIVE_CONTROL_PERIOD {actor.control_period!r} /* call ddrive_actor every this many seconds and hold its action */
+#define DDRIVE_CONTROL_STEPS {actor.config.action_repeat} /* = DDRIVE_CONTROL_PERIOD / DDRIVE_DT: model steps per call */
 
-/* Map the state [theta, x, y] to the action. Re-entrant: no allocation, no mutable state. */
+/* Map the state [theta, x, y] to the action. theta may be any real angle (rad): it is wrapped
+ * to [-pi, pi) inside. Re-entrant: no allocation, no mutable state. */
 void ddrive_actor(const float state[3], float action[2]);
 
 #endif /* DDRIVE_ACTOR_H */
@@ -60,8 +66,7 @@ def source(actor: DeployableActor) -> str:
         " * float for a single-precision FPU, at the cost of float32 rounding in the sums). */\n"
         f'#include "{HEADER_NAME}"\n'
     ]
-    if actor.bounded or actor.sincos:
-        parts.append("#include <math.h>\n")
+    parts.append("#include <math.h>\n")
     parts.append("\n#ifndef DDRIVE_ACCUM\n#define DDRIVE_ACCUM double\n#endif\n\n")
     for i, (w, b) in enumerate(actor.weights):
         parts.append(f"/* layer {i}: W{i}[i * {w.shape[1]} + j] is the weight from input i to output j */\n")
@@ -83,20 +88,32 @@ static void dense(const DDRIVE_ACCUM *in, int n_in, const float *w, const float 
     }}
 }}
 
+/* theta folded into [-pi, pi) where |theta| > float32(pi), in double, then rounded to float
+ * as the network saw it in training */
+static float wrap_heading(float theta)
+{{
+    double t = (double)theta;
+    if (fabs(t) > {PI_FLOAT32!r}) {{
+        t = t - {TWO_PI!r} * floor((t + {PI!r}) / {TWO_PI!r});
+    }}
+    return (float)t;
+}}
+
 void ddrive_actor(const float state[3], float action[2])
 {{
     DDRIVE_ACCUM s[4], a[{widest}], h[{widest}];
+    const float theta = wrap_heading(state[0]);
     int k;
 """
     )
     if actor.sincos:
         parts.append(
-            "    s[0] = (DDRIVE_ACCUM)sin((double)state[0]); /* the observation [sin theta, cos theta, x, y] */\n"
-            "    s[1] = (DDRIVE_ACCUM)cos((double)state[0]);\n"
+            "    s[0] = (DDRIVE_ACCUM)sin((double)theta); /* the observation [sin theta, cos theta, x, y] */\n"
+            "    s[1] = (DDRIVE_ACCUM)cos((double)theta);\n"
             "    s[2] = (DDRIVE_ACCUM)state[1];\n    s[3] = (DDRIVE_ACCUM)state[2];\n"
         )
     else:
-        parts.append("    for (k = 0; k < 3; ++k) {\n        s[k] = (DDRIVE_ACCUM)state[k];\n    }\n")
+        parts.append("    s[0] = (DDRIVE_ACCUM)theta;\n    s[1] = (DDRIVE_ACCUM)state[1];\n    s[2] = (DDRIVE_ACCUM)state[2];\n")
     buffers = ["s", "a", "h"]
     last = len(actor.weights) - 1
     for i, (w, _) in enumerate(actor.weights):
@@ -126,6 +143,19 @@ int main(void)
     return 0;
 }
 """
+"""A stdin/stdout program around the export: one state per line in, one action per line out."""
+
+
+BATCH_SOURCE = r"""#include "ddrive_actor.h"
+void ddrive_actor_batch(int n, const float *states, float *actions)
+{
+    int i;
+    for (i = 0; i < n; ++i) {
+        ddrive_actor(states + 3 * i, actions + 2 * i);
+    }
+}
+"""
+"""The batch entry point the export's checks call through ctypes (not part of the export)."""
 
 
 def compiler() -> str:
@@ -135,20 +165,39 @@ def compiler() -> str:
     return found
 
 
-def run_compiled(files: dict[str, str], states: np.ndarray) -> np.ndarray:
-    """Compile the generated files with a small stdin/stdout harness and run it on ``states``."""
-    with tempfile.TemporaryDirectory(prefix="ddrive-c-") as folder:
-        root = Path(folder)
+class CPolicy:
+    """The generated C, compiled with ``CFLAGS`` into a shared library: states (n, 3) → actions (n, 2).
+    Use it as a context manager; the library and its build folder are removed on exit."""
+
+    def __init__(self, files: dict[str, str]) -> None:
+        self._folder = tempfile.TemporaryDirectory(prefix="ddrive-c-")
+        root = Path(self._folder.name)
         for name, text in files.items():
             (root / name).write_text(text)
-        (root / "harness.c").write_text(HARNESS)
-        binary = root / "harness"
-        build = subprocess.run([compiler(), *CFLAGS, "-o", str(binary), str(root / "harness.c"), str(root / SOURCE_NAME), "-lm"], capture_output=True, text=True)
+        (root / "batch.c").write_text(BATCH_SOURCE)
+        library = root / "libddrive_actor.so"
+        sources = [str(root / "batch.c"), str(root / SOURCE_NAME)]
+        build = subprocess.run([compiler(), *CFLAGS, "-fPIC", "-shared", "-o", str(library), *sources, "-lm"], capture_output=True, text=True)
         if build.returncode != 0:
-            raise DDriveError(f"the generated C code did not compile: {build.stderr.strip().splitlines()[0] if build.stderr else 'no message'}")
-        text_in = "\n".join(f"{s[0]:.9g} {s[1]:.9g} {s[2]:.9g}" for s in states) + "\n"
-        run = subprocess.run([str(binary)], input=text_in, capture_output=True, text=True, check=True)
-    return np.array([[float(v) for v in line.split()] for line in run.stdout.splitlines()], dtype=np.float64)
+            self._folder.cleanup()
+            first = build.stderr.strip().splitlines()[0] if build.stderr.strip() else "no message"
+            raise DDriveError(f"the generated C code did not compile: {first}")
+        self._lib = ctypes.CDLL(str(library))
+        self._lib.ddrive_actor_batch.argtypes = [ctypes.c_int, ctypes.POINTER(ctypes.c_float), ctypes.POINTER(ctypes.c_float)]
+        self._lib.ddrive_actor_batch.restype = None
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        states = np.ascontiguousarray(states, dtype=np.float32)
+        actions = np.zeros((len(states), 2), dtype=np.float32)
+        pointer = ctypes.POINTER(ctypes.c_float)
+        self._lib.ddrive_actor_batch(len(states), states.ctypes.data_as(pointer), actions.ctypes.data_as(pointer))
+        return actions.astype(np.float64)
+
+    def __enter__(self) -> "CPolicy":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._folder.cleanup()
 
 
 def files(actor: DeployableActor) -> dict[str, str]:

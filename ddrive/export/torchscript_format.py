@@ -8,7 +8,11 @@ import warnings
 
 import numpy as np
 
-from ddrive.export.actor import DeployableActor
+from ddrive.export.actor import PI, PI_FLOAT32, TWO_PI, DeployableActor
+
+METADATA_FILE = "ddrive.json"
+"""The extra file inside the archive with the model's metadata and contract
+(``torch.jit.load(path, _extra_files={"ddrive.json": ""})``)."""
 
 
 def build_module(actor: DeployableActor):
@@ -28,14 +32,18 @@ def build_module(actor: DeployableActor):
                 self.layers.append(linear)
             self.bounded = actor.bounded
             self.sincos = actor.sincos
+            self.pi, self.two_pi, self.pi_float32 = PI, TWO_PI, PI_FLOAT32
             limit = actor.limits if actor.bounded else np.ones(2, dtype=np.float32)
             self.register_buffer("limit", torch.from_numpy(limit.astype(np.float32)))
 
         def forward(self, state: torch.Tensor) -> torch.Tensor:
-            h = state
+            theta = state[:, :1].double()  # wrapped in float64, as ddrive.export.actor.wrap_heading does
+            folded = theta - self.two_pi * torch.floor((theta + self.pi) / self.two_pi)
+            theta = torch.where(torch.abs(theta) > self.pi_float32, folded, theta).float()
             if self.sincos:
-                theta = state[:, :1]
                 h = torch.cat([torch.sin(theta), torch.cos(theta), state[:, 1:]], dim=1)
+            else:
+                h = torch.cat([theta, state[:, 1:]], dim=1)
             n = len(self.layers)
             for i, layer in enumerate(self.layers):
                 h = layer(h)
@@ -48,14 +56,17 @@ def build_module(actor: DeployableActor):
     return Actor().eval()
 
 
-def to_bytes(actor: DeployableActor) -> bytes:
+def to_bytes(actor: DeployableActor, extra_metadata: dict[str, str] | None = None) -> bytes:
+    import json
+
     import torch
 
+    metadata = actor.metadata | {"contract": actor.contract()} | (extra_metadata or {})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         scripted = torch.jit.freeze(torch.jit.script(build_module(actor)))
         buffer = io.BytesIO()
-        torch.jit.save(scripted, buffer)
+        torch.jit.save(scripted, buffer, _extra_files={METADATA_FILE: json.dumps(metadata, sort_keys=True)})
     return buffer.getvalue()
 
 

@@ -1,7 +1,9 @@
 /* Simulate the robot in C with an exported ddrive actor: no runtime, no allocation.
  *   ddrive export RUN --format c --out export && make -C examples/c_controller DDRIVE_C=../../export/c
  *   ./examples/c_controller/controller 0.5 -0.8 0.6      # start state theta x y
- * Prints the state every 100 steps (5 ms each) and whether the robot parked. */
+ * Calls the actor once per control period (DDRIVE_CONTROL_STEPS steps of DDRIVE_DT) and holds
+ * its action in between, as in training. Prints the state every 100 steps and whether the robot
+ * parked. */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -25,7 +27,9 @@ int main(int argc, char **argv)
             printf("left the world at step %d\n", k);
             return 1;
         }
-        ddrive_actor(q, u);
+        if (k % DDRIVE_CONTROL_STEPS == 0) {
+            ddrive_actor(q, u);
+        }
 #if DDRIVE_INPUT_IS_U
         omega = u[0];
         v = u[1];

@@ -70,3 +70,19 @@ def test_every_kill_is_recovered_with_nothing_lost(tmp_path, commands, capsys):
     with capsys.disabled():
         print(f"\n{commands.__name__[1:]}: kills tried {len(moments)}, killed {killed}, recovered {recovered}, data lost {lost}")
     assert failures == [] and killed == len(moments) == KILLS
+
+
+@pytest.mark.parametrize("moment", ["actor.onnx:partial", "ddrive_actor.c:synced", "export.json:renamed"])
+def test_a_killed_export_leaves_the_earlier_export_and_the_rerun_replaces_it(tmp_path, moment):
+    store = tmp_path / "store"
+    assert run_commands(_train_commands(store), tmp_path / "train.log") == 0
+    out = tmp_path / "deploy"
+    export = ["export", "latest", "--store", str(store), "--format", "all", "--out", str(out), "--json"]
+    assert run_commands([[*export[:4], "--format", "onnx", *export[6:]]], tmp_path / "first.log") == 0
+    earlier = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert run_commands([export], tmp_path / "killed.log", faults=f"kill:{moment}:1") == -9
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == earlier  # the kill touched nothing in place
+    assert [p.name for p in tmp_path.glob(".deploy.tmp-*")]  # only a hidden staging folder is left
+    assert run_commands([export], tmp_path / "rerun.log") == 0
+    assert sorted(p.name for p in out.iterdir()) == ["actor.onnx", "actor.torchscript.pt", "c", "export.json"]
+    assert not list(tmp_path.glob(".deploy.tmp-*")) and not list(tmp_path.glob(".deploy.old-*"))
