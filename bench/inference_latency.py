@@ -23,8 +23,8 @@ from ddrive.export.exporter import export_run
 from ddrive.export.onnx_format import OnnxPolicy
 from ddrive.export.torchscript_format import TorchScriptPolicy, build_module
 from ddrive.export.actor import DeployableActor
-from ddrive.pipeline import TrainOptions, load_actor, run_config, train
-from ddrive.store import Store, read_run_json
+from ddrive.pipeline import RunRecord, TrainOptions, load_actor, train
+from ddrive.store import Store
 
 C_BENCH = r"""
 #include <stdio.h>
@@ -65,8 +65,8 @@ def main() -> None:
         run = train(TrainConfig(steps=400), store, TrainOptions(checkpoint_every=10_000))
         out = Path(folder) / "export"
         export_run(run.run_id, store, ["all"], out)
-        record = read_run_json(run.path)
-        actor = DeployableActor.from_arrays(run.run_id, run_config(record, run.path), load_actor(run.path, record))
+        record = RunRecord.read(run.path)
+        actor = DeployableActor.from_arrays(run.run_id, record.train_config, load_actor(run.path, record))
         one = np.array([[0.3, -0.5, 0.4]], dtype=np.float32)
         batch = np.random.default_rng(0).uniform(-1, 1, (1024, 3)).astype(np.float32)
         eager = build_module(actor)

@@ -8,15 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from ddrive.errors import BusyError, CorruptArtifactError, NotFoundError
-from ddrive.store import (
-    RUN_FILE,
-    Store,
-    read_run_json,
-    remove_temp_files,
-    run_lock,
-    sha256_file,
-    write_run_json,
-)
+from ddrive.runs.record import DONE, FAILED, RunRecord
+from ddrive.store import RUN_FILE, Store, remove_temp_files, run_lock, sha256_file
 
 
 def list_runs(store: Store) -> list[dict[str, Any]]:
@@ -26,21 +19,21 @@ def list_runs(store: Store) -> list[dict[str, Any]]:
         if not folder.is_dir():
             continue
         try:
-            record = read_run_json(folder)
+            record = RunRecord.read(folder)
         except (CorruptArtifactError, NotFoundError) as error:
             rows.append({"run_id": folder.name, "status": "corrupt", "reason": str(error)})
             continue
-        evaluation = record.get("eval") or {}
+        evaluation = record.eval or {}
         rows.append(
             {
-                "run_id": record["run_id"],
-                "status": record.get("status"),
-                "reason": record.get("reason"),
-                "step": (record.get("progress") or {}).get("step"),
-                "steps": (record.get("config") or {}).get("steps"),
+                "run_id": record.run_id,
+                "status": record.status,
+                "reason": record.reason,
+                "step": record.step,
+                "steps": record.config.get("steps"),
                 "success_rate": evaluation.get("success_rate"),
                 "mean_J_xy": evaluation.get("mean_J_xy"),
-                "updated": record.get("updated"),
+                "updated": record.updated,
             }
         )
     return rows
@@ -49,8 +42,8 @@ def list_runs(store: Store) -> list[dict[str, Any]]:
 def show_run(store: Store, ref: str) -> dict[str, Any]:
     """The run's record, with the verification of each of its artifacts."""
     folder = store.resolve(ref)
-    record = read_run_json(folder)
-    return record | {"path": str(folder), "problems": run_problems(folder, record)}
+    record = RunRecord.read(folder)
+    return record.to_json() | {"path": str(folder), "problems": run_problems(folder, record)}
 
 
 @dataclass
@@ -71,27 +64,25 @@ def verify_store(store: Store) -> VerifyReport:
             continue
         report.runs += 1
         try:
-            record = read_run_json(folder)
+            record = RunRecord.read(folder)
         except (CorruptArtifactError, NotFoundError) as error:
             report.problems.append({"run_id": folder.name, "file": str(folder / RUN_FILE), "problem": str(error)})
             continue
-        report.files += len(record.get("artifacts", {})) + 1
+        report.files += len(record.artifacts) + 1
         report.problems += run_problems(folder, record)
     return report
 
 
-def run_problems(folder: Path, record: dict[str, Any]) -> list[dict[str, str]]:
+def run_problems(folder: Path, record: RunRecord) -> list[dict[str, str]]:
+    """Every file the record vouches for (gc forgets a finished run's checkpoint when it deletes
+    it) that is missing or does not match its checksum."""
     problems = []
-    entries = dict(record.get("artifacts", {}))
-    checkpoint = (record.get("progress") or {}).get("checkpoint")
-    if checkpoint:  # gc drops a finished run's checkpoint from its record when it deletes the file
-        entries[checkpoint["file"]] = {"sha256": checkpoint["sha256"]}
-    for relative, entry in sorted(entries.items()):
+    for relative, sha256 in sorted(record.checked_files().items()):
         path = folder / relative
         if not path.is_file():
-            problems.append({"run_id": record["run_id"], "file": str(path), "problem": "missing"})
-        elif sha256_file(path) != entry["sha256"]:
-            problems.append({"run_id": record["run_id"], "file": str(path), "problem": "checksum mismatch"})
+            problems.append({"run_id": record.run_id, "file": str(path), "problem": "missing"})
+        elif sha256_file(path) != sha256:
+            problems.append({"run_id": record.run_id, "file": str(path), "problem": "checksum mismatch"})
     return problems
 
 
@@ -131,20 +122,20 @@ def _collect_run(folder: Path, report: GcReport) -> None:
         report.bytes_freed += size
         report.removed.append(str(temp))
     try:
-        record = read_run_json(folder)
+        record = RunRecord.read(folder)
     except (CorruptArtifactError, NotFoundError):
         return  # never delete what a damaged record might still need
-    if record.get("status") in ("done", "failed") and (folder / "checkpoints").is_dir():
+    if record.status in (DONE, FAILED) and (folder / "checkpoints").is_dir():
         report.bytes_freed += drop_checkpoints(folder, record)
         report.removed.append(str(folder / "checkpoints"))
 
 
-def drop_checkpoints(folder: Path, record: dict[str, Any]) -> int:
+def drop_checkpoints(folder: Path, record: RunRecord) -> int:
     """Delete a finished run's checkpoints and forget them in its record; return the bytes freed.
     Hold the run's lock."""
     checkpoints = folder / "checkpoints"
     freed = _size(checkpoints) if checkpoints.is_dir() else 0
     shutil.rmtree(checkpoints, ignore_errors=True)
-    record.setdefault("progress", {})["checkpoint"] = None
-    write_run_json(folder, record)
+    record.checkpoint = None
+    record.write(folder)
     return freed

@@ -130,7 +130,7 @@ def check_run_id(run_id: str) -> str:
 
 
 class Store:
-    """A folder of runs (and, later, sweeps)."""
+    """A folder of runs, sweeps, exports and controller validations (docs/artifacts.md)."""
 
     def __init__(self, root: str | os.PathLike[str]) -> None:
         self.root = Path(root)
@@ -156,16 +156,6 @@ class Store:
         if not self.runs_dir.is_dir():
             return []
         return sorted(p.name for p in self.runs_dir.iterdir() if (p / RUN_FILE).is_file())
-
-    def readable_records(self) -> Iterator[tuple[Path, dict[str, Any]]]:
-        """(folder, run record) of every run whose record can be read; an unreadable record is
-        logged as a warning naming it, and its run is left out."""
-        for run_id in self.run_ids():
-            folder = self.run_dir(run_id)
-            try:
-                yield folder, read_run_json(folder)
-            except CorruptArtifactError as error:
-                log.warning("%s; the run is left out", error)
 
     def resolve(self, ref: str) -> Path:
         """A run directory from a run id, a path to a run directory, or ``latest``."""
@@ -230,19 +220,6 @@ def record_digest(record: dict[str, Any]) -> str:
     """sha256 of the record's canonical JSON, its own checksum left out."""
     body = {k: v for k, v in record.items() if k != RECORD_CHECKSUM}
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
-
-
-def record_artifact(folder: Path, record: dict[str, Any], relative: str, sha256: str) -> None:
-    """Note an artifact's checksum and size in the run record (not yet written)."""
-    record.setdefault("artifacts", {})[relative] = {"sha256": sha256, "bytes": (folder / relative).stat().st_size}
-
-
-def verified_bytes(folder: Path, record: dict[str, Any], relative: str) -> bytes:
-    """The artifact's content, read once and checked against its recorded checksum."""
-    entry = record.get("artifacts", {}).get(relative)
-    if entry is None:
-        raise NotFoundError(f"run {record['run_id']} has no {relative}")
-    return read_verified(folder / relative, entry["sha256"])
 
 
 def read_verified(path: Path, sha256: str) -> bytes:

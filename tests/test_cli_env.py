@@ -53,10 +53,11 @@ def test_bad_input_is_one_line_and_nonzero(args, message):
     assert len(result.stderr.strip().splitlines()) == 1
 
 
-def test_help_is_fast_and_does_not_import_torch():
-    code = "import sys; from ddrive.cli import app; print('torch' in sys.modules)"
+def test_help_imports_none_of_the_heavy_libraries():
+    """What keeps ``ddrive --help`` fast: torch, pyarrow, matplotlib and onnx load inside the commands."""
+    code = "import sys; from ddrive.cli import app; print(sorted(m for m in ('torch', 'pyarrow', 'matplotlib', 'onnx', 'onnxruntime', 'mcap') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert out.stdout.strip() == "[]"
     help_run = subprocess.run([sys.executable, "-m", "ddrive", "--help"], capture_output=True, text=True)
     assert help_run.returncode == 0 and "env" in help_run.stdout
 
@@ -81,3 +82,32 @@ def test_bad_command_lines_are_one_line_errors(args, message):
 def test_bare_ddrive_prints_the_help():
     result = runner.invoke(app, [])
     assert result.exit_code == 2 and "Usage: ddrive" in result.stdout and "error" not in result.stderr
+
+
+def _leaf_commands():
+    import typer
+
+    def walk(group, prefix):
+        for name, command in group.commands.items():
+            if hasattr(command, "commands"):
+                yield from walk(command, [*prefix, name])
+            else:
+                yield [*prefix, name], command
+
+    return list(walk(typer.main.get_command(app), []))
+
+
+@pytest.mark.parametrize(("path", "command"), _leaf_commands(), ids=lambda v: " ".join(v) if isinstance(v, list) else "")
+def test_every_help_page_fits_80_columns_with_every_option_whole(path, command):
+    result = runner.invoke(app, [*path, "--help"], env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    text = " ".join(lines)
+    for param in command.params:
+        for name in getattr(param, "opts", []) + getattr(param, "secondary_opts", []):
+            if name.startswith("--"):
+                assert name in text.split() or f"{name}/" in text or any(w.startswith(name) for w in text.split()), (path, name)
+        help_words = (getattr(param, "help", None) or "").split()
+        if help_words:  # the whole help text is there, wrapped, not cut
+            assert " ".join(help_words[-3:]).rstrip(".") in " ".join(text.split()), (path, param.name)

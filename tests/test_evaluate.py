@@ -1,5 +1,7 @@
 """The four indicators against hand-computed trajectories, and the validation tests."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -62,12 +64,21 @@ def test_an_escaping_policy_is_marked_and_stops():
 
 
 def test_success_means_the_final_state_is_in_the_goal_region():
+    """validate() marks success exactly where the final state has d ≤ 0.05·δ and |θ| ≤ 30°·δ:
+    the parking controller drives one run's tests, standing still the other's."""
+    from ddrive.controllers import AicardiController
+    from ddrive.evaluate import validate_many
+
     spec = RobotSpec("U", "c1", 1.0)
-    # a policy that teleports nowhere but we can start tests at the goal by a custom rollout
-    from ddrive.rollout import rollout
+    parker = AicardiController("U")
 
-    traj = rollout(constant_policy([0.0, 0.0]), np.array([[0.1, 0.01, 0.0], [0.9, 0.01, 0.0]]), [spec] * 2, 800)
-    final = traj.states[np.arange(2), traj.lengths]
-    from ddrive.rewards import in_goal
+    def policy(states):
+        return np.concatenate([parker(states[:10]), np.zeros((10, 2))])
 
-    assert in_goal(final, 1.0).tolist() == [True, False]
+    parked, still = validate_many(policy, [spec, spec], n_tests=10)
+    for result in (parked, still):
+        final = result.trajectories.states[np.arange(10), result.trajectories.lengths]
+        by_hand = (np.hypot(final[:, 1], final[:, 2]) <= 0.05) & (np.abs(final[:, 0]) <= math.radians(30))
+        assert result.success.tolist() == by_hand.tolist()
+        np.testing.assert_allclose(result.final_d, np.hypot(final[:, 1], final[:, 2]))
+    assert parked.success.all() and not still.success.any()  # the unit circle is far from the goal

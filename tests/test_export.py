@@ -15,8 +15,9 @@ from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.policy import ActorPolicy
 from ddrive.export.actor import parity_error, parity_states
 from ddrive.export.c_format import CFLAGS, HARNESS
-from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, run_config, train
-from ddrive.store import Store, read_run_json
+from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
+from ddrive.runs.record import RunRecord
+from ddrive.store import Store
 
 runner = CliRunner()
 
@@ -30,8 +31,8 @@ def exported(request, tmp_path_factory):
     out = store.root / "exports" / result.run_id  # the default folder, named after the run
     cli = runner.invoke(app, ["export", result.run_id, "--store", str(store.root), "--format", "all", "--json"])
     assert cli.exit_code == 0, cli.output
-    record = read_run_json(result.path)
-    config = run_config(record, result.path)
+    record = RunRecord.read(result.path)
+    config = record.train_config
     states = parity_states(2000, seed=1)
     reference = ActorPolicy(config, load_actor(result.path, record))(states.astype(float))
     return {"store": store, "run": result, "out": out, "report": json.loads(cli.stdout), "states": states, "reference": reference, "config": config}
@@ -260,15 +261,15 @@ def test_a_policy_that_keeps_correcting_exports_though_its_closed_loop_amplifies
     from ddrive.evaluate import INDICATORS, validate
     from ddrive.export.onnx_format import OnnxPolicy
     from ddrive.pipeline import ACTOR_FILE, actor_bytes
-    from ddrive.store import atomic_write_bytes, record_artifact, write_run_json
+    from ddrive.runs.artifacts import write_artifact
 
     store = Store(tmp_path / "store")
     config = TrainConfig(steps=150, delta=1.0)
     run = train(config, store)
     arrays = _linear_feedback_actor(np.array([[-160.0, 0.0, -320.0], [0.0, -100.0, 0.0]]))
-    record = read_run_json(run.path)
-    record_artifact(run.path, record, ACTOR_FILE, atomic_write_bytes(run.path / ACTOR_FILE, actor_bytes(config, arrays)))
-    write_run_json(run.path, record)
+    record = RunRecord.read(run.path)
+    write_artifact(run.path, record, ACTOR_FILE, actor_bytes(config, arrays))
+    record.write(run.path)
     evaluate_run(run.run_id, store)
     cli = runner.invoke(app, ["export", run.run_id, "--store", str(store.root), "--format", "onnx", "--json"])
     assert cli.exit_code == 0, cli.output
@@ -307,7 +308,7 @@ def test_the_float32_rounding_bound_holds_for_any_summation_order_and_catches_a_
     from ddrive.export.actor import DeployableActor, allowance_used, allowed_error, reference_float64, rounding_bound
 
     config = exported["config"]
-    arrays = load_actor(exported["run"].path, read_run_json(exported["run"].path))
+    arrays = load_actor(exported["run"].path, RunRecord.read(exported["run"].path))
     actor = DeployableActor.from_arrays(exported["run"].run_id, config, arrays)
     states = parity_states(4000, seed=7)
     exact = reference_float64(actor, states)

@@ -39,7 +39,7 @@ def test_native_gradients_equal_autograd_before_clipping(observation):
     batch = trainer.replay.sample(32, 5)
     obs, next_obs = (features(x, observation) for x in (batch.obs, batch.next_obs))
     critic_grad, actor_grad = torch.zeros_like(nets.critic), torch.zeros_like(nets.actor)
-    trainer.native.step(obs, batch.action, batch.reward, next_obs, batch.done, (critic_grad, actor_grad))
+    trainer.update.step(obs, batch.action, batch.reward, next_obs, batch.done, None, True, grads_out=(critic_grad, actor_grad))
     for m in range(len(configs)):
         s = obs[m]
         loss, head, actor, actor_params, critic_params = reference_critic_loss(trainer, before, m, (s, batch.action[m], batch.reward[m], next_obs[m], batch.done[m]))
@@ -88,7 +88,7 @@ def test_the_native_engine_refuses_what_it_does_not_compute():
         TrainConfig(engine="cuda")
     with pytest.raises(ConfigError, match="DDPG only"):
         TrainConfig(engine="native", **recipe_fields("parking+relnoise+td3"))
-    with pytest.raises(ConfigError, match="hidden layers of 16, 32, 48 or 64 units; critic_hidden is \\[32, 20\\]"):
+    with pytest.raises(ConfigError, match="hidden layers of 16, 32, 48, 64 units; critic_hidden is \\[32, 20\\]"):
         TrainConfig(engine="native", critic_hidden=(32, 20))
     assert TrainConfig(engine="native", actor_hidden=(64, 48), critic_hidden=(16,)).engine == "native"
     with pytest.raises(ConfigError, match="share"):

@@ -112,7 +112,8 @@ def test_a_member_learns_the_same_alone_and_in_a_mixed_population(engine):
     crowd = PopulationTrainer(others[:4] + [member] + others[4:])
     crowd.run()
     a, b = alone.actor_arrays(0), crowd.actor_arrays(4)
-    assert max(float(np.max(np.abs(a[k] - b[k]))) for k in a) <= 1e-5
+    assert all(np.array_equal(a[k], b[k]) for k in a)  # bit for bit: the member axis only batches the arithmetic
+    assert np.array_equal(alone.replay.data[0].numpy(), crowd.replay.data[4].numpy())
 
 
 def test_failed_run_is_recorded_with_its_reason(tmp_path):

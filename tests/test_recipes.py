@@ -136,16 +136,17 @@ def test_a_run_with_held_actions_validates_and_exports_with_the_same_period(tmp_
     from ddrive.export.exporter import export_run
     from ddrive.logs import mcap_log
     from ddrive.pipeline import TrainOptions, evaluate_run, train
-    from ddrive.store import Store, read_run_json, verified_bytes
+    from ddrive.runs.record import RunRecord
+    from ddrive.store import Store
 
     store = Store(tmp_path / "store")
     config = TrainConfig(steps=300, cost="c3", **recipe_fields("paper+repeat+floor"))
     result = train(config, store, TrainOptions(checkpoint_every=150, log_every=1))
     evaluate_run(result.run_id, store, 2)
-    record = read_run_json(result.path)
+    record = RunRecord.read(result.path)
     changes = set()
     previous = {}
-    for _, _, _, m in mcap_log.read_messages(verified_bytes(result.path, record, "eval/tests.mcap"), topics=["/ddrive/step"]):
+    for _, _, _, m in mcap_log.read_messages(record.verified_bytes(result.path, "eval/tests.mcap"), topics=["/ddrive/step"]):
         if m["action"] is not None and previous.get(m["test"]) is not None and m["action"] != previous[m["test"]]:
             changes.add(m["k"] % 10)
         previous[m["test"]] = m["action"]
@@ -176,18 +177,24 @@ def test_a_sincos_run_trains_and_exports_in_every_format_taking_the_raw_state(tm
     from ddrive.export.exporter import export_run
     from ddrive.export.onnx_format import OnnxPolicy
     from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
+    from ddrive.runs.record import RunRecord
     from ddrive.store import Store, read_run_json
 
     store = Store(tmp_path / "store")
     config = TrainConfig(input_type="Omega", steps=400, cost="c1", **recipe_fields("paper+sincos"))
     result = train(config, store, TrainOptions(checkpoint_every=400, log_every=1))
     assert read_run_json(result.path)["config"]["observation"] == "sincos"
-    assert evaluate_run(result.run_id, store, 2).means["mean_J_xy"] > 0
+    from ddrive.evaluate import validate
+
+    stored = evaluate_run(result.run_id, store, 2).means
+    direct = validate(ActorPolicy(config, load_actor(result.path, RunRecord.read(result.path))), config.robot_spec, 2).means()
+    assert stored == direct  # the store validates the sincos actor exactly as the actor validates itself
     exported = export_run(result.run_id, store, ["onnx", "torchscript", "c"], tmp_path / "export")
-    assert set(exported.parity) == {"onnx", "torchscript", "c"} and max(exported.parity.values()) <= 1e-5
+    assert set(exported.checks) == {"onnx", "torchscript", "c"} and all(check.passed for check in exported.checks.values())
+    assert exported.parity["onnx"] <= 1e-5 and exported.parity["torchscript"] <= 1e-5
     onnx = OnnxPolicy((tmp_path / "export" / "actor.onnx").read_bytes())
     states = np.array([[math.pi, 0.4, -0.2], [-math.pi, 0.4, -0.2], [0.5, -1.0, 0.3]])
-    torch_actions = ActorPolicy(config, load_actor(result.path, read_run_json(result.path)))(states)
+    torch_actions = ActorPolicy(config, load_actor(result.path, RunRecord.read(result.path)))(states)
     np.testing.assert_allclose(onnx(states), torch_actions, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(onnx(states[:1]), onnx(states[1:2]), rtol=1e-5, atol=1e-5)  # continuous through ±π
 

@@ -29,19 +29,17 @@ def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, succe
     columns = {"test": list(range(n)), "start_theta": [0.0] * n, "start_x": [1.0] * n, "start_y": [0.0] * n, "N": [800] * n}
     columns |= {name: list(map(float, j_values)) for name in ("J_xy", "J_q", "J_qk", "J_a")}
     columns |= {"final_d": [0.1] * n, "final_alpha": [0.1] * n, "success": success or [False] * n, "escaped": [False] * n}
-    record = {"format": RUN_FORMAT, "run_id": run_id, "status": "done", "artifacts": {}, "timings": {}}
-    if recipe:
-        record["config"] = {"recipe": recipe}
+    record = {"format": RUN_FORMAT, "run_id": run_id, "config_hash": "synthetic", "config": {"recipe": recipe} if recipe else {}, "versions": {}, "status": "done", "artifacts": {}, "timings": {}}
     sha = atomic_write_bytes(folder / "eval/tests.parquet", table_bytes(build_table(TESTS_SCHEMA, columns, factors)))
-    record["artifacts"]["eval/tests.parquet"] = {"sha256": sha}
+    record["artifacts"]["eval/tests.parquet"] = {"sha256": sha, "bytes": (folder / "eval/tests.parquet").stat().st_size}
     episodes = {"episode": [0, 1], "first_step": [0, 800], "length": [800, 800], "return": [-80.0, -40.0], "mean_reward": [-0.1, -0.05],
                 "terminated": [False] * 2, "truncated": [True] * 2, "final_d": [0.5] * 2, "final_alpha": [0.1] * 2, "in_goal": [False] * 2}
     sha = atomic_write_bytes(folder / "train/episodes.parquet", table_bytes(build_table(EPISODES_SCHEMA, episodes, factors)))
-    record["artifacts"]["train/episodes.parquet"] = {"sha256": sha}
+    record["artifacts"]["train/episodes.parquet"] = {"sha256": sha, "bytes": (folder / "train/episodes.parquet").stat().st_size}
     if mcap:
         k = np.arange(5)
         data = mcap_log.write_steps("test", np.zeros(5), k, k, np.column_stack([0.1 * k, 1 - 0.2 * k, 0 * k]), np.zeros((5, 2)), np.zeros((5, 2)), np.zeros(5), 0.005)
-        record["artifacts"]["eval/tests.mcap"] = {"sha256": atomic_write_bytes(folder / "eval/tests.mcap", data)}
+        record["artifacts"]["eval/tests.mcap"] = {"sha256": atomic_write_bytes(folder / "eval/tests.mcap", data), "bytes": len(data)}
     write_run_json(folder, record)
     return run_id
 

@@ -65,7 +65,7 @@ def test_gc_keeps_the_checkpoint_of_an_unfinished_run(tmp_path):
     store = Store(tmp_path / "store")
     config = TrainConfig(steps=400, seed=3)
     from ddrive.ddpg.trainer import PopulationTrainer
-    from ddrive.pipeline import _open_member, _write_checkpoint
+    from ddrive.runs.training import _open_member, _write_checkpoint
 
     member = _open_member(config, store.run_dir(config.run_id))
     trainer = PopulationTrainer([config])

@@ -28,6 +28,9 @@ _USAGE_ERROR = typer.BadParameter.__mro__[1]
 
 def _usage_failure(error: Exception) -> typer.Exit:
     where = getattr(error, "ctx", None)
+    if type(error).__name__ == "NoArgsIsHelpError" and where is not None:  # a bare group: its help, exit 2
+        typer.echo(where.get_help())
+        return typer.Exit(2)
     hint = f" (see {where.command_path} --help)" if where is not None else ""
     return _fail(f"{error.format_message()}{hint}", 2)  # type: ignore[attr-defined]
 
@@ -41,8 +44,6 @@ class ErrorBoundaryGroup(TyperGroup):
         try:
             return super().parse_args(ctx, args)
         except _USAGE_ERROR as error:
-            if not error.format_message():  # bare ``ddrive``: the help is already printed
-                raise
             raise _usage_failure(error) from None
 
     def invoke(self, ctx: typer.Context):  # type: ignore[override]
@@ -68,6 +69,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help pages: wrapped at the terminal's width, no option name cut
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
@@ -81,14 +83,18 @@ def _register_commands() -> None:
         store_cmd,
         sweep_cmd,
     )
+    from ddrive.cli.help import PanelCommand
 
-    app.command(name="train")(run_cmd.train)
-    app.command(name="eval")(run_cmd.evaluate)
-    app.command(name="sweep")(sweep_cmd.sweep)
-    app.command(name="report")(report_cmd.report)
-    app.command(name="export")(export_cmd.export)
+    for name, function, short_help in (
+        ("train", run_cmd.train, "Train one run into the store (it resumes after a kill)."),
+        ("eval", run_cmd.evaluate, "Validate a run or a reference controller."),
+        ("sweep", sweep_cmd.sweep, "Train and validate a grid of runs (rerun to resume)."),
+        ("report", report_cmd.report, "The paper's tables and figures, or a recipe comparison."),
+        ("export", export_cmd.export, "A run's actor as ONNX, TorchScript or C, checked."),
+    ):
+        app.command(name=name, cls=PanelCommand, short_help=short_help)(function)
     app.add_typer(store_cmd.app, name="store")
-    app.add_typer(env_cmd.app, name="env")
+    app.add_typer(env_cmd.app, name="env", short_help="Explore the environment: roll out actions, see rewards.")
 
 
 _register_commands()

@@ -6,18 +6,18 @@ from typing import Annotated, Optional
 
 import typer
 
-from ddrive.cli.choices import InputChoice, ProfileChoice
+from ddrive.model import InputType, Profile
 
-app = typer.Typer(help="Explore the robot environment: roll out actions, see states and rewards.", no_args_is_help=True)
+app = typer.Typer(help="Explore the robot environment: roll out actions, see states and rewards.", no_args_is_help=True, rich_markup_mode=None)
 
 
-@app.command()
+@app.command(short_help="Roll out a constant action: states and rewards.")
 def rollout(
     action: Annotated[str, typer.Option(help="The constant action 'a0,a1' in the input type's units: [ω rad/s, v m/s] for U, [ω_R, ω_L] rad/s for Omega.")] = "0.5,0.2",
-    input_type: Annotated[InputChoice, typer.Option("--input", help="Input type: U (yaw rate, speed) or Omega (wheel speeds).")] = InputChoice.U,
+    input_type: Annotated[InputType, typer.Option("--input", help="Input type: U (yaw rate, speed) or Omega (wheel speeds).")] = InputType.U,
     cost: Annotated[str, typer.Option(help="Goal cost c1 … c8 used for the reward.")] = "c8",
     delta: Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2 (d_s = 0.05·δ m, α_s = 30°·δ).")] = 0.8,
-    profile: Annotated[ProfileChoice, typer.Option(help="bounded clips actions to the limits; paper leaves them unbounded.")] = ProfileChoice.bounded,
+    profile: Annotated[Profile, typer.Option(help="bounded clips actions to the limits; paper leaves them unbounded.")] = Profile.BOUNDED,
     steps: Annotated[int, typer.Option(help="Number of steps (1 to 800); the rollout stops early if the robot leaves the world.")] = 100,
     start: Annotated[Optional[str], typer.Option(help="Start state 'θ,x,y' (rad, m, m). Default: drawn on the unit circle from --seed.")] = None,
     seed: Annotated[int, typer.Option(help="Seed for the start state when --start is not given.")] = 0,

@@ -11,14 +11,14 @@ from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
 
 def export(
-    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run).")],
-    format: Annotated[Optional[list[str]], typer.Option("--format", "-f", help="onnx (recommended), torchscript, c, or all; repeat it for several. Default: onnx.")] = None,
+    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run).", metavar="RUN", show_default=False)],
+    format: Annotated[Optional[list[str]], typer.Option("--format", "-f", help="onnx (recommended), torchscript, c, or all; repeat it for several. Default: onnx.", metavar="FORMAT", show_default=False)] = None,
     out: Annotated[Optional[Path], typer.Option(help="Output folder, replaced as a whole when every format passes (default: <store>/exports/<run_id>).")] = None,
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:
     """Export a run's actor: state [θ, x, y] in (any real θ), physical action out. Every format
-    is checked against the torch actor on 72,000+ states and in the run's validation tests;
+    is checked against the actor on 80,000+ states and in the run's validation tests;
     a refused export writes nothing and exits 7."""
     from ddrive.cli.common import print_json, stderr_console
     from ddrive.export.exporter import export_run

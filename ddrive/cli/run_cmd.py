@@ -2,76 +2,60 @@
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
-from ddrive.cli.choices import InputChoice, NoiseChoice, ProfileChoice, SpawnChoice
-from ddrive.cli.switches import (
-    AnnealOption,
-    BatchOption,
-    EngineOption,
-    GammaOption,
-    HiddenOption,
-    NoiseFloorOption,
-    NoiseRelativeOption,
-    NoiseSigmaOption,
-    ObservationOption,
-    RecipeOption,
-    RepeatOption,
-    RewardScaleOption,
-)
+from ddrive.cli.switches import RecipeOption, with_switches
+from ddrive.controllers import CONTROLLERS
+from ddrive.model import InputType, Profile, Spawn
+from ddrive.noise import NoiseKind
 
 DEFAULT_STORE = Path("artifacts")
 
+RUN_PANEL = "The run"
+OUTPUT_PANEL = "Store, checkpoints and output"
 
-StoreOption = Annotated[Path, typer.Option("--store", help="The artifact store folder; runs go to <store>/runs/<run_id>/.")]
-JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout and nothing else.")]
+StoreOption = Annotated[Path, typer.Option("--store", help="The artifact store folder; runs go to <store>/runs/<run_id>/.", rich_help_panel=OUTPUT_PANEL)]
+JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout and nothing else.", rich_help_panel=OUTPUT_PANEL)]
+InputOption = Annotated[InputType, typer.Option("--input", help="Input type: U ([ω, v]) or Omega ([ω_R, ω_L]).", rich_help_panel=RUN_PANEL)]
+DeltaOption = Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2 (d_s = 0.05·δ m, α_s = 30°·δ).", rich_help_panel=RUN_PANEL)]
+Controller = Enum("Controller", {name: name for name in CONTROLLERS}, type=str)  # type: ignore[misc]
 
 
+@with_switches
 def train(
-    input_type: Annotated[InputChoice, typer.Option("--input", help="Input type: U ([ω, v]) or Omega ([ω_R, ω_L]).")] = InputChoice.U,
-    cost: Annotated[str, typer.Option(help="Goal cost: c1 … c8 (the definitions are in the Gymnasium environment's docstring and docs/decisions.md).")] = "c8",
-    noise: Annotated[NoiseChoice, typer.Option(help="Exploration noise: gaussian (σ=1) or ou (Ornstein–Uhlenbeck, θ=3, σ=0.5), annealed to 0 over 800 steps.")] = NoiseChoice.gaussian,
-    delta: Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2.")] = 0.8,
-    seed: Annotated[int, typer.Option(help="Seed of every random stream of the run (>= 0).")] = 0,
-    steps: Annotated[int, typer.Option(help="Training steps; the paper's is 160000 (800 per episode).")] = 160_000,
-    profile: Annotated[ProfileChoice, typer.Option(help="bounded: tanh actor and clipped actions; paper: linear actor, unbounded actions.")] = ProfileChoice.bounded,
-    spawn: Annotated[SpawnChoice, typer.Option(help="Start positions: on the unit circle (paper) or uniform over the unit disc.")] = SpawnChoice.circle,
-    timeout_terminal: Annotated[bool, typer.Option("--timeout-terminal", help="Treat the 800-step time limit as terminal in the critic target, as keras-rl did (default: bootstrap).")] = False,
-    store: StoreOption = DEFAULT_STORE,
-    checkpoint_every: Annotated[int, typer.Option(help="Save a resumable checkpoint every N steps; rerun the same command after a kill to resume.")] = 10_000,
-    log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap.")] = 10,
-    log_all: Annotated[bool, typer.Option("--log-all", help="Log every training episode to MCAP (same as --log-every 1).")] = False,
+    input_type: InputOption = InputType.U,
+    cost: Annotated[str, typer.Option(help="Goal cost: c1 … c8 (definitions: docs/decisions.md).", rich_help_panel=RUN_PANEL)] = "c8",
+    noise: Annotated[NoiseKind, typer.Option(help="Exploration noise: gaussian (σ = 1) or ou (Ornstein–Uhlenbeck, θ = 3, σ = 0.5).", rich_help_panel=RUN_PANEL)] = NoiseKind.GAUSSIAN,
+    delta: DeltaOption = 0.8,
+    seed: Annotated[int, typer.Option(help="Seed of every random stream of the run (>= 0).", rich_help_panel=RUN_PANEL)] = 0,
+    steps: Annotated[int, typer.Option(help="Training transitions; the paper's is 160000 (800 per episode).", rich_help_panel=RUN_PANEL)] = 160_000,
+    profile: Annotated[Profile, typer.Option(help="bounded: tanh actor and clipped actions; paper: linear actor, unbounded actions.", rich_help_panel=RUN_PANEL)] = Profile.BOUNDED,
+    spawn: Annotated[Spawn, typer.Option(help="Start positions: on the unit circle (the paper's) or uniform over the unit disc.", rich_help_panel=RUN_PANEL)] = Spawn.CIRCLE,
+    timeout_terminal: Annotated[bool, typer.Option("--timeout-terminal", help="Treat the 800-step time limit as terminal in the critic target, as keras-rl did (default: bootstrap).", rich_help_panel=RUN_PANEL)] = False,
     recipe: RecipeOption = "paper",
-    observation: ObservationOption = None,
-    noise_sigma: NoiseSigmaOption = None,
-    noise_relative: NoiseRelativeOption = None,
-    noise_floor: NoiseFloorOption = None,
-    noise_anneal_steps: AnnealOption = None,
-    action_repeat: RepeatOption = None,
-    gamma: GammaOption = None,
-    reward_scale: RewardScaleOption = None,
-    actor_hidden: HiddenOption = None,
-    critic_hidden: HiddenOption = None,
-    batch_size: BatchOption = None,
-    engine: EngineOption = None,
+    store: StoreOption = DEFAULT_STORE,
+    checkpoint_every: Annotated[int, typer.Option(help="Save a resumable checkpoint every N steps; rerun the same command after a kill to resume.", rich_help_panel=OUTPUT_PANEL)] = 10_000,
+    log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap.", rich_help_panel=OUTPUT_PANEL)] = 10,
+    log_all: Annotated[bool, typer.Option("--log-all", help="Log every training episode to MCAP (same as --log-every 1).", rich_help_panel=OUTPUT_PANEL)] = False,
     json_output: JsonOption = False,
+    *,
+    switches: dict[str, Any],
 ) -> None:
     """Train one DDPG run into the store, resuming it if it was interrupted."""
     from ddrive.cli.common import training_progress
-    from ddrive.cli.switches import switch_overrides
     from ddrive.ddpg.config import TrainConfig
     from ddrive.ddpg.recipes import recipe_fields
     from ddrive.pipeline import TrainOptions
     from ddrive.pipeline import train as train_run
     from ddrive.store import Store
 
-    switches = switch_overrides(observation, noise_sigma, noise_relative, noise_floor, noise_anneal_steps, action_repeat, gamma, reward_scale, actor_hidden, critic_hidden, batch_size, engine)
     config = TrainConfig(
-        input_type=input_type.value, cost=cost, noise=noise.value, delta=delta, seed=seed, steps=steps,
-        profile=profile.value, spawn=spawn.value, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),
+        input_type=input_type, cost=cost, noise=noise, delta=delta, seed=seed, steps=steps,
+        profile=profile, spawn=spawn, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),
     )
     options = TrainOptions(checkpoint_every=checkpoint_every, log_every=1 if log_all else log_every)
     with training_progress() as on_progress:
@@ -97,10 +81,10 @@ def _report_training(result, json_output: bool) -> None:
 
 
 def evaluate(
-    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run of the store).")] = "latest",
+    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run of the store).", metavar="RUN")] = "latest",
     tests: Annotated[int, typer.Option(help="Number of validation tests (no noise, 800 steps, fixed start states).")] = 10,
-    controller: Annotated[Optional[str], typer.Option(help="Evaluate a classical reference controller instead of a run: aicardi (Aicardi et al., 1995).")] = None,
-    input_type: Annotated[InputChoice, typer.Option("--input", help="With --controller: the input type it drives.")] = InputChoice.U,
+    controller: Annotated[Optional[Controller], typer.Option(help="Evaluate a classical reference controller instead of a run: aicardi (Aicardi et al., 1995).")] = None,
+    input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.")] = InputType.U,
     delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success.")] = 0.8,
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
@@ -111,7 +95,7 @@ def evaluate(
     from ddrive.store import Store
 
     if controller is not None:
-        result = evaluate_controller(controller, input_type.value, delta, Store(store), tests)
+        result = evaluate_controller(controller.value, input_type.value, delta, Store(store), tests)
     else:
         result = evaluate_run(run, Store(store), tests)
     if json_output:

@@ -8,10 +8,10 @@ import typer
 
 from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
-app = typer.Typer(help="Inspect and look after an artifact store: ls, show, verify, gc.", no_args_is_help=True)
+app = typer.Typer(help="Inspect and look after an artifact store: ls, show, verify, gc.", no_args_is_help=True, rich_markup_mode=None)
 
 
-@app.command("ls")
+@app.command("ls", short_help="List the runs with their status and results.")
 def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """List the runs of the store with their status, progress and validation summary."""
     from rich.table import Table
@@ -35,9 +35,9 @@ def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = F
     stdout_console.print(table)
 
 
-@app.command("show")
+@app.command("show", short_help="Show a run's record and whether its files verify.")
 def show_command(
-    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest'.")],
+    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest'.", metavar="RUN", show_default=False)],
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:
@@ -55,7 +55,7 @@ def show_command(
     stdout_console.print_json(json.dumps(record))
 
 
-@app.command("verify")
+@app.command("verify", short_help="Check every checksum of the store (exit 4 on damage).")
 def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """Check every run record and every checksum; exit 4 if anything is damaged."""
     from ddrive.cli.common import print_json, stderr_console
@@ -74,7 +74,7 @@ def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption =
         raise CorruptArtifactError(f"{len(report.problems)} damaged files in store {store}")
 
 
-@app.command("gc")
+@app.command("gc", short_help="Remove finished runs' checkpoints and temporary files.")
 def gc_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """Remove checkpoints of finished runs and leftover temporary files; say how much space it freed."""
     from ddrive.cli.common import print_json, stderr_console

@@ -8,6 +8,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from ddrive.ddpg.engines import ENGINES as ENGINE_DECLARATIONS
 from ddrive.env import RobotSpec
 from ddrive.errors import ConfigError, choice_error
 from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Spawn
@@ -17,8 +18,8 @@ from ddrive.rewards import check_cost, check_delta
 
 OBSERVATIONS = ("raw", "sincos")
 """What the networks may see of the state [θ, x, y] (see ``ddrive.ddpg.policy.features``)."""
-ENGINES = ("torch", "native")
-"""How the gradient steps are computed (see ``TrainConfig.engine``)."""
+ENGINES = tuple(ENGINE_DECLARATIONS)
+"""How the gradient steps are computed (see ``TrainConfig.engine`` and ``ddrive.ddpg.engines``)."""
 
 
 @dataclass(frozen=True)
@@ -92,8 +93,8 @@ class TrainConfig:
     engine: str = "torch"
     """How the gradient steps are computed: torch (batched products over the population) or
     native (each member's whole update in C, about twice as fast; AVX-512 and a C compiler
-    needed, DDPG only, hidden widths of 16–64 in steps of 16). The two learn the same
-    algorithm but round differently, so their runs are different runs."""
+    needed). What each supports is declared in ``ddrive.ddpg.engines``; the two compute the
+    same update but round differently, so their runs are different runs."""
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -143,21 +144,14 @@ class TrainConfig:
             raise ConfigError(f"noise_relative must be true or false, got {self.noise_relative!r}")
         if self.engine not in ENGINES:
             raise choice_error("engine", self.engine, ENGINES)
-        if self.engine == "native":
-            self._validate_native()
         if not isinstance(self.recipe, str) or not self.recipe:
             raise ConfigError(f"recipe must be a non-empty name, got {self.recipe!r}")
         for name in ("actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {getattr(self, name)!r}")
-
-    def _validate_native(self) -> None:
-        if self.twin_critics or self.policy_delay != 1 or self.target_noise != 0:
-            raise ConfigError("the native engine trains DDPG only (no twin critics, policy delay or target noise, so no td3 switch); use engine torch")
-        for name in ("actor_hidden", "critic_hidden"):
-            sizes = getattr(self, name)
-            if len(sizes) > 7 or any(h % 16 or h > 64 for h in sizes):
-                raise ConfigError(f"the native engine needs 1 to 7 hidden layers of 16, 32, 48 or 64 units; {name} is {list(sizes)}. Use engine torch")
+        refusal = ENGINE_DECLARATIONS[self.engine].refusal(self)
+        if refusal:
+            raise ConfigError(refusal)
 
     @property
     def robot_spec(self) -> RobotSpec:

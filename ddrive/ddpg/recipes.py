@@ -37,6 +37,10 @@ which parks U and Ω (Ω needs ``relnoise``: the paper's σ = 1 rad/s is 2.6 % o
 speed range)."""
 
 
+RECOMMENDED = "parking+relnoise+td3"
+"""The recipe the README recommends (with cost c8): it parks U and Ω (docs/results/recipes/)."""
+
+
 def recipe_fields(recipe: str) -> dict[str, Any]:
     """The TrainConfig fields a recipe sets, including its canonical ``recipe`` label."""
     switches = recipe_switches(recipe)

@@ -8,12 +8,11 @@ minibatch (the actor against the freshly updated critic), then soft target updat
 With the TD3 switches (``twin_critics``, ``policy_delay``, ``target_noise``) the same loop
 trains two critics against the smaller of their target values of a smoothed target action,
 and the actor and the targets every ``policy_delay``-th update; DDPG is the special case.
-The native engine (``ddrive.ddpg.native``) does the same DDPG update in C, member by member.
+The gradient step itself is the engine's ``Update`` (``ddrive.ddpg.update``), chosen once.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable, Iterator, Sequence
 
 import numpy as np
@@ -21,50 +20,18 @@ import torch
 
 from ddrive import rng
 from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.networks import MLPLayout, backward, forward
-from ddrive.ddpg.optim import AdamState, adam_step_, clip_grad_norm_
-from ddrive.ddpg.policy import (
-    FEATURE_DIM,
-    ActorHead,
-    actor_layout,
-    critic_layout,
-    features,
-)
+from ddrive.ddpg.networks import forward
+from ddrive.ddpg.optim import AdamState
+from ddrive.ddpg.policy import FEATURE_DIM, ActorHead, actor_layout, critic_layout, features
 from ddrive.ddpg.recorder import EpisodeRecorder
 from ddrive.ddpg.replay import ACTION_DIM, ReplayMemory
+from ddrive.ddpg.update import Networks, UpdateSettings, make_update
 from ddrive.env import BatchedDiffDrive
 from ddrive.errors import ConfigError
 from ddrive.noise import BatchedNoise
 
 CHECKPOINT_FORMAT = 1
 SMOOTHING_STREAM = "td3-smoothing"
-
-
-def _column(values: Sequence[float], *shape: int) -> torch.Tensor:
-    return torch.tensor(np.asarray(values, dtype=np.float32)).reshape(len(values), *shape)
-
-
-@dataclass
-class Networks:
-    """Online and target parameters and Adam states, all flat [P, n] (the critics [2P, n] with
-    TD3's twin critics), with cached layer views."""
-
-    actor_layout: MLPLayout
-    critic_layout: MLPLayout
-    actor: torch.Tensor
-    critic: torch.Tensor
-    actor_target: torch.Tensor
-    critic_target: torch.Tensor
-    actor_adam: AdamState
-    critic_adam: AdamState
-
-    def __post_init__(self) -> None:
-        # Views stay valid: every update below is in place.
-        self.actor_layers = self.actor_layout.layers(self.actor)
-        self.critic_layers = self.critic_layout.layers(self.critic)
-        self.actor_target_layers = self.actor_layout.layers(self.actor_target)
-        self.critic_target_layers = self.critic_layout.layers(self.critic_target)
-
 
 ProgressFn = Callable[["PopulationTrainer"], None]
 
@@ -105,31 +72,19 @@ class PopulationTrainer:
         )
         self.action_repeat = np.array([c.action_repeat for c in configs])
         self.reward_scale = np.array([c.reward_scale for c in configs])
-        self.gamma = _column([c.gamma for c in configs], 1, 1)
         self.not_timeout_terminal = np.array([not c.timeout_terminal for c in configs])
-        self.tau = _column([c.tau for c in configs], 1)
-        self.actor_lr, self.critic_lr, self.eps = first.actor_lr, first.critic_lr, first.adam_epsilon
-        self.clip = _column([c.grad_clip_norm for c in configs], 1)
-        self.critic_tau, self.critic_clip = (torch.cat([self.tau] * 2), torch.cat([self.clip] * 2)) if self.twin else (self.tau, self.clip)
         self.policy_delay = first.policy_delay
-        self.target_noise = _column([c.target_noise for c in configs], 1, 1)
-        self.target_noise_clip = _column([c.target_noise_clip for c in configs], 1, 1)
-        self.smoothing = any(c.target_noise > 0 for c in configs)
+        self.settings = UpdateSettings.of(self.configs, self.feature_dim)
         self._smoothing_draws = rng.StepDraws(rng.stream_keys(seeds, SMOOTHING_STREAM), first.batch_size * ACTION_DIM, normal=True)
-        self.q1_layers = self.critic_layout.layers(self.nets.critic[: self.n_members]) if self.twin else self.nets.critic_layers
         self.warmup = first.warmup_steps
         self.batch_size = first.batch_size
         self.step = 0
         self.failed: list[str | None] = [None] * self.n_members
         self._nonfinite = torch.zeros(self.n_members, dtype=torch.bool)
         self.last_losses = (torch.zeros(self.n_members), torch.zeros(self.n_members))
-        self.native = self._native_update() if first.engine == "native" else None
+        self.update = make_update(first.engine, self.nets, self.head, self.settings)
+        """The engine's gradient step, chosen once (``ddrive.ddpg.update``)."""
         self._restart_noise(np.arange(self.n_members))
-
-    def _native_update(self):
-        from ddrive.ddpg.native import NativeUpdate
-
-        return NativeUpdate(self.nets, self.n_members, self.gamma, self.tau, self.clip, self.head.scale, self.head.bounded, self.actor_lr, self.critic_lr, self.eps)
 
     # --- acting and learning -------------------------------------------------------------
 
@@ -160,67 +115,19 @@ class PopulationTrainer:
             self._check_finite()
 
     def _learn(self) -> None:
-        """One critic step (both critics under TD3) and, every ``policy_delay``-th time, one
-        actor step and the soft target updates."""
-        nets, batch = self.nets, self.replay.sample(self.batch_size, self.step)
+        """One update of every member on its minibatch: the critics and, every
+        ``policy_delay``-th time, the actor and the soft target updates."""
+        batch = self.replay.sample(self.batch_size, self.step)
         obs, next_obs = features(batch.obs, self.observation), features(batch.next_obs, self.observation)
-        if self.native is not None:
-            critic_loss, actor_loss = self.native.step(obs, batch.action, batch.reward, next_obs, batch.done)
-            self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
-            self.last_losses = (critic_loss, actor_loss)
-            return
-        n = float(self.batch_size)
-        with torch.no_grad():
-            next_action = self.head(forward(nets.actor_target_layers, next_obs)[0])
-            if self.smoothing:
-                next_action = self._smoothed(next_action)
-            next_q, _ = forward(nets.critic_target_layers, self._both(torch.cat([next_obs, next_action], dim=2)))
-            if self.twin:
-                next_q = torch.minimum(next_q[: self.n_members], next_q[self.n_members :])
-            target = batch.reward + self.gamma * (1.0 - batch.done) * next_q
-            # critic: minimise 0.5·mean((y − Q)²)
-            q, cache = forward(nets.critic_layers, self._both(torch.cat([obs, batch.action], dim=2)), keep=True)
-            error = q - self._both(target)
-            critic_grad, _ = backward(nets.critic_layers, cache, error / n)
-            clip_grad_norm_(critic_grad, self.critic_clip)
-            adam_step_(nets.critic, critic_grad, nets.critic_adam, self.critic_lr, self.eps)
-            critic_loss = 0.5 * (error**2).mean(dim=(1, 2))
-            if self.twin:
-                critic_loss = critic_loss.view(2, self.n_members).mean(dim=0)
+        smoothing = None
+        if self.settings.smoothing:
+            smoothing = torch.from_numpy(self._smoothing_draws.at(self.step).astype(np.float32)).view(self.n_members, self.batch_size, ACTION_DIM)
+        actor_step = (self.step - self.warmup) % self.policy_delay == 0
+        critic_loss, actor_loss = self.update.step(obs, batch.action, batch.reward, next_obs, batch.done, smoothing, actor_step)
+        if actor_loss is None:
             actor_loss = self.last_losses[1]
-            if (self.step - self.warmup) % self.policy_delay == 0:
-                actor_loss = self._actor_step(obs)
-            self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
-            self.last_losses = (critic_loss, actor_loss)
-
-    def _actor_step(self, obs: torch.Tensor) -> torch.Tensor:
-        """Maximise mean Q(s, π(s)) under the updated (first) critic, then move the targets."""
-        nets, n = self.nets, float(self.batch_size)
-        z, actor_cache = forward(nets.actor_layers, obs, keep=True)
-        q_pi, cache = forward(self.q1_layers, torch.cat([obs, self.head(z)], dim=2), keep=True)
-        _, grad_input = backward(self.q1_layers, cache, torch.full_like(q_pi, -1.0 / n), want_params=False, want_input=True)
-        actor_grad, _ = backward(nets.actor_layers, actor_cache, self.head.backward(z, grad_input[..., self.feature_dim :]))
-        clip_grad_norm_(actor_grad, self.clip)
-        adam_step_(nets.actor, actor_grad, nets.actor_adam, self.actor_lr, self.eps)
-        nets.actor_target.lerp_(nets.actor, self.tau)
-        nets.critic_target.lerp_(nets.critic, self.critic_tau)
-        return -q_pi.mean(dim=(1, 2))
-
-    def _both(self, x: torch.Tensor) -> torch.Tensor:
-        """The critics' input: ``x`` [P, …] for one critic, stacked twice [2P, …] for twins."""
-        return torch.cat([x, x]) if self.twin else x
-
-    def _smoothed(self, action: torch.Tensor) -> torch.Tensor:
-        """TD3's target-policy smoothing: clipped Gaussian noise in units of each action's scale,
-        from the member's own stream at this step; bounded actions stay inside their limits."""
-        p, b, k = action.shape
-        z = torch.from_numpy(self._smoothing_draws.at(self.step).astype(np.float32)).view(p, b, k)
-        scale = self.head.scale
-        bound = self.target_noise_clip * scale
-        noisy = action + torch.maximum(torch.minimum(z * self.target_noise * scale, bound), -bound)
-        if not self.head.any_bounded:
-            return noisy
-        return torch.where(self.head.bounded, torch.maximum(torch.minimum(noisy, scale), -scale), noisy)
+        self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
+        self.last_losses = (critic_loss, actor_loss)
 
     def run(self, until: int | None = None, on_progress: ProgressFn | None = None, progress_every: int = 250) -> None:
         """Train until global step ``until`` (default: the configured steps)."""

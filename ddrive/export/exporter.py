@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from ddrive.errors import ConfigError, NotFoundError, choice_error
+from ddrive.errors import ConfigError, choice_error
 from ddrive.export.actor import PARITY_TOLERANCE, DeployableActor, ExportRefusedError
 from ddrive.export.verify import FormatCheck, Verifier
-from ddrive.store import TEMP_MARK, Store, atomic_write_bytes, atomic_write_json, UMASK, file_lock, fsync_dir, read_run_json
+from ddrive.store import TEMP_MARK, UMASK, Store, atomic_write_bytes, atomic_write_json, file_lock, fsync_dir
 
 FORMATS = ("onnx", "torchscript", "c")
 MANIFEST = "export.json"
@@ -85,21 +85,18 @@ def default_out(store: Store, run_id: str) -> Path:
 def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None = None) -> ExportResult:
     """Export a trained run's actor in ``formats`` into ``out`` (default ``<store>/exports/<run_id>``)."""
     from ddrive.ddpg.policy import ActorPolicy
-    from ddrive.pipeline import load_actor, run_config, warn_about_damage
+    from ddrive.runs.artifacts import trained_actor, warn_about_damage
+    from ddrive.runs.record import RunRecord
 
     formats = parse_formats(formats)
     folder = store.resolve(ref)
-    record = read_run_json(folder)
-    if record.get("status") != "done":
-        why = f" ({record.get('reason')})" if record.get("reason") else ""
-        raise NotFoundError(f"run {record['run_id']} has no trained actor to export: its status is {record.get('status')}{why}")
-    config = run_config(record, folder)
-    arrays = load_actor(folder, record)
+    record = RunRecord.read(folder)
+    config, arrays = trained_actor(folder, record, "export")
     warn_about_damage(folder, record, "export")
-    actor = DeployableActor.from_arrays(record["run_id"], config, arrays)
-    target = Path(out) if out is not None else default_out(store, record["run_id"])
-    stored_eval = record.get("eval") or {}
-    result = ExportResult(record["run_id"], target)
+    actor = DeployableActor.from_arrays(record.run_id, config, arrays)
+    target = Path(out) if out is not None else default_out(store, record.run_id)
+    stored_eval = record.eval or {}
+    result = ExportResult(record.run_id, target)
     with _staged(target) as staging:
         verifier = Verifier(actor, ActorPolicy(config, arrays), int(stored_eval.get("tests", 10)))
         result.summary = verifier.summary() | {"matches_ddrive_eval": verifier.matches_means(stored_eval)}

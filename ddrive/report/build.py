@@ -22,7 +22,8 @@ from ddrive.inventory import verify_store
 from ddrive.logs import mcap_log
 from ddrive.report.dataset import load_episodes, load_tests, parse_where
 from ddrive.report.tables import Claim, Table, check_claims, paper_tables
-from ddrive.store import Store, atomic_write_bytes, read_run_json, verified_bytes
+from ddrive.runs.record import RunRecord
+from ddrive.store import Store, atomic_write_bytes
 
 log = logging.getLogger("ddrive")
 
@@ -113,7 +114,7 @@ def focus_trajectories(store: Store, tests: pa.Table, focus: dict[str, Any]) -> 
     for run_id in run_ids:
         folder = store.run_dir(run_id)
         try:
-            data = verified_bytes(folder, read_run_json(folder), "eval/tests.mcap")
+            data = RunRecord.read(folder).verified_bytes(folder, "eval/tests.mcap")
         except (CorruptArtifactError, NotFoundError) as error:
             log.warning("%s; its trajectories are left out of Fig. 5-7", error)
             continue

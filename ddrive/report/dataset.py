@@ -12,6 +12,7 @@ import pyarrow.dataset as ds
 
 from ddrive.errors import ConfigError, NotFoundError
 from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA
+from ddrive.runs.record import readable_records
 from ddrive.store import Store, sha256_file
 
 log = logging.getLogger("ddrive")
@@ -49,19 +50,19 @@ def verified_files(store: Store, relative: str, tell: bool = True) -> list[Path]
     left out (``ddrive report --recipes`` compares recipes). With ``tell``, says so in the log,
     and warns when the runs come from more than one engine."""
     files, other_recipes, engines = [], 0, Counter()
-    for folder, record in store.readable_records():
-        if record.get("config", {}).get("recipe", "paper") != "paper":
+    for folder, record in readable_records(store):
+        if record.recipe != "paper":
             other_recipes += 1
             continue
-        entry = record.get("artifacts", {}).get(relative)
+        entry = record.artifacts.get(relative)
         if entry is None:
             continue
         path = folder / relative
-        if not path.is_file() or sha256_file(path) != entry["sha256"]:
+        if not path.is_file() or sha256_file(path) != entry.sha256:
             log.warning("%s does not match its checksum; the run is left out of the report", path)
             continue
         files.append(path)
-        engines[record.get("config", {}).get("engine", "torch")] += 1
+        engines[record.engine] += 1
     if tell and other_recipes:
         log.info("%d runs of other recipes than paper are left out of the paper's tables (see ddrive report --recipes)", other_recipes)
     if tell and len(engines) > 1:

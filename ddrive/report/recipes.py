@@ -18,7 +18,8 @@ from ddrive.env import RobotSpec
 from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.evaluate import validate
 from ddrive.logs import mcap_log
-from ddrive.store import Store, atomic_write_bytes, read_run_json, verified_bytes
+from ddrive.runs.record import RunRecord, readable_records
+from ddrive.store import Store, atomic_write_bytes
 
 log = logging.getLogger("ddrive")
 
@@ -36,9 +37,9 @@ class _Run:
 
 def _runs(store: Store) -> list[_Run]:
     runs = []
-    for folder, record in store.readable_records():
-        if record.get("status") == "done" and record.get("eval"):
-            runs.append(_Run(folder.name, folder, record["config"], record["eval"], record["timings"].get("train_seconds", 0.0)))
+    for folder, record in readable_records(store):
+        if record.done and record.eval:
+            runs.append(_Run(folder.name, folder, record.config, record.eval, record.train_seconds))
     return runs
 
 
@@ -110,15 +111,15 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
             curves = []
             for run_id in row["run_ids"]:
                 folder = store.run_dir(run_id)
-                record = read_run_json(folder)
                 try:
-                    table = pq.read_table(io.BytesIO(verified_bytes(folder, record, "train/episodes.parquet")))
+                    record = RunRecord.read(folder)
+                    table = pq.read_table(io.BytesIO(record.verified_bytes(folder, "train/episodes.parquet")))
                 except (CorruptArtifactError, NotFoundError) as error:
                     log.warning("%s; left out of the learning curves", error)
                     continue
                 if table.num_rows == 0:  # no episode has ended yet
                     continue
-                repeat = record["config"].get("action_repeat", 1)
+                repeat = record.config.get("action_repeat", 1)
                 t = (np.asarray(table["first_step"]) + 1) * repeat * 0.005
                 curves.append((t, np.asarray(table["in_goal"], dtype=float)))
             if not curves:
@@ -150,7 +151,7 @@ def trajectories(store: Store, row: dict[str, Any], path: Path) -> Path:
     for run_id in row["run_ids"]:
         try:
             folder = store.run_dir(run_id)
-            data = verified_bytes(folder, read_run_json(folder), "eval/tests.mcap")
+            data = RunRecord.read(folder).verified_bytes(folder, "eval/tests.mcap")
         except (CorruptArtifactError, NotFoundError) as error:
             log.warning("%s; left out of the trajectories", error)
             continue

@@ -26,24 +26,11 @@ from ddrive.errors import (
 )
 from ddrive.evaluate import DEFAULT_TESTS
 from ddrive.inventory import drop_checkpoints
-from ddrive.pipeline import (
-    TRAINING_ARTIFACTS,
-    TrainOptions,
-    damaged_artifacts,
-    evaluate_runs,
-    is_evaluated,
-    train_population,
-)
-from ddrive.store import (
-    Store,
-    atomic_write_json,
-    file_lock,
-    now_iso,
-    read_run_json,
-    read_verified,
-    remove_temp_files,
-    run_lock,
-)
+from ddrive.runs.artifacts import TRAINING_ARTIFACTS, damaged_artifacts
+from ddrive.runs.record import DONE, RunRecord
+from ddrive.runs.training import TrainOptions, train_population
+from ddrive.runs.validation import evaluate_runs, is_evaluated
+from ddrive.store import Store, atomic_write_json, file_lock, now_iso, read_verified, remove_temp_files, run_lock
 from ddrive.sweep.grid import SweepSpec, shard, sweep_id
 
 log = logging.getLogger("ddrive")
@@ -159,8 +146,8 @@ def work_chunk(config_dicts: list[dict], store_root: str, options: dict, n_tests
         results = train_population(group, store, train_options, progress, skip_busy=True)
         trained_steps = sum(group[i].steps for i, r in enumerate(results) if r.status != "busy" and not r.already_done)
         report(("trained", os.getpid(), trained_steps))
-        trained = [r for r in results if r.status == "done"]
-        to_evaluate = [r.path for r in trained if not is_evaluated(r.path, read_run_json(r.path), n_tests)]
+        trained = [r for r in results if r.status == DONE]
+        to_evaluate = [r.path for r in trained if not is_evaluated(r.path, RunRecord.read(r.path), n_tests)]
         evaluate_runs(to_evaluate, store, n_tests, skip_busy=True)
         for result in results:
             if result.status != "busy":
@@ -252,7 +239,7 @@ def _run_processes(payload: list[tuple], tracker: _Tracker) -> None:
 
 def _status(store: Store, config: TrainConfig) -> str | None:
     try:
-        return read_run_json(store.run_dir(config.run_id)).get("status")
+        return RunRecord.read(store.run_dir(config.run_id)).status
     except (NotFoundError, CorruptArtifactError):
         return None
 
@@ -265,30 +252,29 @@ def _finished(store: Store, config: TrainConfig, n_tests: int) -> bool:
     """
     folder = store.run_dir(config.run_id)
     try:
-        record = read_run_json(folder)
+        record = RunRecord.read(folder)
     except (NotFoundError, CorruptArtifactError):
         return False
-    if record.get("status") == "failed":
+    if record.failed:
         return True
-    if record.get("status") != "done" or damaged_artifacts(folder, record, TRAINING_ARTIFACTS):
+    if not record.done or damaged_artifacts(folder, record, TRAINING_ARTIFACTS):
         return False
     return is_evaluated(folder, record, n_tests)
 
 
 def _drop_damaged_checkpoint(folder: Path) -> None:
     """A finished run does not need its checkpoint: a damaged one is removed, as ``ddrive store gc`` would."""
-    record = read_run_json(folder)
-    checkpoint = (record.get("progress") or {}).get("checkpoint")
-    if not checkpoint:
+    checkpoint = RunRecord.read(folder).checkpoint
+    if checkpoint is None:
         return
     try:
-        read_verified(folder / checkpoint["file"], checkpoint["sha256"])
+        read_verified(folder / checkpoint.file, checkpoint.sha256)
     except CorruptArtifactError as error:
         try:
             with run_lock(folder):
-                record = read_run_json(folder)  # again, under the lock: another process may have written it
-                if (record.get("progress") or {}).get("checkpoint") == checkpoint:
-                    log.warning("%s; run %s is finished and does not need it: removed", error, record["run_id"])
+                record = RunRecord.read(folder)  # again, under the lock: another process may have written it
+                if record.checkpoint == checkpoint:
+                    log.warning("%s; run %s is finished and does not need it: removed", error, record.run_id)
                     drop_checkpoints(folder, record)
         except BusyError:
             pass
@@ -298,10 +284,11 @@ def _write_record(path, identity, spec, shard_index, shard_count, configs, store
     runs = []
     for config in configs:
         try:
-            record = read_run_json(store.run_dir(config.run_id))
+            record: RunRecord | None = RunRecord.read(store.run_dir(config.run_id))
         except (NotFoundError, CorruptArtifactError):
-            record = {}
-        runs.append({"run_id": config.run_id, "status": record.get("status", "pending"), "reason": record.get("reason"), "eval": record.get("eval")})
+            record = None
+        status, reason, evaluation = (record.status, record.reason, record.eval) if record else ("pending", None, None)
+        runs.append({"run_id": config.run_id, "status": status, "reason": reason, "eval": evaluation})
     with file_lock(path.with_name(f".{path.name}.lock"), True, f"sweep record {path.name}"):
         remove_temp_files(path.parent, path.name)
         atomic_write_json(

@@ -1,5 +1,6 @@
 """Fuzz the command line with hypothesis: numbers, NaN, infinities, negatives, huge values,
-empty strings, unicode and paths with '..' for every option of every command. Each either
+empty strings, unicode and paths with '..' for every option of every command (read from the
+commands themselves, so a new option is fuzzed too). Each either
 stops with a nonzero exit code and one ``error:`` line, never a traceback, or hands only
 valid arguments to the library (stubbed here so that nothing trains). Run ids from the
 command line never resolve outside the store. Derandomized: every run tries the same
@@ -12,8 +13,10 @@ import string
 from pathlib import Path
 
 import pytest
+import typer
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from typer.core import TyperArgument
 from typer.testing import CliRunner
 
 from ddrive.cli import app
@@ -40,7 +43,7 @@ def _reached(*args, **kwargs):
 STUBS = [
     "ddrive.pipeline.train", "ddrive.pipeline.evaluate_run", "ddrive.pipeline.evaluate_controller",
     "ddrive.sweep.runner.run_sweep", "ddrive.report.build.build_report", "ddrive.export.exporter.export_run",
-    "ddrive.demo.constant_action_rollout",
+    "ddrive.demo.constant_action_rollout", "ddrive.report.recipes.build_recipe_report",
 ]
 
 NASTY = st.one_of(
@@ -51,17 +54,37 @@ NASTY = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False).map(repr),  # torch flushes denormals process-wide
 )
 
-COMMANDS = {
-    "train": ["--input", "--cost", "--noise", "--delta", "--seed", "--steps", "--profile", "--spawn", "--store", "--checkpoint-every", "--log-every"],
-    "eval": ["RUN", "--tests", "--controller", "--input", "--delta", "--store"],
-    "sweep": ["--inputs", "--costs", "--noises", "--deltas", "--seeds", "--steps", "--profile", "--store", "--jobs", "--shard", "--tests", "--checkpoint-every", "--log-every", "--backend"],
-    "report": ["--store", "--out", "--where", "--focus", "--controller"],
-    "export": ["RUN", "--format", "--out", "--store"],
-    "store show": ["RUN", "--store"],
-    "store ls": ["--store"],
-    "store verify": ["--store"],
-    "env rollout": ["--action", "--input", "--cost", "--delta", "--profile", "--steps", "--start", "--seed", "--every"],
-}
+def _every_option() -> dict[str, list[tuple[str, bool]]]:
+    """Every command's options, as (name, is a flag), and "RUN" for its argument; each
+    on/off flag pair gives both of its names."""
+    out: dict[str, list[tuple[str, bool]]] = {}
+
+    def walk(group, prefix: list[str]) -> None:
+        for name, command in group.commands.items():
+            if hasattr(command, "commands"):
+                walk(command, [*prefix, name])
+                continue
+            options = []
+            for param in command.params:
+                if isinstance(param, TyperArgument):
+                    options.append(("RUN", False))
+                elif param.name != "help":
+                    options += [(opt, bool(param.is_flag)) for opt in [*param.opts, *param.secondary_opts] if opt.startswith("--")]
+            out[" ".join([*prefix, name])] = options
+
+    walk(typer.main.get_command(app), [])
+    return out
+
+
+COMMANDS = _every_option()
+
+
+def test_every_option_of_every_command_is_fuzzed():
+    """The list is read from the commands: the switches, --recipe, --engine, … are all in it."""
+    assert {"train", "eval", "sweep", "report", "export", "store ls", "store show", "store verify", "store gc", "env rollout"} <= set(COMMANDS)
+    train = {name for name, _ in COMMANDS["train"]}
+    assert {"--recipe", "--engine", "--timeout-terminal", "--log-all", "--noise-relative", "--noise-absolute", "--twin-critics", "--observation"} <= train
+    assert {"--recipes", "--address", "--backend", "--engine"} <= {name for name, _ in COMMANDS["sweep"]}
 
 
 @st.composite
@@ -69,10 +92,13 @@ def command_lines(draw):
     command = draw(st.sampled_from(sorted(COMMANDS)))
     options = draw(st.lists(st.sampled_from(COMMANDS[command]), min_size=1, max_size=3, unique=True))
     argv = command.split()
-    for option in options:
-        value = draw(NASTY)
-        argv += [value] if option == "RUN" else [option, value]
-    if "RUN" in COMMANDS[command] and "RUN" not in options:
+    for option, flag in options:
+        if flag:
+            argv.append(option)
+        else:
+            value = draw(NASTY)
+            argv += [value] if option == "RUN" else [option, value]
+    if ("RUN", False) in COMMANDS[command] and ("RUN", False) not in options:
         argv.insert(len(command.split()), "latest")
     return argv
 
@@ -95,7 +121,7 @@ def test_bad_command_lines_get_one_line_errors(stubbed, argv):
     if result.exit_code != 0:
         lines = [line for line in result.stderr.splitlines() if line.strip()]
         assert len(lines) == 1 and lines[0].startswith("error: "), (argv, result.stderr)
-    else:  # only the read-only store commands and the rollout can succeed, and on nothing
+    else:  # only the store commands and the rollout can succeed, and on nothing
         assert argv[0] in ("store", "env"), (argv, result.output)
     after = sorted(p.relative_to(stubbed) for p in stubbed.rglob("*"))
     assert after == before, (argv, "wrote files")

@@ -1,9 +1,11 @@
 """The native engine: each member's whole DDPG update in C (``ddpg_update.c``), built on first use.
 
-``TrainConfig(engine="native")`` trains the same algorithm as the torch engine, with the
-same state (flat rows, Adam moments, replay, random streams). Only the rounding differs:
-a member's products are summed in another order. Its updates run one member at a time,
-out of the core's caches, so a member learns bit for bit what it would learn alone.
+``TrainConfig(engine="native")`` computes the same update as the torch engine
+(``ddrive.ddpg.update``), with the same state (flat rows, Adam moments, replay, random
+streams): both agree with one float64 autograd reference within the tolerance of
+``tests/test_update.py``. They round differently (a member's products sum in another order),
+so their runs are different runs. Within this engine, updates run one member at a time, out
+of the core's caches, so a member learns bit for bit what it would learn alone.
 
 The shared library is compiled with the system's C compiler into a cache folder: the
 first of ``$DDRIVE_NATIVE_CACHE``, ``$XDG_CACHE_HOME/ddrive`` and ``~/.cache/ddrive``. It is
@@ -57,6 +59,7 @@ def library() -> ctypes.CDLL:
     except OSError:  # a damaged cache file: build it again
         _build(compiler, path)
         lib = ctypes.CDLL(str(path))
+    lib.ddpg_update.argtypes = [ctypes.POINTER(UpdateArgs)]
     lib.ddpg_update.restype = ctypes.c_int
     return lib
 
@@ -100,8 +103,34 @@ def _build(compiler: str, path: Path) -> None:
         Path(temp).unlink(missing_ok=True)
 
 
-def _pointer(t: torch.Tensor) -> ctypes.c_void_p:
-    return ctypes.c_void_p(t.data_ptr())
+_float_p = ctypes.POINTER(ctypes.c_float)
+
+
+class UpdateArgs(ctypes.Structure):
+    """``UpdateArgs`` of ``ddpg_update.c``, field for field: the one argument of the kernel.
+
+    Pointers are to contiguous float32 arrays (the flags to uint8); rows of a network hold
+    one member each, ``*_stride`` floats apart. The gradient outputs may be NULL."""
+
+    _fields_ = [
+        ("members", ctypes.c_int), ("batch", ctypes.c_int), ("features", ctypes.c_int), ("actions", ctypes.c_int),
+        ("actor_layers", ctypes.c_int), ("actor_sizes", ctypes.POINTER(ctypes.c_int)),
+        ("critic_layers", ctypes.c_int), ("critic_sizes", ctypes.POINTER(ctypes.c_int)),
+        ("obs", _float_p), ("action", _float_p), ("reward", _float_p), ("next_obs", _float_p), ("done", _float_p),
+        ("actor", _float_p), ("actor_target", _float_p), ("actor_m", _float_p), ("actor_v", _float_p), ("actor_stride", ctypes.c_long),
+        ("critic", _float_p), ("critic_target", _float_p), ("critic_m", _float_p), ("critic_v", _float_p), ("critic_stride", ctypes.c_long),
+        ("gamma", _float_p), ("tau", _float_p), ("clip", _float_p), ("scale", _float_p), ("bounded", ctypes.POINTER(ctypes.c_ubyte)),
+        ("beta1", ctypes.c_float), ("beta2", ctypes.c_float), ("actor_step", ctypes.c_float), ("critic_step", ctypes.c_float), ("eps", ctypes.c_float),
+        ("critic_loss", _float_p), ("actor_loss", _float_p), ("critic_grad_out", _float_p), ("actor_grad_out", _float_p),
+    ]
+
+
+def _floats(t: torch.Tensor | None):
+    """A float32 tensor's data as the kernel's pointer (NULL for None); the tensor must stay alive."""
+    if t is None:
+        return None
+    assert t.dtype == torch.float32 and t.is_contiguous()
+    return ctypes.cast(t.data_ptr(), _float_p)
 
 
 def _per_member(values: torch.Tensor, n_members: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -110,45 +139,43 @@ def _per_member(values: torch.Tensor, n_members: int, dtype: torch.dtype = torch
 
 
 class NativeUpdate:
-    """Binds a population's networks and per-member settings to the compiled update."""
+    """``ddrive.ddpg.update.Update`` in C: binds a population's networks and per-member settings
+    to the compiled kernel, member by member."""
 
-    def __init__(self, nets, n_members: int, gamma: torch.Tensor, tau: torch.Tensor, clip: torch.Tensor, scale: torch.Tensor, bounded: torch.Tensor,
-                 actor_lr: float, critic_lr: float, eps: float) -> None:
+    def __init__(self, nets, head, settings) -> None:
         self.lib = library()
-        self.nets = nets
-        self.gamma, self.tau, self.clip, self.scale = (_per_member(x, n_members) for x in (gamma, tau, clip, scale))
-        self.bounded = _per_member(bounded, n_members, torch.uint8)
-        self.actor_lr, self.critic_lr, self.eps = actor_lr, critic_lr, eps
+        self.nets, self.settings = nets, settings
+        p = settings.n_members
+        self.gamma, self.tau, self.clip, self.scale = (_per_member(x, p) for x in (settings.gamma, settings.tau, settings.clip, head.scale))
+        self.bounded = _per_member(head.bounded, p, torch.uint8)
         self.actor_sizes = (ctypes.c_int * len(nets.actor_layout.sizes))(*nets.actor_layout.sizes)
         self.critic_sizes = (ctypes.c_int * len(nets.critic_layout.sizes))(*nets.critic_layout.sizes)
-        self.critic_loss = torch.zeros(n_members)
-        self.actor_loss = torch.zeros(n_members)
+        self.critic_loss = torch.zeros(p)
+        self.actor_loss = torch.zeros(p)
 
-    def step(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor, next_obs: torch.Tensor, done: torch.Tensor,
-             grads_out: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def step(self, obs, action, reward, next_obs, done, smoothing_noise=None, actor_step=True, grads_out=None):
         """One critic and one actor step of every member on its minibatch (each [P, B, k]);
         returns the critic and actor losses [P]. With ``grads_out`` (critic, actor), the
         unclipped gradients are written there too (for tests)."""
-        nets = self.nets
-        p, b, f = obs.shape
+        if smoothing_noise is not None or not actor_step:
+            raise ConfigError("the native engine trains DDPG only: no target smoothing or policy delay")
+        nets, s = self.nets, self.settings
         inputs = [t.contiguous() for t in (obs, action, reward, next_obs, done)]
         nets.critic_adam.t += 1
         nets.actor_adam.t += 1
-        critic_step = _step_size(self.critic_lr, nets.critic_adam.t)
-        actor_step = _step_size(self.actor_lr, nets.actor_adam.t)
         critic_grad, actor_grad = (None, None) if grads_out is None else grads_out
-        status = self.lib.ddpg_update(
+        p, b, f = obs.shape
+        args = UpdateArgs(
             p, b, f, action.shape[2],
             len(self.actor_sizes) - 1, self.actor_sizes, len(self.critic_sizes) - 1, self.critic_sizes,
-            *(_pointer(t) for t in inputs),
-            _pointer(nets.actor), _pointer(nets.actor_target), _pointer(nets.actor_adam.m), _pointer(nets.actor_adam.v), ctypes.c_long(nets.actor.shape[1]),
-            _pointer(nets.critic), _pointer(nets.critic_target), _pointer(nets.critic_adam.m), _pointer(nets.critic_adam.v), ctypes.c_long(nets.critic.shape[1]),
-            _pointer(self.gamma), _pointer(self.tau), _pointer(self.clip), _pointer(self.scale), _pointer(self.bounded),
-            ctypes.c_float(BETA1), ctypes.c_float(BETA2), ctypes.c_float(actor_step), ctypes.c_float(critic_step), ctypes.c_float(self.eps),
-            _pointer(self.critic_loss), _pointer(self.actor_loss),
-            _pointer(critic_grad) if critic_grad is not None else None, _pointer(actor_grad) if actor_grad is not None else None,
+            *(_floats(t) for t in inputs),
+            _floats(nets.actor), _floats(nets.actor_target), _floats(nets.actor_adam.m), _floats(nets.actor_adam.v), nets.actor.shape[1],
+            _floats(nets.critic), _floats(nets.critic_target), _floats(nets.critic_adam.m), _floats(nets.critic_adam.v), nets.critic.shape[1],
+            _floats(self.gamma), _floats(self.tau), _floats(self.clip), _floats(self.scale), ctypes.cast(self.bounded.data_ptr(), ctypes.POINTER(ctypes.c_ubyte)),
+            BETA1, BETA2, _step_size(s.actor_lr, nets.actor_adam.t), _step_size(s.critic_lr, nets.critic_adam.t), s.eps,
+            _floats(self.critic_loss), _floats(self.actor_loss), _floats(critic_grad), _floats(actor_grad),
         )
-        if status != 0:
+        if self.lib.ddpg_update(ctypes.byref(args)) != 0:
             raise MemoryError("the native update could not allocate its scratch memory")
         return self.critic_loss.clone(), self.actor_loss.clone()
 

@@ -307,16 +307,28 @@ static void clip_adam_soft_update(int n, const float *g, float max_norm, float *
 
 /* ---- the update -------------------------------------------------------------------------- */
 
+/* The kernel's one argument; ddrive.ddpg.native.UpdateArgs declares the same fields in the
+   same order. Networks hold one member per row, *_stride floats apart; per-member settings
+   are [P] (scale [P, A]); the gradient outputs may be NULL. */
 typedef struct {
-    float *params, *target, *m, *v;
-    long stride;             /* floats between members' rows */
-} Tensors;
-
-typedef struct {
+    int P, B, F, A;                            /* members, minibatch, feature and action widths */
+    int actor_layers;
+    const int *actor_sizes;                    /* actor_layers + 1 widths */
+    int critic_layers;
+    const int *critic_sizes;
+    const float *obs, *action, *reward, *next_obs, *done;   /* [P, B, k] */
+    float *actor, *actor_target, *actor_m, *actor_v;
+    long actor_stride;
+    float *critic, *critic_target, *critic_m, *critic_v;
+    long critic_stride;
+    const float *gamma, *tau, *clip, *scale;
+    const unsigned char *bounded;
     float beta1, beta2;
-    float actor_step, critic_step;    /* lr sqrt(1 - b2^t) / (1 - b1^t) of each network */
+    float actor_step, critic_step;             /* lr sqrt(1 - b2^t) / (1 - b1^t) of each network */
     float eps;
-} Adam;
+    float *critic_loss, *actor_loss;           /* [P] */
+    float *critic_grad_out, *actor_grad_out;   /* unclipped gradients, rows as the networks, or NULL */
+} UpdateArgs;
 
 static float head(float z, float scale, int bounded) { return bounded ? scale * tanhf(z) : z; }
 static float head_backward(float z, float grad, float scale, int bounded) {
@@ -326,17 +338,20 @@ static float head_backward(float z, float grad, float scale, int bounded) {
 }
 
 /* Returns 0, or -1 if a scratch buffer could not be allocated. */
-int ddpg_update(int P, int B, int F, int A,
-                int actor_layers, const int *actor_sizes, int critic_layers, const int *critic_sizes,
-                const float *obs, const float *action, const float *reward, const float *next_obs, const float *done,
-                float *actor, float *actor_target, float *actor_m, float *actor_v, long actor_stride,
-                float *critic, float *critic_target, float *critic_m, float *critic_v, long critic_stride,
-                const float *gamma, const float *tau, const float *clip, const float *scale, const unsigned char *bounded,
-                float beta1, float beta2, float actor_step, float critic_step, float eps,
-                float *critic_loss, float *actor_loss, float *critic_grad_out, float *actor_grad_out) {
+int ddpg_update(const UpdateArgs *args) {
+    const int P = args->P, B = args->B, F = args->F, A = args->A;
+    const float *obs = args->obs, *action = args->action, *reward = args->reward, *next_obs = args->next_obs, *done = args->done;
+    float *actor = args->actor, *actor_target = args->actor_target, *actor_m = args->actor_m, *actor_v = args->actor_v;
+    float *critic = args->critic, *critic_target = args->critic_target, *critic_m = args->critic_m, *critic_v = args->critic_v;
+    const long actor_stride = args->actor_stride, critic_stride = args->critic_stride;
+    const float *gamma = args->gamma, *tau = args->tau, *clip = args->clip, *scale = args->scale;
+    const unsigned char *bounded = args->bounded;
+    const float beta1 = args->beta1, beta2 = args->beta2, actor_step = args->actor_step, critic_step = args->critic_step, eps = args->eps;
+    float *critic_loss = args->critic_loss, *actor_loss = args->actor_loss;
+    float *critic_grad_out = args->critic_grad_out, *actor_grad_out = args->actor_grad_out;
     Net an, cn;
-    net_init(&an, actor_layers, actor_sizes);
-    net_init(&cn, critic_layers, critic_sizes);
+    net_init(&an, args->actor_layers, args->actor_sizes);
+    net_init(&cn, args->critic_layers, args->critic_sizes);
     const int CI = F + A; /* the critic's input: state features and action */
     const int act_size = B * MAXW;
     float *mem = malloc(sizeof(float) * ((size_t)(2 * MAXL + 8) * act_size + 2 * B * MAXW + MAXW * MAXW +

@@ -1,0 +1,189 @@
+"""The files a run writes beside its record, and reading them back verified.
+
+The actor is safetensors with what a deployment needs in its metadata, byte for byte the same
+for the same weights; episode and test tables are Parquet (``ddrive.logs.tables``); step logs
+are MCAP (``ddrive.logs.mcap_log``). Every reader checks the file against the checksum in the
+run record first and never unpickles anything.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import struct
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
+
+import numpy as np
+
+import ddrive
+from ddrive.errors import CorruptArtifactError, NotFoundError
+from ddrive.runs.record import RunRecord
+from ddrive.store import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from ddrive.ddpg.config import TrainConfig
+    from ddrive.evaluate import Validation
+
+log = logging.getLogger("ddrive")
+
+ACTOR_FILE = "actor.safetensors"
+ACTOR_FORMAT = "ddrive-actor-1"
+EPISODES_PARQUET = "train/episodes.parquet"
+EPISODES_MCAP = "train/episodes.mcap"
+TESTS_PARQUET = "eval/tests.parquet"
+TESTS_MCAP = "eval/tests.mcap"
+CHECKPOINT_DIR = "checkpoints"
+TRAINING_ARTIFACTS = (ACTOR_FILE, EPISODES_PARQUET, EPISODES_MCAP)
+VALIDATION_ARTIFACTS = (TESTS_PARQUET, TESTS_MCAP)
+
+
+def write_artifact(folder: Path, record: RunRecord, relative: str, data: bytes) -> None:
+    """Write one artifact atomically and note its checksum in the record (not yet written)."""
+    record.add_artifact(folder, relative, atomic_write_bytes(folder / relative, data))
+
+
+def damaged_artifacts(folder: Path, record: RunRecord, relatives: Sequence[str]) -> list[str]:
+    """One message per listed artifact that is missing or does not match its checksum."""
+    problems = []
+    for relative in relatives:
+        try:
+            record.verified_bytes(folder, relative)
+        except (CorruptArtifactError, NotFoundError) as error:
+            problems.append(str(error))
+    return problems
+
+
+def warn_about_damage(folder: Path, record: RunRecord, doing: str) -> None:
+    """Log every damaged file of the run that ``doing`` does not need (the actor it needs raises
+    when it is read): the command goes on, and says which file to rebuild."""
+    from ddrive.inventory import run_problems
+
+    for problem in run_problems(folder, record):
+        if Path(problem["file"]).name == ACTOR_FILE:
+            continue
+        if Path(problem["file"]).parent.name == "eval":
+            advice = "this validation writes it again" if doing == "validation" else "rerun ddrive eval to rebuild it"
+        else:
+            advice = "rerun the run's training command to rebuild it"
+        log.warning("%s: %s; %s does not need it (%s)", problem["file"], problem["problem"], doing, advice)
+
+
+# --- the actor ----------------------------------------------------------------------------------
+
+
+def actor_bytes(config: TrainConfig, arrays: dict[str, np.ndarray]) -> bytes:
+    """The actor as safetensors bytes, with what a deployment needs in its metadata."""
+    from ddrive.model import effective_limits
+
+    metadata = {
+        "format": ACTOR_FORMAT,
+        "run_id": config.run_id,
+        "input_type": config.input_type.value,
+        "action_names": json.dumps(config.input_type.action_names),
+        "action_units": json.dumps(config.input_type.action_units),
+        "profile": config.profile.value,
+        "action_limits": json.dumps([float(v) for v in effective_limits(config.input_type, config.profile, config.robot)]),
+        "state_layout": json.dumps(["theta", "x", "y"]),
+        "observation": config.observation,
+        "ddrive_version": ddrive.__version__,
+    }
+    return safetensors_bytes(arrays, metadata)
+
+
+def safetensors_bytes(arrays: dict[str, np.ndarray], metadata: dict[str, str]) -> bytes:
+    """float32 tensors in the safetensors format, byte for byte the same for the same input:
+    names and metadata in sorted order (the safetensors library orders its header at random)."""
+    header: dict[str, Any] = {"__metadata__": dict(sorted(metadata.items()))}
+    chunks, offset = [], 0
+    for name in sorted(arrays):
+        data = np.ascontiguousarray(arrays[name], dtype="<f4")
+        header[name] = {"dtype": "F32", "shape": list(data.shape), "data_offsets": [offset, offset + data.nbytes]}
+        chunks.append(data.tobytes())
+        offset += data.nbytes
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)  # the tensor data starts 8-byte aligned
+    return struct.pack("<Q", len(text)) + text + b"".join(chunks)
+
+
+def load_actor(folder: Path, record: RunRecord) -> dict[str, np.ndarray]:
+    """The run's actor weights, verified against their checksum (never unpickled)."""
+    from safetensors import SafetensorError
+    from safetensors.numpy import load
+
+    data = record.verified_bytes(folder, ACTOR_FILE)
+    try:
+        return load(data)
+    except (SafetensorError, ValueError) as error:
+        raise CorruptArtifactError(f"{folder / ACTOR_FILE} is not a valid safetensors file: {error}") from None
+
+
+def trained_actor(folder: Path, record: RunRecord, doing: str) -> tuple[TrainConfig, dict[str, np.ndarray]]:
+    """A done run's config and verified actor, for ``doing`` (export, validation); a run that
+    is not done is NotFoundError that says why."""
+    if not record.done:
+        raise NotFoundError(f"run {record.run_id} has no trained actor{' to ' + doing if doing == 'export' else ''}: its status is {record.status_text()}")
+    return record.train_config, load_actor(folder, record)
+
+
+# --- training episodes --------------------------------------------------------------------------
+
+
+def episodes_parquet(config: TrainConfig, episodes: dict[str, np.ndarray]) -> bytes:
+    from ddrive.logs.tables import EPISODES_SCHEMA, build_table, factor_values, table_bytes
+
+    return table_bytes(build_table(EPISODES_SCHEMA, episodes, factor_values(config.to_dict(), config.run_id)))
+
+
+def episodes_mcap(config: TrainConfig, steps: np.ndarray) -> bytes:
+    from ddrive.logs import mcap_log
+
+    return mcap_log.write_steps(
+        "episode",
+        index=steps[:, 0],
+        k=steps[:, 1],
+        log_step=steps[:, 2],
+        states=steps[:, 3:6],
+        actions=steps[:, 6:8],
+        omega_v=steps[:, 8:10],
+        rewards=steps[:, 10],
+        dt=config.robot.dt,
+        metadata={"run_id": config.run_id, "kind": "training episodes"},
+    )
+
+
+# --- validation tests ---------------------------------------------------------------------------
+
+
+def tests_parquet(config: TrainConfig, validation: Validation) -> bytes:
+    from ddrive.logs.tables import TESTS_SCHEMA, build_table, factor_values, table_bytes
+
+    rows = validation.rows()
+    columns = {name: [row[name] for row in rows] for name in rows[0]}
+    return table_bytes(build_table(TESTS_SCHEMA, columns, factor_values(config.to_dict(), config.run_id)))
+
+
+def tests_mcap(config: TrainConfig, validation: Validation, eval_seed: int) -> bytes:
+    """Every step of every test: test i's step k is logged at (i·(T + 1) + k)·ΔT."""
+    from ddrive.logs import mcap_log
+
+    traj = validation.trajectories
+    n, horizon = traj.actions.shape[:2]
+    test, k = np.meshgrid(np.arange(n), np.arange(horizon + 1), indexing="ij")
+    keep = k <= traj.lengths[:, None]
+    pad = np.full((n, 1, 2), np.nan)
+    actions = np.concatenate([traj.actions, pad], axis=1)[keep]
+    omega_v = np.concatenate([traj.omega_v, pad], axis=1)[keep]
+    rewards = np.concatenate([traj.rewards, np.full((n, 1), np.nan)], axis=1)[keep]
+    return mcap_log.write_steps(
+        "test",
+        index=test[keep],
+        k=k[keep],
+        log_step=(test * (horizon + 1) + k)[keep],
+        states=traj.states[keep],
+        actions=actions,
+        omega_v=omega_v,
+        rewards=rewards,
+        dt=config.robot.dt,
+        metadata={"run_id": config.run_id, "kind": "validation tests", "eval_seed": str(eval_seed)},
+    )

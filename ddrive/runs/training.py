@@ -1,0 +1,319 @@
+"""Train runs in a store: the library functions behind ``ddrive train`` and ``ddrive sweep``.
+
+``train_population`` trains runs as one population, checkpointing each run in its own
+folder; rerunning it after a kill resumes every run from its last checkpoint and ends with
+the same actor an uninterrupted run gives. ``train`` is a population of one.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import pickle
+import platform
+import time
+import zipfile
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Sequence
+
+import numpy as np
+
+import ddrive
+from ddrive.ddpg.config import TrainConfig
+from ddrive.errors import BusyError, ConfigError, CorruptArtifactError
+from ddrive.runs.artifacts import (
+    ACTOR_FILE,
+    CHECKPOINT_DIR,
+    EPISODES_MCAP,
+    EPISODES_PARQUET,
+    TRAINING_ARTIFACTS,
+    VALIDATION_ARTIFACTS,
+    actor_bytes,
+    damaged_artifacts,
+    episodes_mcap,
+    episodes_parquet,
+    write_artifact,
+)
+from ddrive.runs.record import DONE, FAILED, RUNNING, Checkpoint, RunRecord, Segment
+from ddrive.store import RUN_FILE, Store, atomic_write_bytes, quarantine, read_verified, remove_temp_files, run_lock
+
+if TYPE_CHECKING:
+    from ddrive.ddpg.trainer import PopulationTrainer
+
+log = logging.getLogger("ddrive")
+
+DEFAULT_CHECKPOINT_EVERY = 10_000
+DEFAULT_LOG_EVERY = 10
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """How a training job runs (not part of the run's identity)."""
+
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
+    """Save a resumable checkpoint every N steps (and at the end)."""
+    log_every: int = DEFAULT_LOG_EVERY
+    """Log every k-th training episode to MCAP; 1 logs all of them."""
+    threads: int | None = 1
+    """torch threads; None leaves torch's default."""
+
+    def __post_init__(self) -> None:
+        if self.checkpoint_every < 1:
+            raise ConfigError(f"checkpoint_every must be >= 1, got {self.checkpoint_every}")
+        if self.log_every < 1:
+            raise ConfigError(f"log_every must be >= 1, got {self.log_every}")
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What training a run produced."""
+
+    run_id: str
+    path: Path
+    status: str
+    reason: str | None = None
+    resumed_from: int | None = None
+    already_done: bool = False
+    train_seconds: float = 0.0
+
+
+@dataclass
+class Progress:
+    """A snapshot for progress displays."""
+
+    step: int
+    total: int
+    episodes: int
+    recent_mean_reward: float | None
+    steps_per_second: float
+    runs: int = 1
+
+
+ProgressFn = Callable[[Progress], None]
+
+
+def versions() -> dict[str, str]:
+    import torch
+
+    return {"ddrive": ddrive.__version__, "torch": torch.__version__, "numpy": np.__version__, "python": platform.python_version()}
+
+
+@dataclass
+class _Member:
+    config: TrainConfig
+    folder: Path
+    record: RunRecord
+    resume_state: dict | None = None
+    resumed_from: int | None = None
+    result: RunResult | None = None
+    segment_start: float = field(default_factory=time.perf_counter)
+
+
+def train(config: TrainConfig, store: Store, options: TrainOptions = TrainOptions(), on_progress: ProgressFn | None = None) -> RunResult:
+    """Train one run (or resume it, or return it if it is already done)."""
+    return train_population([config], store, options, on_progress)[0]
+
+
+def train_population(
+    configs: Sequence[TrainConfig],
+    store: Store,
+    options: TrainOptions = TrainOptions(),
+    on_progress: ProgressFn | None = None,
+    skip_busy: bool = False,
+) -> list[RunResult]:
+    """Train every config that is not done yet, as populations of runs at the same step.
+
+    A run locked by another process raises BusyError, or with ``skip_busy`` is left to that
+    process and reported with status ``busy``.
+    """
+    if len({c.run_id for c in configs}) != len(configs):
+        raise ConfigError("the same run appears twice in one population")
+    store.ensure_writable()
+    import torch
+
+    if options.threads is not None:
+        torch.set_num_threads(options.threads)
+    if any(c.engine == "native" for c in configs):
+        from ddrive.ddpg.native import library
+
+        library()  # fails now, before any run is opened, if it cannot run here
+    results: dict[str, RunResult] = {}
+    with ExitStack() as locks:
+        members = []
+        for config in configs:
+            folder = store.run_dir(config.run_id)
+            try:
+                locks.enter_context(run_lock(folder))
+            except BusyError:
+                if not skip_busy:
+                    raise
+                results[config.run_id] = RunResult(config.run_id, folder, "busy")
+                continue
+            members.append(_open_member(config, folder))
+        pending = [m for m in members if m.result is None]
+        for step in sorted({m.resumed_from or 0 for m in pending}):
+            _train_group([m for m in pending if (m.resumed_from or 0) == step], options, on_progress)
+        for m in members:
+            assert m.result is not None
+            results[m.config.run_id] = m.result
+    return [results[c.run_id] for c in configs]
+
+
+def _open_member(config: TrainConfig, folder: Path) -> _Member:
+    """Read or create the run's record; decide whether it is done, failed or resumable.
+
+    A done run whose training artifacts are damaged is rebuilt: from its final checkpoint if
+    that verifies, else trained again from step 0 (training is deterministic). A run record
+    that cannot be read is moved to ``<store>/quarantine/`` with everything beside it, and
+    the run starts afresh. Each repair is logged as a warning that names the damaged file.
+    """
+    remove_temp_files(folder)
+    if (folder / RUN_FILE).exists():
+        try:
+            record = RunRecord.read(folder)
+        except CorruptArtifactError as error:
+            moved = quarantine(folder)
+            log.warning("%s; moved it to %s and training run %s afresh", error, moved, config.run_id)
+        else:
+            return _reopen_member(config, folder, record)
+    record = RunRecord(run_id=config.run_id, config_hash=config.config_hash(), config=config.to_dict(), versions=versions())
+    _note_segment(folder, record, 0)
+    return _Member(config, folder, record)
+
+
+def _reopen_member(config: TrainConfig, folder: Path, record: RunRecord) -> _Member:
+    if record.config_hash != config.config_hash():
+        raise CorruptArtifactError(f"{folder / RUN_FILE} holds a different config than run {config.run_id}")
+    member = _Member(config, folder, record)
+    if record.failed:
+        member.result = RunResult(config.run_id, folder, FAILED, reason=record.reason)
+        return member
+    if record.done:
+        damage = damaged_artifacts(folder, record, TRAINING_ARTIFACTS)
+        if not damage:
+            member.result = RunResult(config.run_id, folder, DONE, already_done=True, train_seconds=record.train_seconds)
+            return member
+        log.warning("%s; rebuilding run %s", damage[0], config.run_id)
+        _reopen_for_rebuild(record)
+    member.resume_state = _load_checkpoint(folder, record)
+    member.resumed_from = member.resume_state["step"] if member.resume_state else None
+    _note_segment(folder, record, member.resumed_from or 0)
+    return member
+
+
+def _reopen_for_rebuild(record: RunRecord) -> None:
+    """Turn a done run back into a running one; its validation is dropped with its actor."""
+    record.status = RUNNING
+    record.eval = None
+    record.summary = None
+    for relative in (*TRAINING_ARTIFACTS, *VALIDATION_ARTIFACTS):
+        record.artifacts.pop(relative, None)
+
+
+def _note_segment(folder: Path, record: RunRecord, from_step: int) -> None:
+    """Record that a process starts training the run from ``from_step``: the audit trail of resumes."""
+    record.history.append(Segment.now(from_step))
+    record.write(folder)
+
+
+CHECKPOINT_DAMAGE = (pickle.UnpicklingError, zipfile.BadZipFile, EOFError, RuntimeError, ValueError, KeyError)
+"""What ``torch.load(weights_only=True)`` raises on a file that is not a checkpoint it may load:
+a damaged archive, or a pickle that asks for anything but tensors and plain values."""
+
+
+def _load_checkpoint(folder: Path, record: RunRecord) -> dict | None:
+    """The recorded checkpoint's state, or None (with a warning) if there is none or it is damaged."""
+    import torch
+
+    entry = record.checkpoint
+    if entry is None:
+        return None
+    try:
+        data = read_verified(folder / entry.file, entry.sha256)
+        return torch.load(io.BytesIO(data), weights_only=True)
+    except CorruptArtifactError as error:
+        log.warning("%s; training run %s again from step 0", error, record.run_id)
+    except CHECKPOINT_DAMAGE as error:  # matches its checksum, yet refused: written by something else than ddrive
+        log.warning("checkpoint %s cannot be loaded (%s); training run %s again from step 0", entry.file, error, record.run_id)
+    return None
+
+
+def _train_group(members: list[_Member], options: TrainOptions, on_progress: ProgressFn | None) -> None:
+    from ddrive.ddpg.trainer import PopulationTrainer
+
+    trainer = PopulationTrainer([m.config for m in members], log_every=options.log_every)
+    if members[0].resume_state is not None:
+        trainer.load_member_states([m.resume_state for m in members if m.resume_state is not None])
+    for m in members:
+        m.segment_start = time.perf_counter()
+    started, start_step = time.perf_counter(), trainer.step
+    total = trainer.total_steps
+
+    def report(t: PopulationTrainer) -> None:
+        if on_progress is None:
+            return
+        elapsed = max(time.perf_counter() - started, 1e-9)
+        recent = [row[3] / row[2] for rows in t.recorder.rows for row in rows[-10:]]
+        episodes = sum(len(rows) for rows in t.recorder.rows)
+        on_progress(Progress(t.step, total, episodes, float(np.mean(recent)) if recent else None, (t.step - start_step) / elapsed, len(members)))
+
+    report(trainer)
+    while not trainer.done:
+        next_checkpoint = min(total, (trainer.step // options.checkpoint_every + 1) * options.checkpoint_every)
+        trainer.run(next_checkpoint, on_progress=report)
+        for i, (member, state) in enumerate(zip(members, trainer.member_states(), strict=True)):
+            if trainer.failed[i] is None:
+                _write_checkpoint(member, trainer.step, state)
+    step_tables = trainer.recorder.step_tables()
+    for i, member in enumerate(members):
+        reason = trainer.failed[i]
+        if reason is not None:
+            _fail(member, reason)
+        else:
+            _finish(member, trainer, i, step_tables[i])
+
+
+def _add_train_seconds(member: _Member) -> float:
+    now = time.perf_counter()
+    member.record.train_seconds += now - member.segment_start
+    member.segment_start = now
+    return member.record.train_seconds
+
+
+def _write_checkpoint(member: _Member, step: int, state: dict) -> None:
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    relative = f"{CHECKPOINT_DIR}/step-{step:09d}.pt"
+    sha = atomic_write_bytes(member.folder / relative, buffer.getvalue())
+    member.record.step, member.record.checkpoint = step, Checkpoint(relative, sha, step)
+    _add_train_seconds(member)
+    member.record.write(member.folder)
+    for old in (member.folder / CHECKPOINT_DIR).glob("step-*.pt"):
+        if old.name != Path(relative).name:
+            old.unlink(missing_ok=True)
+
+
+def _fail(member: _Member, reason: str) -> None:
+    member.record.status, member.record.reason = FAILED, reason
+    seconds = _add_train_seconds(member)
+    member.record.write(member.folder)
+    log.warning("run %s failed: %s", member.config.run_id, reason)
+    member.result = RunResult(member.config.run_id, member.folder, FAILED, reason=reason, resumed_from=member.resumed_from, train_seconds=seconds)
+
+
+def _finish(member: _Member, trainer: PopulationTrainer, index: int, step_table: np.ndarray) -> None:
+    """Write the actor, the episode table and the episode log, then mark the run done."""
+    config, folder, record = member.config, member.folder, member.record
+    write_artifact(folder, record, ACTOR_FILE, actor_bytes(config, trainer.actor_arrays(index)))
+    episodes = trainer.recorder.episode_table(index)
+    write_artifact(folder, record, EPISODES_PARQUET, episodes_parquet(config, episodes))
+    write_artifact(folder, record, EPISODES_MCAP, episodes_mcap(config, step_table))
+    record.status = DONE
+    record.summary = {"episodes": int(len(episodes["episode"])), "steps": trainer.step}
+    seconds = _add_train_seconds(member)
+    record.write(folder)
+    member.result = RunResult(config.run_id, folder, DONE, resumed_from=member.resumed_from, train_seconds=seconds)

@@ -1,0 +1,139 @@
+"""Validate trained runs in a store: the library functions behind ``ddrive eval``.
+
+Each run is validated on the same fixed start states (``ddrive.evaluate``), with its actions
+held for its control period; the tests go to ``eval/tests.parquet`` and ``eval/tests.mcap``
+and their means into the run record. Runs that share a robot, network and control period are
+validated in one batched rollout.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+from ddrive import faults
+from ddrive.ddpg.config import TrainConfig
+from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
+from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, validate_many
+from ddrive.rollout import held_policy
+from ddrive.runs.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, tests_mcap, tests_parquet, trained_actor, warn_about_damage, write_artifact
+from ddrive.runs.record import RunRecord
+from ddrive.store import Store, atomic_write_bytes, atomic_write_json, run_lock
+
+MAX_TESTS = 100_000
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    run_id: str
+    path: Path
+    rows: list[dict]
+    means: dict[str, Any]
+
+
+def check_tests(n_tests: int) -> int:
+    if isinstance(n_tests, bool) or not isinstance(n_tests, int) or not 1 <= n_tests <= MAX_TESTS:
+        raise ConfigError(f"tests must be between 1 and {MAX_TESTS}, got {n_tests}")
+    return n_tests
+
+
+def evaluate_run(ref: str, store: Store, n_tests: int = DEFAULT_TESTS) -> EvalResult:
+    """Validate a trained run on ``n_tests`` fixed start states and write eval/ into its folder."""
+    result = evaluate_runs([store.resolve(ref)], store, n_tests)[0]
+    assert result is not None  # not skipped: skip_busy is off
+    return result
+
+
+@dataclass
+class _Run:
+    index: int
+    folder: Path
+    record: RunRecord
+    config: TrainConfig
+    arrays: dict
+
+
+def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_TESTS, skip_busy: bool = False) -> list[EvalResult | None]:
+    """Validate many trained runs in one batched rollout per group; each gets its own eval/ artifacts.
+
+    With ``skip_busy`` a run locked by another process is skipped (None in the result).
+    """
+    from ddrive.ddpg.policy import ActorPolicy
+
+    check_tests(n_tests)
+    import torch
+
+    torch.set_num_threads(1)
+    results: list[EvalResult | None] = [None] * len(folders)
+    with ExitStack() as locks:
+        runs = []
+        for i, folder in enumerate(folders):
+            try:
+                locks.enter_context(run_lock(folder))
+            except BusyError:
+                if not skip_busy:
+                    raise
+                continue
+            record = RunRecord.read(folder)
+            config, arrays = trained_actor(folder, record, "validation")
+            warn_about_damage(folder, record, "validation")
+            runs.append(_Run(i, folder, record, config, arrays))
+        groups: dict[tuple, list[_Run]] = {}
+        for run in runs:
+            groups.setdefault((run.config.robot, run.config.actor_hidden, run.config.action_repeat, run.config.observation), []).append(run)
+        for group in groups.values():
+            started = time.perf_counter()
+            configs = [run.config for run in group]
+            policy = ActorPolicy(configs, [run.arrays for run in group])
+            validations = validate_many(held_policy(policy, configs[0].action_repeat), [c.robot_spec for c in configs], n_tests, configs[0].robot)
+            seconds = (time.perf_counter() - started) / len(group)
+            faults.point("validation")
+            for run, validation in zip(group, validations, strict=True):
+                write_artifact(run.folder, run.record, TESTS_PARQUET, tests_parquet(run.config, validation))
+                write_artifact(run.folder, run.record, TESTS_MCAP, tests_mcap(run.config, validation, EVAL_SEED))
+                run.record.eval_seconds = seconds
+                run.record.eval = validation.means() | {"eval_seed": EVAL_SEED}
+                run.record.write(run.folder)
+                results[run.index] = EvalResult(run.record.run_id, run.folder, validation.rows(), validation.means())
+    return results
+
+
+def is_evaluated(folder: Path, record: RunRecord, n_tests: int = DEFAULT_TESTS) -> bool:
+    """The run has validation artifacts for ``n_tests`` tests that match their checksums."""
+    if (record.eval or {}).get("tests") != n_tests:
+        return False
+    try:
+        for relative in VALIDATION_ARTIFACTS:
+            record.verified_bytes(folder, relative)
+    except (CorruptArtifactError, NotFoundError):
+        return False
+    return True
+
+
+def evaluate_controller(name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS) -> EvalResult:
+    """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
+    from ddrive.controllers import make_controller
+    from ddrive.env import RobotSpec
+    from ddrive.logs.tables import TESTS_SCHEMA, build_table, table_bytes
+
+    check_tests(n_tests)
+    spec = RobotSpec(input_type, "c1", delta)
+    controller = make_controller(name, spec.input_type)
+    store.ensure_writable()
+    label = controller_label(name, spec.input_type.value, spec.delta)
+    folder = store.root / "controllers" / label
+    validation = validate_many(controller, [spec], n_tests)[0]
+    rows = validation.rows()
+    factors = {"run_id": label, "input_type": spec.input_type.value, "cost": "", "noise": "", "delta": spec.delta, "seed": 0, "profile": "bounded"}
+    columns = {key: [row[key] for row in rows] for key in rows[0]}
+    atomic_write_bytes(folder / TESTS_PARQUET, table_bytes(build_table(TESTS_SCHEMA, columns, factors)))
+    atomic_write_json(folder / "controller.json", {"controller": name, "input_type": spec.input_type.value, "delta": spec.delta, "eval": validation.means() | {"eval_seed": EVAL_SEED}})
+    return EvalResult(label, folder, rows, validation.means())
+
+
+def controller_label(name: str, input_type: str, delta: float) -> str:
+    """The folder name of a controller's validation: ``aicardi-U-d1.0``."""
+    return f"{name}-{input_type}-d{delta}"
