@@ -33,7 +33,7 @@ def best_rate(step, n_robots: int, seconds: float) -> float:
 def batched_rate(n_robots: int, seconds: float, mixed: bool) -> float:
     costs = [f"c{i % 8 + 1}" for i in range(n_robots)] if mixed else ["c8"] * n_robots
     inputs = ["U" if i % 2 == 0 else "Omega" for i in range(n_robots)] if mixed else ["U"] * n_robots
-    env = BatchedDiffDrive([RobotSpec(i, c, 0.8) for i, c in zip(inputs, costs)], seeds=list(range(n_robots)))
+    env = BatchedDiffDrive([RobotSpec(i, c, 0.8) for i, c in zip(inputs, costs, strict=True)], seeds=list(range(n_robots)))
     actions = np.random.default_rng(0).uniform(-1, 1, size=(n_robots, 2))
     return best_rate(lambda: env.step(actions), n_robots, seconds)
 

@@ -5,14 +5,15 @@ Importing ddrive registers the Gymnasium environment ``ddrive/DiffDrive-v0``.
 
 from __future__ import annotations
 
+import contextlib
+
 __version__ = "0.1.0"
 
 
 def _register_gymnasium_env() -> None:
-    try:
+    # gymnasium is a dependency, but the core stays importable without it
+    with contextlib.suppress(ImportError):
         import ddrive.gym_env  # noqa: F401  (registers on import)
-    except ImportError:  # gymnasium is a dependency, but keep the core importable without it
-        pass
 
 
 _register_gymnasium_env()

@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from ddrive import rng
 from ddrive.env import RobotSpec
-from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, distance, start_states_from_uniforms
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, distance, start_states_from_uniforms
 from ddrive.rewards import in_goal
 from ddrive.rollout import constant_policy, rollout
 
@@ -45,7 +46,7 @@ def constant_action_rollout(
     params: DiffDriveParams = DEFAULT_PARAMS,
 ) -> RolloutReport:
     """Roll out ``action`` for ``steps`` steps from ``start`` (or a start drawn from ``seed``)."""
-    spec = RobotSpec(input_type=input_type, cost=cost, delta=delta, profile=profile)
+    spec = RobotSpec(input_type=InputType.parse(input_type), cost=cost, delta=delta, profile=Profile.parse(profile))
     if start is None:
         uniforms = rng.uniforms(rng.stream_keys([seed], "demo-start"), 0, 3)
         start_state = start_states_from_uniforms(uniforms, spec.spawn, params)

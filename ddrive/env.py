@@ -10,8 +10,8 @@ sees the same episodes whatever other robots share its batch.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

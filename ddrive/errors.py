@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 
 class DDriveError(Exception):
     """Base class: an expected failure with a message meant for the user."""
@@ -46,7 +48,7 @@ class WriteError(DDriveError):
     exit_code = 8
 
 
-def choice_error(what: str, value: object, allowed: object) -> ConfigError:
+def choice_error(what: str, value: object, allowed: Iterable[object]) -> ConfigError:
     """A ConfigError that names the bad value and lists the allowed ones."""
-    allowed_text = ", ".join(repr(a) for a in allowed)  # type: ignore[union-attr]
+    allowed_text = ", ".join(repr(a) for a in allowed)
     return ConfigError(f"unknown {what} {value!r}; allowed: {allowed_text}")

@@ -13,8 +13,8 @@ every run of a store is validated on the same start states.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
-from typing import Sequence
 
 import numpy as np
 

@@ -14,7 +14,7 @@ from ddrive.store import RUN_FILE, Store, remove_temp_files, run_lock, sha256_fi
 
 def list_runs(store: Store) -> list[dict[str, Any]]:
     """One summary per run folder; a run whose record cannot be read is listed as ``corrupt``."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     for folder in sorted(store.runs_dir.iterdir()) if store.runs_dir.is_dir() else []:
         if not folder.is_dir():
             continue

@@ -8,21 +8,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
 from ddrive.errors import ConfigError, choice_error
 
 
-class InputType(str, Enum):
+class InputType(StrEnum):
     """The two control inputs of the robot."""
 
     U = "U"  # [ω, v]: yaw rate (rad/s) and forward speed (m/s)
     OMEGA = "Omega"  # [ω_R, ω_L]: right and left wheel speeds (rad/s)
 
     @classmethod
-    def parse(cls, value: "str | InputType") -> "InputType":
+    def parse(cls, value: str | InputType) -> InputType:
         """Accept ``U``, ``Omega``, ``omega`` or ``Ω``."""
         if isinstance(value, InputType):
             return value
@@ -41,14 +41,14 @@ class InputType(str, Enum):
         return ("rad/s", "m/s") if self is InputType.U else ("rad/s", "rad/s")
 
 
-class Spawn(str, Enum):
+class Spawn(StrEnum):
     """Where start positions are drawn. SPEC §1 Decision: ``circle`` is the paper's."""
 
     CIRCLE = "circle"  # at distance 1 m from the goal, uniform bearing
     DISK = "disk"  # uniform over the unit disc
 
     @classmethod
-    def parse(cls, value: "str | Spawn") -> "Spawn":
+    def parse(cls, value: str | Spawn) -> Spawn:
         try:
             return cls(value)
         except ValueError:
@@ -174,10 +174,7 @@ def start_states_from_uniforms(
     uniforms = np.asarray(uniforms, dtype=float)
     theta = -np.pi + 2 * np.pi * uniforms[..., 0]
     bearing = 2 * np.pi * uniforms[..., 1]
-    if Spawn.parse(spawn) is Spawn.CIRCLE:
-        radius = np.full_like(bearing, params.spawn_radius)
-    else:
-        radius = params.spawn_radius * np.sqrt(uniforms[..., 2])
+    radius = np.full_like(bearing, params.spawn_radius) if Spawn.parse(spawn) is Spawn.CIRCLE else params.spawn_radius * np.sqrt(uniforms[..., 2])
     return np.stack([theta, radius * np.cos(bearing), radius * np.sin(bearing)], axis=-1)
 
 
@@ -188,14 +185,14 @@ def sample_start_states(
     return start_states_from_uniforms(rng.random((n, 3)), spawn, params)
 
 
-class Profile(str, Enum):
+class Profile(StrEnum):
     """How actions are bounded. SPEC §3 Decision."""
 
     BOUNDED = "bounded"  # actions clipped to the limits; the actor ends in a scaled tanh
     PAPER = "paper"  # actions unbounded; the actor ends linear
 
     @classmethod
-    def parse(cls, value: "str | Profile") -> "Profile":
+    def parse(cls, value: str | Profile) -> Profile:
         try:
             return cls(value)
         except ValueError:

@@ -10,9 +10,9 @@ and the restart draw of episode ``e`` are pure functions of (seed, n) and (seed,
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from enum import Enum
-from typing import Sequence
+from enum import StrEnum
 
 import numpy as np
 
@@ -23,12 +23,12 @@ STEP_STREAM = "noise-step"
 RESET_STREAM = "noise-reset"
 
 
-class NoiseKind(str, Enum):
+class NoiseKind(StrEnum):
     GAUSSIAN = "gaussian"
     OU = "ou"
 
     @classmethod
-    def parse(cls, value: "str | NoiseKind") -> "NoiseKind":
+    def parse(cls, value: str | NoiseKind) -> NoiseKind:
         try:
             return cls(str(value).lower() if not isinstance(value, NoiseKind) else value)
         except ValueError:

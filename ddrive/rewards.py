@@ -9,8 +9,8 @@ vicinity factor (a scalar or an array broadcasting against the batch). The rewar
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

@@ -10,6 +10,7 @@ draw alone, and lets a resumed run continue a stream without saving generator st
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -25,7 +26,7 @@ def stream_key(seed: int, stream: str) -> np.uint64:
     return np.uint64(int.from_bytes(digest, "little"))
 
 
-def stream_keys(seeds: "list[int] | np.ndarray", stream: str) -> np.ndarray:
+def stream_keys(seeds: Sequence[int] | np.ndarray, stream: str) -> np.ndarray:
     """Keys of one named stream for many seeds, shape (len(seeds),) uint64."""
     return np.array([stream_key(int(s), stream) for s in seeds], dtype=np.uint64)
 
@@ -36,7 +37,7 @@ def _mix64(z: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def uniforms(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarray:
+def uniforms(keys: np.ndarray, counters: np.ndarray | int, n: int) -> np.ndarray:
     """Uniforms in [0, 1), shape (len(keys), n): draws ``counters·n … counters·n + n − 1`` of each stream.
 
     ``counters`` is one block index per stream (or one for all); block ``c`` of width ``n``
@@ -44,10 +45,7 @@ def uniforms(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarr
     """
     keys = np.asarray(keys, dtype=np.uint64)
     offsets = np.arange(1, n + 1, dtype=np.uint64)
-    if np.ndim(counters) == 0:
-        position = (np.uint64(int(counters) * n) + offsets)[None, :]
-    else:
-        position = np.asarray(counters, dtype=np.uint64)[:, None] * np.uint64(n) + offsets[None, :]
+    position = (np.uint64(int(counters) * n) + offsets)[None, :] if np.ndim(counters) == 0 else np.asarray(counters, dtype=np.uint64)[:, None] * np.uint64(n) + offsets[None, :]
     with np.errstate(over="ignore"):
         return _unit_floats(_mix64(keys[:, None] + position * _GOLDEN))
 
@@ -57,7 +55,7 @@ def _unit_floats(bits: np.ndarray) -> np.ndarray:
     return (bits >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
-def normals(keys: np.ndarray, counters: "np.ndarray | int", n: int) -> np.ndarray:
+def normals(keys: np.ndarray, counters: np.ndarray | int, n: int) -> np.ndarray:
     """Standard normals, shape (len(keys), n), by Box–Muller on ``uniforms(keys, counters, 2·⌈n/2⌉)``."""
     return _box_muller(uniforms(keys, counters, 2 * ((n + 1) // 2)), n)
 

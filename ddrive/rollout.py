@@ -7,8 +7,8 @@ world (escaped) or reaches ``max_steps``.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -82,7 +82,7 @@ def held_policy(policy: Policy, repeat: int) -> Policy:
     period of repeat·ΔT, as a run trained with ``action_repeat`` acts. Use one per rollout."""
     if repeat == 1:
         return policy
-    calls, held = 0, None
+    calls, held = 0, np.zeros((0, 2))
 
     def act(states: np.ndarray) -> np.ndarray:
         nonlocal calls, held

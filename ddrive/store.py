@@ -24,9 +24,10 @@ import logging
 import os
 import re
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from ddrive import faults
 from ddrive.errors import (
@@ -48,7 +49,7 @@ os.umask(UMASK)
 
 
 def now_iso() -> str:
-    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
 
 
 def sha256_file(path: Path) -> str:
@@ -239,7 +240,7 @@ def quarantine(folder: Path) -> Path:
     Used when a run record cannot be read: nothing in the folder can be verified any more,
     but nothing is deleted either.
     """
-    stamp = dt.datetime.now(dt.timezone.utc).strftime("%Y%m%dT%H%M%S%f")
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%f")
     target = folder.parent.parent / "quarantine" / f"{folder.name}-{stamp}"
     target.mkdir(parents=True)
     for entry in folder.iterdir():

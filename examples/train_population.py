@@ -37,7 +37,7 @@ def main() -> None:
     results = train_population(configs, store, TrainOptions(checkpoint_every=20_000))
     wall = time.perf_counter() - started
     summary = []
-    for config, result in zip(configs, results):
+    for config, result in zip(configs, results, strict=True):
         means = evaluate_run(result.run_id, store).means if result.status == "done" else None
         summary.append({"run_id": result.run_id, "cost": config.cost, "seed": config.seed, "status": result.status, "means": means})
     print(json.dumps({"train_wall_seconds": wall, "runs": summary}, indent=2))

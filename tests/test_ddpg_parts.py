@@ -5,13 +5,13 @@ import math
 import numpy as np
 import pytest
 import torch
+from native_support import ENGINES
 
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.networks import MLPLayout, backward, forward
-from ddrive.ddpg.optim import adam_step_, AdamState, clip_grad_norm_
+from ddrive.ddpg.optim import AdamState, adam_step_, clip_grad_norm_
 from ddrive.ddpg.replay import ReplayMemory
 from ddrive.ddpg.trainer import PopulationTrainer
-from native_support import ENGINES
 
 
 def test_replay_wraps_around_and_samples_only_stored_rows():
@@ -76,7 +76,7 @@ def test_clip_grad_norm_matches_torch_per_member():
 
 def _reference_mlp(layout, row):
     layers, named = [], []
-    for i, ((w, b), fan_in, fan_out) in enumerate(zip(layout.slices, layout.sizes[:-1], layout.sizes[1:])):
+    for i, ((w, b), fan_in, fan_out) in enumerate(zip(layout.slices, layout.sizes[:-1], layout.sizes[1:], strict=True)):
         linear = torch.nn.Linear(fan_in, fan_out)
         with torch.no_grad():
             linear.weight.copy_(row[w].reshape(fan_in, fan_out).T)
@@ -113,7 +113,7 @@ def _flat_of(named):
 def _keras_adam(params, m, v, t, lr, eps=1e-7):
     """Hand-written Keras Adam on a list of tensors, returning the new values."""
     out_p, out_m, out_v = [], [], []
-    for p, mi, vi in zip(params, m, v):
+    for p, mi, vi in zip(params, m, v, strict=True):
         g = p.grad
         mi = 0.9 * mi + 0.1 * g
         vi = 0.999 * vi + 0.001 * g * g
@@ -136,7 +136,7 @@ def test_one_ddpg_update_matches_a_hand_written_reference(profile, engine):
     before = {name: getattr(trainer.nets, name).clone() for name in ("actor", "critic", "actor_target", "critic_target")}
     indices = trainer.replay.sample_indices(32, 5)
     trainer._learn()
-    for m, config in enumerate(configs):
+    for m, _config in enumerate(configs):
         rows = trainer.replay.data[m, indices[m]]
         s, a, r, s2, d = rows[:, :3], rows[:, 3:5], rows[:, 5:6], rows[:, 6:9], rows[:, 9:10]
         loss, head, actor, actor_params, critic_params = reference_critic_loss(trainer, before, m, (s, a, r, s2, d))

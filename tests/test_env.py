@@ -28,7 +28,7 @@ MIXED_SPECS = [
 def policy_actions(gen, specs, states):
     """Mostly forward driving with large noise, so that robots escape, clip and truncate."""
     actions = []
-    for spec, q in zip(specs, states):
+    for spec, _q in zip(specs, states, strict=True):
         if spec.input_type.value == "U":
             actions.append([gen.normal(0, 4), 1.2 + gen.normal(0, 0.5)])
         else:
@@ -41,7 +41,7 @@ def test_batch_equals_scalar_environments_step_by_step():
     batch = BatchedDiffDrive(specs, seeds=list(range(len(specs))))
     scalars = [DiffDriveEnv(s.input_type.value, s.cost, s.delta, s.profile.value, s.spawn.value) for s in specs]
     state = batch.reset()
-    for env, q in zip(scalars, state):
+    for env, q in zip(scalars, state, strict=True):
         env.reset(options={"state": q})
     gen = np.random.default_rng(7)
     ends = {"terminated": 0, "truncated": 0}

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from native_support import ENGINES
 from safetensors.numpy import load_file
 from typer.testing import CliRunner
 
@@ -19,7 +20,6 @@ from ddrive.evaluate import validate
 from ddrive.pipeline import TrainOptions, evaluate_run, safetensors_bytes, train
 from ddrive.rollout import constant_policy
 from ddrive.store import Store, read_run_json
-from native_support import ENGINES
 
 runner = CliRunner()
 
@@ -45,7 +45,6 @@ def test_same_config_and_seed_give_identical_runs(tmp_path):
 
 
 def test_actor_files_are_standard_safetensors_with_a_sorted_header():
-    from safetensors import safe_open
     from safetensors.numpy import load
 
     arrays = {"l1.weight": np.arange(6, dtype=np.float32).reshape(2, 3), "l0.bias": np.array([0.5, -1.0], dtype=np.float32)}

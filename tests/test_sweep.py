@@ -1,9 +1,12 @@
 """Sweeps: the grid and its shards, resume after SIGKILL, concurrent sweeps, the Ray backend."""
 
+import contextlib
+import itertools
 import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -103,10 +106,8 @@ def test_sweep_resumes_after_sigkill_to_the_uninterrupted_results(tmp_path, clea
     while time.time() < deadline and process.poll() is None:
         steps = []
         for path in store.glob("runs/*/run.json"):
-            try:
+            with contextlib.suppress(ValueError, KeyError):
                 steps.append(json.loads(path.read_text())["progress"]["step"])
-            except (ValueError, KeyError):
-                pass
         if len(steps) == 4 and min(steps) >= 500 and max(steps) >= 1000:  # every run has a checkpoint (both workers started)
             process.send_signal(signal.SIGKILL)
             killed = True
@@ -122,7 +123,7 @@ def test_sweep_resumes_after_sigkill_to_the_uninterrupted_results(tmp_path, clea
     assert _evals(store) == _evals(clean_sweep)
     for run in (store / "runs").iterdir():
         starts = [segment["from_step"] for segment in read_run_json(run)["history"]]
-        assert starts[0] == 0 and all(b > a for a, b in zip(starts, starts[1:]))  # resumed, never restarted
+        assert starts[0] == 0 and all(b > a for a, b in itertools.pairwise(starts))  # resumed, never restarted
         assert not [p for p in run.rglob("*") if ".tmp-" in p.name]
 
 
@@ -165,6 +166,83 @@ def test_ray_backend_matches_the_local_backend(tmp_path, clean_sweep):
     assert result.exit_code == 0, result.output
     assert _same_actors(_actors(tmp_path), _actors(clean_sweep))
     assert _evals(tmp_path) == _evals(clean_sweep)
+
+
+LONG = SweepSpec(inputs=("U", "Omega"), costs=("c1", "c8"), noises=("gaussian",), deltas=(1.0,), seeds=1, steps=8000)
+"""Four runs long enough to lose a node in the middle of them."""
+
+
+def _run_steps(store: Path) -> list[int]:
+    steps = []
+    for path in store.glob("runs/*/run.json"):
+        with contextlib.suppress(ValueError, KeyError):
+            steps.append(json.loads(path.read_text())["progress"]["step"])
+    return steps
+
+
+@pytest.mark.ray
+def test_a_ray_sweep_that_loses_a_node_completes_with_every_run_trained_once(tmp_path):
+    """Two nodes of one CPU: one chunk of two runs on each. The second node is killed once every run
+    has a checkpoint; Ray runs its task again on the first node, which resumes those runs from their
+    checkpoints. Every run ends as an uninterrupted sweep's, its history never restarting from 0."""
+    ray = pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    clean = tmp_path / "clean"
+    run_sweep(LONG, Store(clean), jobs=2, options=TrainOptions(checkpoint_every=500))
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    doomed = cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    ray.init(address=cluster.address, include_dashboard=False, log_to_driver=False)
+    store, snapshots, outcome = tmp_path / "cluster", [], {}
+
+    def sweep() -> None:
+        try:
+            outcome["result"] = run_sweep(LONG, Store(store), options=TrainOptions(checkpoint_every=500), backend="ray", on_progress=snapshots.append)
+        except BaseException as error:  # noqa: BLE001 - reported by the test below
+            outcome["error"] = error
+
+    try:
+        thread = threading.Thread(target=sweep)
+        thread.start()
+        deadline, killed = time.time() + 180, False
+        while time.time() < deadline and thread.is_alive():
+            steps = _run_steps(store)
+            if len(steps) == 4 and min(steps) >= 500:  # both tasks are training
+                cluster.remove_node(doomed, allow_graceful=False)
+                killed = True
+                break
+            time.sleep(0.02)
+        thread.join(timeout=400)
+        assert killed and not thread.is_alive()
+        assert snapshots and max(s.run_steps_done for s in snapshots) > 0  # progress came back from the tasks
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    if "error" in outcome or outcome["result"].counts != {"done": 4}:  # a rerun may be needed
+        outcome["result"] = run_sweep(LONG, Store(store), jobs=1, options=TrainOptions(checkpoint_every=500))
+    assert outcome["result"].counts == {"done": 4}
+    assert _same_actors(_actors(store), _actors(clean)) and _evals(store) == _evals(clean)
+    histories = [read_run_json(run)["history"] for run in (store / "runs").iterdir()]
+    for history in histories:
+        starts = [segment["from_step"] for segment in history]
+        assert starts[0] == 0 and all(b > a for a, b in itertools.pairwise(starts))  # resumed, never trained again from 0
+    assert any(len(history) > 1 for history in histories)  # the lost node's runs were resumed elsewhere
+
+
+def test_the_ray_backend_sizes_its_chunks_from_the_cluster(monkeypatch, tmp_path):
+    """Without --jobs, a Ray sweep makes one chunk per CPU of the cluster, not of this machine."""
+    from ddrive.sweep import ray_backend
+
+    seen = {}
+    monkeypatch.setattr(ray_backend, "connect", lambda address: 16)
+    monkeypatch.setattr(ray_backend, "run_chunks", lambda payload, address, tracker: seen.setdefault("chunks", len(payload)))
+    monkeypatch.setattr("ddrive.sweep.runner.available_cores", lambda: 2)
+    spec = SweepSpec(inputs=("U", "Omega"), costs=("c1", "c2", "c3", "c4", "c5", "c6", "c7", "c8"), noises=("gaussian",), deltas=(1.0,), seeds=2, steps=100)
+    with contextlib.suppress(Exception):  # nothing was trained by the stub; the leftovers would train locally
+        monkeypatch.setattr("ddrive.sweep.runner.work_chunk", lambda *a, **k: [])
+        run_sweep(spec, Store(tmp_path), backend="ray")
+    assert seen["chunks"] == 16
 
 
 def test_the_default_jobs_follow_the_cpu_affinity_not_the_machine(monkeypatch):

@@ -7,7 +7,7 @@ stays fast. ``ErrorBoundaryGroup`` is the one place where library errors become 
 from __future__ import annotations
 
 import errno
-import sys
+from typing import cast
 
 import typer
 from typer.core import TyperGroup
@@ -22,7 +22,7 @@ def _fail(message: str, code: int) -> typer.Exit:
     return typer.Exit(code)
 
 
-_USAGE_ERROR = typer.BadParameter.__mro__[1]
+_USAGE_ERROR = cast("type[Exception]", typer.BadParameter.__mro__[1])
 """click's UsageError (vendored by newer Typer): bad options, values and commands."""
 
 
@@ -113,4 +113,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    main()

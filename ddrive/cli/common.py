@@ -5,13 +5,14 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from rich.console import Console
 
 from ddrive.errors import ConfigError
 
-stderr_console = Console(stderr=True)
+stderr_console = Console(stderr=True, highlight=False, soft_wrap=True)  # no colours inside run ids; long paths never broken
 stdout_console = Console()
 
 
@@ -68,103 +69,75 @@ class _PlainLines:
             print(text, file=sys.stderr, flush=True)
 
 
+class _Bar:
+    """A rich progress bar on stderr, built at its first update (after any early error)."""
+
+    def __init__(self, *columns: str) -> None:
+        self.columns = columns
+        self._progress: Any = None
+        self._task: Any = None
+
+    def show(self, description: str, completed: int, total: int, **fields: str) -> None:
+        if self._progress is None:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+            self._progress = Progress(
+                TextColumn("[bold]{task.description}"), BarColumn(bar_width=20), *(TextColumn(c) for c in self.columns),
+                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=stderr_console,
+            )
+            self._progress.start()
+            self._task = self._progress.add_task(description, total=total, **fields)
+        self._progress.update(self._task, completed=completed, total=total, **fields)
+
+    def stop(self) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+
+
 class training_progress:
-    """A rich progress bar on stderr for training, started at the first update.
+    """Training progress on stderr: a bar on a terminal, a line every 30 s otherwise.
 
     The context value is the progress callback that the library calls.
     """
 
     def __init__(self, label: str = "train") -> None:
         self.label = label
-        self._progress = None
-        self._task = None
+        self._bar = _Bar("{task.completed}/{task.total}", "{task.fields[rate]}", "{task.fields[episodes]}", "{task.fields[reward]}")
         self._plain = _PlainLines()
 
-    def __enter__(self):
+    def __enter__(self) -> Callable[[Any], None]:
         return self.update
 
-    def _start(self) -> None:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        self._progress = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(bar_width=20),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]}"),
-            TextColumn("{task.fields[episodes]}"),
-            TextColumn("{task.fields[reward]}"),
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            console=stderr_console,
-        )
-        self._progress.start()
-        self._task = self._progress.add_task(self.label, total=None, rate="", episodes="", reward="")
-
-    def update(self, p) -> None:
+    def update(self, p: Any) -> None:
         reward = "" if p.recent_mean_reward is None else f"r̄ {p.recent_mean_reward:.3g}"
         runs = f"{p.runs} runs, " if p.runs > 1 else ""
         if not stderr_console.is_terminal:
             line = f"{self.label}: step {p.step}/{p.total}, {runs}{p.steps_per_second:,.0f} steps/s, {p.episodes} episodes {reward}"
             self._plain.maybe_print(line, force=p.step >= p.total)
             return
-        if self._progress is None:
-            self._start()
-        self._progress.update(
-            self._task, completed=p.step, total=p.total, rate=f"{runs}{p.steps_per_second:,.0f} steps/s",
-            episodes=f"{p.episodes} ep.", reward=reward,
-        )
+        self._bar.show(self.label, p.step, p.total, rate=f"{runs}{p.steps_per_second:,.0f} steps/s", episodes=f"{p.episodes} ep.", reward=reward)
 
-    def __exit__(self, *exc) -> None:
-        if self._progress is not None:
-            self._progress.stop()
+    def __exit__(self, *exc: object) -> None:
+        self._bar.stop()
 
 
 class sweep_progress:
-    """A rich progress bar on stderr for sweeps: runs done, run-steps/s and the ETA."""
+    """Sweep progress on stderr: runs done, run-steps/s and the ETA."""
 
     def __init__(self) -> None:
-        self._progress = None
-        self._task = None
+        self._bar = _Bar("{task.fields[runs]}", "{task.fields[rate]}")
         self._plain = _PlainLines()
 
-    def __enter__(self):
+    def __enter__(self) -> Callable[[Any], None]:
         return self.update
 
-    def update(self, p) -> None:
-        from rich.progress import (
-            BarColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
+    def update(self, p: Any) -> None:
         if not stderr_console.is_terminal:
             share = p.run_steps_done / max(p.run_steps_total, 1)
             line = f"sweep: {p.runs_done}/{p.runs_total} runs, {share:.1%} of run-steps, {p.run_steps_per_second:,.0f} run-steps/s"
             self._plain.maybe_print(line, force=p.runs_done >= p.runs_total)
             return
-        if self._progress is None:
-            self._progress = Progress(
-                TextColumn("[bold]sweep"), BarColumn(bar_width=20), TextColumn("{task.fields[runs]}"),
-                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                console=stderr_console,
-            )
-            self._progress.start()
-            self._task = self._progress.add_task("sweep", total=p.run_steps_total, runs="", rate="")
-        self._progress.update(
-            self._task, completed=p.run_steps_done, total=max(p.run_steps_total, 1),
-            runs=f"{p.runs_done}/{p.runs_total} runs", rate=f"{p.run_steps_per_second:,.0f} run-steps/s",
-        )
+        self._bar.show("sweep", p.run_steps_done, max(p.run_steps_total, 1), runs=f"{p.runs_done}/{p.runs_total} runs", rate=f"{p.run_steps_per_second:,.0f} run-steps/s")
 
-    def __exit__(self, *exc) -> None:
-        if self._progress is not None:
-            self._progress.stop()
+    def __exit__(self, *exc: object) -> None:
+        self._bar.stop()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -19,7 +19,7 @@ def rollout(
     delta: Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2 (d_s = 0.05·δ m, α_s = 30°·δ).")] = 0.8,
     profile: Annotated[Profile, typer.Option(help="bounded clips actions to the limits; paper leaves them unbounded.")] = Profile.BOUNDED,
     steps: Annotated[int, typer.Option(help="Number of steps (1 to 800); the rollout stops early if the robot leaves the world.")] = 100,
-    start: Annotated[Optional[str], typer.Option(help="Start state 'θ,x,y' (rad, m, m). Default: drawn on the unit circle from --seed.")] = None,
+    start: Annotated[str | None, typer.Option(help="Start state 'θ,x,y' (rad, m, m). Default: drawn on the unit circle from --seed.")] = None,
     seed: Annotated[int, typer.Option(help="Seed for the start state when --start is not given.")] = 0,
     every: Annotated[int, typer.Option(help="Show every N-th step in the table (0: about 20 rows). JSON output holds every step.")] = 0,
     json_output: Annotated[bool, typer.Option("--json", help="Print the trajectory as one JSON object instead of a table.")] = False,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -12,8 +12,8 @@ from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
 def export(
     run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run).", metavar="RUN", show_default=False)],
-    format: Annotated[Optional[list[str]], typer.Option("--format", "-f", help="onnx (recommended), torchscript, c, or all; repeat it for several. Default: onnx.", metavar="FORMAT", show_default=False)] = None,
-    out: Annotated[Optional[Path], typer.Option(help="Output folder, replaced as a whole when every format passes (default: <store>/exports/<run_id>).")] = None,
+    format: Annotated[list[str] | None, typer.Option("--format", "-f", help="onnx (recommended), torchscript, c, or all; repeat it for several. Default: onnx.", metavar="FORMAT", show_default=False)] = None,
+    out: Annotated[Path | None, typer.Option(help="Output folder, replaced as a whole when every format passes (default: <store>/exports/<run_id>).")] = None,
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:

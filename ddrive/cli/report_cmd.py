@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -12,8 +12,8 @@ from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
 def report(
     store: StoreOption = DEFAULT_STORE,
-    out: Annotated[Optional[Path], typer.Option(help="Output folder for report.md, report.html and the figures (default: <store>/report).")] = None,
-    where: Annotated[Optional[list[str]], typer.Option(metavar="KEY=VALUE", help="Keep only tests with KEY=VALUE (input, cost, noise, delta, seed, profile); repeat it, values of one key are OR-ed.")] = None,
+    out: Annotated[Path | None, typer.Option(help="Output folder for report.md, report.html and the figures (default: <store>/report).")] = None,
+    where: Annotated[list[str] | None, typer.Option(metavar="KEY=VALUE", help="Keep only tests with KEY=VALUE (input, cost, noise, delta, seed, profile); repeat it, values of one key are OR-ed.")] = None,
     focus: Annotated[str, typer.Option(help="The configuration of Fig. 5–7, as input,cost,noise,delta.")] = "U,c8,gaussian,0.8",
     controller: Annotated[str, typer.Option(help="The classical reference controller shown beside the learned policies.")] = "aicardi",
     recipes: Annotated[bool, typer.Option("--recipes", help="Compare recipes instead: recipes.md with success, indicators and training cost per recipe beside the reference controller, learning curves and the best trajectories.")] = False,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any
 
 import typer
 
@@ -83,7 +83,7 @@ def _report_training(result, json_output: bool) -> None:
 def evaluate(
     run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run of the store).", metavar="RUN")] = "latest",
     tests: Annotated[int, typer.Option(help="Number of validation tests (no noise, 800 steps, fixed start states).")] = 10,
-    controller: Annotated[Optional[Controller], typer.Option(help="Evaluate a classical reference controller instead of a run: aicardi (Aicardi et al., 1995).")] = None,
+    controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of a run: aicardi (Aicardi et al., 1995).")] = None,
     input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.")] = InputType.U,
     delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success.")] = 0.8,
     store: StoreOption = DEFAULT_STORE,
@@ -94,10 +94,7 @@ def evaluate(
     from ddrive.pipeline import evaluate_controller, evaluate_run
     from ddrive.store import Store
 
-    if controller is not None:
-        result = evaluate_controller(controller.value, input_type.value, delta, Store(store), tests)
-    else:
-        result = evaluate_run(run, Store(store), tests)
+    result = evaluate_controller(controller.value, input_type.value, delta, Store(store), tests) if controller is not None else evaluate_run(run, Store(store), tests)
     if json_output:
         print_json({"run_id": result.run_id, "path": str(result.path), "tests": result.rows, "means": result.means})
         return

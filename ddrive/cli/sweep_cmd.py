@@ -2,20 +2,21 @@
 
 from __future__ import annotations
 
-from enum import Enum
-from typing import Annotated, Any, Optional
+from enum import StrEnum
+from typing import Annotated, Any
 
 import typer
 
 from ddrive.cli.run_cmd import DEFAULT_STORE, OUTPUT_PANEL, JsonOption, StoreOption
 from ddrive.cli.switches import PANEL as SWITCH_PANEL
 from ddrive.cli.switches import with_switches
-from ddrive.model import Profile
+from ddrive.model import InputType, Profile
+from ddrive.noise import NoiseKind
 
 GRID_PANEL = "The grid"
 
 
-class Backend(str, Enum):
+class Backend(StrEnum):
     local = "local"
     ray = "ray"
 
@@ -38,10 +39,10 @@ def sweep(
     paper: Annotated[bool, typer.Option("--paper", help="The paper's grid: 2 inputs × 8 costs × 2 noises × 3 δ × 4 seeds = 384 runs of 160,000 steps (overrides the axes and --steps).", rich_help_panel=GRID_PANEL)] = False,
     recipes: Annotated[str, typer.Option(help="Comma-separated recipes, an axis like the others: paper, parking, paper+SWITCH+… (see ddrive train --help).", rich_help_panel=SWITCH_PANEL)] = "paper",
     tests: Annotated[int, typer.Option(help="Validation tests per run.", rich_help_panel=GRID_PANEL)] = 10,
-    jobs: Annotated[Optional[int], typer.Option(help="Worker processes, each training a population on its share of the cores (default: one per core this process may use, from its CPU affinity, e.g. under taskset or Slurm; with --backend ray, the cluster's CPUs).", rich_help_panel=WORK_PANEL, show_default=False)] = None,
-    shard: Annotated[Optional[str], typer.Option(help="Take shard I of N of the grid, 'I/N' with 0 <= I < N, for job arrays; the N shards cover the grid exactly.", rich_help_panel=WORK_PANEL, show_default=False)] = None,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes, each training a population on its share of the cores (default: one per core this process may use, from its CPU affinity, e.g. under taskset or Slurm; with --backend ray, the cluster's CPUs).", rich_help_panel=WORK_PANEL, show_default=False)] = None,
+    shard: Annotated[str | None, typer.Option(help="Take shard I of N of the grid, 'I/N' with 0 <= I < N, for job arrays; the N shards cover the grid exactly.", rich_help_panel=WORK_PANEL, show_default=False)] = None,
     backend: Annotated[Backend, typer.Option(help="local (processes on this machine) or ray (tasks on a Ray cluster; pip install 'ddrive[ray]').", rich_help_panel=WORK_PANEL)] = Backend.local,
-    address: Annotated[Optional[str], typer.Option(help="With --backend ray: the cluster address (default: start a local Ray instance).", rich_help_panel=WORK_PANEL, show_default=False)] = None,
+    address: Annotated[str | None, typer.Option(help="With --backend ray: the cluster address (default: start a local Ray instance).", rich_help_panel=WORK_PANEL, show_default=False)] = None,
     store: StoreOption = DEFAULT_STORE,
     checkpoint_every: Annotated[int, typer.Option(help="Checkpoint every run every N steps; rerun the same command to resume.", rich_help_panel=OUTPUT_PANEL)] = 10_000,
     log_every: Annotated[int, typer.Option(help="Log every k-th training episode of each run to MCAP.", rich_help_panel=OUTPUT_PANEL)] = 50,
@@ -60,7 +61,7 @@ def sweep(
         spec = SweepSpec(profile=profile, recipes=tuple(_split(recipes)), overrides=switches)
     else:
         spec = SweepSpec(
-            inputs=tuple(_split(inputs)), costs=tuple(_split(costs)), noises=tuple(_split(noises)),
+            inputs=tuple(InputType.parse(i) for i in _split(inputs)), costs=tuple(_split(costs)), noises=tuple(NoiseKind.parse(n) for n in _split(noises)),
             deltas=tuple(_parse_delta(d) for d in _split(deltas)), seeds=seeds, steps=steps, profile=profile,
             recipes=tuple(_split(recipes)), overrides=switches,
         )

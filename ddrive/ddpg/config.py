@@ -15,7 +15,6 @@ from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Sp
 from ddrive.noise import DEFAULT_SIGMA, NoiseKind, NoiseParams
 from ddrive.rewards import check_cost, check_delta
 
-
 OBSERVATIONS = ("raw", "sincos")
 """What the networks may see of the state [θ, x, y] (see ``ddrive.ddpg.policy.features``)."""
 ENGINES = tuple(ENGINE_DECLARATIONS)
@@ -178,7 +177,7 @@ class TrainConfig:
         return out
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "TrainConfig":
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:

@@ -31,7 +31,7 @@ class MLPLayout:
     def slices(self) -> list[tuple[slice, slice]]:
         """For each layer, the columns of W and of b in the flat row."""
         out, offset = [], 0
-        for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:]):
+        for fan_in, fan_out in zip(self.sizes[:-1], self.sizes[1:], strict=True):
             w = slice(offset, offset + fan_in * fan_out)
             offset += fan_in * fan_out
             out.append((w, slice(offset, offset + fan_out)))
@@ -57,11 +57,11 @@ class MLPLayout:
     def n_layers(self) -> int:
         return len(self.sizes) - 1
 
-    def layers(self, flat: torch.Tensor) -> "Layers":
+    def layers(self, flat: torch.Tensor) -> Layers:
         """Views (W [P, in, out], b [P, 1, out], Wᵀ [P, out, in]) into a flat [P, n_params] tensor."""
         p = flat.shape[0]
         views = []
-        for (w, b), fan_in, fan_out in zip(self.slices, self.sizes[:-1], self.sizes[1:]):
+        for (w, b), fan_in, fan_out in zip(self.slices, self.sizes[:-1], self.sizes[1:], strict=True):
             weight = flat[:, w].view(p, fan_in, fan_out)
             views.append(Layer(weight, flat[:, b].view(p, 1, fan_out), weight.transpose(1, 2)))
         return views
@@ -70,7 +70,7 @@ class MLPLayout:
         """Keras' default init for each member from its own stream: W ~ U(±sqrt(6/(in+out))), b = 0."""
         u = rng.uniforms(rng.stream_keys(seeds, stream), 0, self.n_params)
         flat = np.zeros((len(seeds), self.n_params))
-        for (w, _), fan_in, fan_out in zip(self.slices, self.sizes[:-1], self.sizes[1:]):
+        for (w, _), fan_in, fan_out in zip(self.slices, self.sizes[:-1], self.sizes[1:], strict=True):
             limit = np.sqrt(6.0 / (fan_in + fan_out))
             flat[:, w] = (2.0 * u[:, w] - 1.0) * limit
         return torch.from_numpy(flat.astype(np.float32))
@@ -78,7 +78,7 @@ class MLPLayout:
     def to_named_arrays(self, flat_row: torch.Tensor, prefix: str = "") -> dict[str, np.ndarray]:
         """One member's weights as {"l0.weight": [in, out], "l0.bias": [out], …}."""
         out = {}
-        for i, ((w, b), fan_in, fan_out) in enumerate(zip(self.slices, self.sizes[:-1], self.sizes[1:])):
+        for i, ((w, b), fan_in, fan_out) in enumerate(zip(self.slices, self.sizes[:-1], self.sizes[1:], strict=True)):
             out[f"{prefix}l{i}.weight"] = flat_row[w].reshape(fan_in, fan_out).numpy().copy()
             out[f"{prefix}l{i}.bias"] = flat_row[b].numpy().copy()
         return out

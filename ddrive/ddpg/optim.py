@@ -33,7 +33,7 @@ class AdamState:
     t: int = 0
 
     @classmethod
-    def zeros_like(cls, params: torch.Tensor) -> "AdamState":
+    def zeros_like(cls, params: torch.Tensor) -> AdamState:
         return cls(torch.zeros_like(params), torch.zeros_like(params), 0)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -18,7 +18,7 @@ class ActorHead:
 
     def __init__(self, configs: Sequence[TrainConfig]) -> None:
         bounded = [c.profile is Profile.BOUNDED for c in configs]
-        limits = np.stack([c.robot.action_limits(c.input_type) if b else np.ones(ACTION_DIM) for c, b in zip(configs, bounded)])
+        limits = np.stack([c.robot.action_limits(c.input_type) if b else np.ones(ACTION_DIM) for c, b in zip(configs, bounded, strict=True)])
         self.scale = torch.from_numpy(limits.astype(np.float32))[:, None, :]
         self.all_bounded, self.any_bounded = all(bounded), any(bounded)
         self.bounded = torch.tensor(bounded)[:, None, None]
@@ -63,7 +63,7 @@ class ActorPolicy:
     """Trained actors as one policy: states (R·n, 3) float64, run-major, → physical actions
     (R·n, 2) float64, computed in float32. With one actor, any number of states."""
 
-    def __init__(self, configs: "TrainConfig | Sequence[TrainConfig]", arrays: "dict[str, np.ndarray] | Sequence[dict[str, np.ndarray]]") -> None:
+    def __init__(self, configs: TrainConfig | Sequence[TrainConfig], arrays: dict[str, np.ndarray] | Sequence[dict[str, np.ndarray]]) -> None:
         torch.set_flush_denormal(True)  # as in training (see PopulationTrainer)
         configs = [configs] if isinstance(configs, TrainConfig) else list(configs)
         arrays = [arrays] if isinstance(arrays, dict) else list(arrays)

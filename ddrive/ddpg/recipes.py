@@ -70,7 +70,7 @@ def canonical_name(recipe: str) -> str:
     """``paper``, a named recipe whose switches these are, a named recipe plus the switches it
     lacks (``parking+relnoise``), or ``paper+<switches>``."""
     switches = recipe_switches(recipe)
-    base, base_switches = "paper", ()
+    base, base_switches = "paper", NAMED["paper"]
     for name, named in NAMED.items():
         if set(named) <= set(switches) and len(named) > len(base_switches):
             base, base_switches = name, named

@@ -107,7 +107,7 @@ class EpisodeRecorder:
         kinds = (int, int, int, float, bool, bool, float, float, bool)
         blocks = []
         for m, state in enumerate(states):
-            self.rows[m] = [tuple(kind(v) for kind, v in zip(kinds, row)) for row in np.asarray(state["episodes"])]
+            self.rows[m] = [tuple(kind(v) for kind, v in zip(kinds, row, strict=True)) for row in np.asarray(state["episodes"])]
             steps = np.asarray(state["steps"], dtype=float)
             if len(steps):
                 blocks.append((np.full(len(steps), m), steps))

@@ -13,7 +13,7 @@ The gradient step itself is the engine's ``Update`` (``ddrive.ddpg.update``), ch
 
 from __future__ import annotations
 
-from typing import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -184,7 +184,7 @@ class PopulationTrainer:
         for m in range(self.n_members):
             yield self._member_state(m, records[m])
 
-    def _critic_rows(self, member: int) -> "int | list[int]":
+    def _critic_rows(self, member: int) -> int | list[int]:
         """The member's rows of the critic tensors: its one critic, or its two under TD3."""
         return [member, self.n_members + member] if self.twin else member
 
@@ -221,7 +221,7 @@ class PopulationTrainer:
         steps = {s["step"] for s in states}
         if len(states) != self.n_members or len(steps) != 1:
             raise ConfigError("a population resumes from one checkpoint per member, all at the same step")
-        for m, (state, config) in enumerate(zip(states, self.configs)):
+        for m, (state, config) in enumerate(zip(states, self.configs, strict=True)):
             if state.get("format") != CHECKPOINT_FORMAT or state["config_hash"] != config.config_hash():
                 raise ConfigError(f"checkpoint of member {m} does not belong to run {config.run_id}")
         nets = self.nets

@@ -79,7 +79,7 @@ class DeployableActor:
         return self.config.robot.dt * self.config.action_repeat
 
     @classmethod
-    def from_arrays(cls, run_id: str, config: TrainConfig, arrays: dict[str, np.ndarray]) -> "DeployableActor":
+    def from_arrays(cls, run_id: str, config: TrainConfig, arrays: dict[str, np.ndarray]) -> DeployableActor:
         layout = actor_layout(config)
         weights = [(arrays[f"l{i}.weight"].astype(np.float32), arrays[f"l{i}.bias"].astype(np.float32)) for i in range(layout.n_layers)]
         limits = effective_limits(config.input_type, config.profile, config.robot).astype(np.float32)
@@ -109,7 +109,7 @@ class DeployableActor:
     def contract(self) -> str:
         """The model's input and output contract in words: units, wrapping, limits, timing."""
         c = self.config
-        names = ", ".join(f"{n} ({u})" for n, u in zip(c.input_type.action_names, c.input_type.action_units))
+        names = ", ".join(f"{n} ({u})" for n, u in zip(c.input_type.action_names, c.input_type.action_units, strict=True))
         if self.bounded:
             limits = f"bounded: |{c.input_type.action_names[0]}| <= {self.limits[0]:.6g}, |{c.input_type.action_names[1]}| <= {self.limits[1]:.6g}, scaled and clipped inside"
         else:

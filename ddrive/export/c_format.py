@@ -193,7 +193,7 @@ class CPolicy:
         self._lib.ddrive_actor_batch(len(states), states.ctypes.data_as(pointer), actions.ctypes.data_as(pointer))
         return actions.astype(np.float64)
 
-    def __enter__(self) -> "CPolicy":
+    def __enter__(self) -> CPolicy:
         return self
 
     def __exit__(self, *exc) -> None:

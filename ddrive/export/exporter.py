@@ -13,11 +13,11 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from ddrive.errors import ConfigError, choice_error
 from ddrive.export.actor import PARITY_TOLERANCE, DeployableActor, ExportRefusedError

@@ -76,7 +76,7 @@ def build_model(actor: DeployableActor, extra_metadata: dict[str, str] | None = 
         ]
     else:
         nodes.append(helper.make_node("Identity", [current], ["action"]))
-    names = ", ".join(f"{n} ({u})" for n, u in zip(actor.config.input_type.action_names, actor.config.input_type.action_units))
+    names = ", ".join(f"{n} ({u})" for n, u in zip(actor.config.input_type.action_names, actor.config.input_type.action_units, strict=True))
     graph = helper.make_graph(
         nodes,
         "ddrive_actor",

@@ -34,16 +34,13 @@ def build_module(actor: DeployableActor):
             self.sincos = actor.sincos
             self.pi, self.two_pi, self.pi_float32 = PI, TWO_PI, PI_FLOAT32
             limit = actor.limits if actor.bounded else np.ones(2, dtype=np.float32)
-            self.register_buffer("limit", torch.from_numpy(limit.astype(np.float32)))
+            self.limit = torch.from_numpy(limit.astype(np.float32))  # a constant once frozen
 
         def forward(self, state: torch.Tensor) -> torch.Tensor:
             theta = state[:, :1].double()  # wrapped in float64, as ddrive.export.actor.wrap_heading does
             folded = theta - self.two_pi * torch.floor((theta + self.pi) / self.two_pi)
             theta = torch.where(torch.abs(theta) > self.pi_float32, folded, theta).float()
-            if self.sincos:
-                h = torch.cat([torch.sin(theta), torch.cos(theta), state[:, 1:]], dim=1)
-            else:
-                h = torch.cat([theta, state[:, 1:]], dim=1)
+            h = torch.cat([torch.sin(theta), torch.cos(theta), state[:, 1:]], dim=1) if self.sincos else torch.cat([theta, state[:, 1:]], dim=1)
             n = len(self.layers)
             for i, layer in enumerate(self.layers):
                 h = layer(h)

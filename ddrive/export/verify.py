@@ -21,8 +21,9 @@ ulp (``torch_one_ulp``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -50,7 +51,7 @@ STATE_SETS = ("grid", "headings", "validation", "own_closed_loop")
 
 def outcome(validation: Validation) -> list[str]:
     """Each test's outcome: parked (final state in Q_s), escaped (left the world) or neither."""
-    return ["parked" if s else ("escaped" if e else "neither") for s, e in zip(validation.success, validation.escaped)]
+    return ["parked" if s else ("escaped" if e else "neither") for s, e in zip(validation.success, validation.escaped, strict=True)]
 
 
 def visited_states(validation: Validation) -> np.ndarray:
@@ -67,7 +68,7 @@ def trajectory_agreement(expected: Validation, got: Validation) -> dict[str, Any
     heading = np.where(both, np.abs(wrap_angle(np.nan_to_num(a[..., 0] - b[..., 0]))), 0.0)
     differs = (position > 0) | (heading > 0) | (both != (~np.isnan(a[..., 0]) | ~np.isnan(b[..., 0])))
     wanted, seen = outcome(expected), outcome(got)
-    per_test = []
+    per_test: list[dict[str, Any]] = []
     for i in range(len(wanted)):
         steps = np.flatnonzero(differs[i])
         per_test.append({
@@ -82,7 +83,7 @@ def trajectory_agreement(expected: Validation, got: Validation) -> dict[str, Any
         "max_position_gap_m": float(position.max()),
         "max_heading_gap_rad": float(heading.max()),
         "first_difference_step": min(firsts) if firsts else None,
-        "same_outcome_tests": sum(w == s for w, s in zip(wanted, seen)),
+        "same_outcome_tests": sum(w == s for w, s in zip(wanted, seen, strict=True)),
         "outcome_differences": [{"test": t["test"], "expected": t["expected"], "got": t["got"]} for t in per_test if t["expected"] != t["got"]],
         "per_test": per_test,
     }

@@ -12,8 +12,8 @@ from __future__ import annotations
 import io
 import json
 import math
+from collections.abc import Iterable
 from importlib import resources
-from typing import Iterable
 
 import numpy as np
 
@@ -90,7 +90,7 @@ def write_steps(
     columns = [np.asarray(c, dtype=float).tolist() for c in (index, k, log_step, states[:, 0], states[:, 1], states[:, 2], actions[:, 0], actions[:, 1], omega_v[:, 0], omega_v[:, 1], rewards)]
     tf, pose, step_channel = channels["/tf"], channels["/robot/pose"], channels["/ddrive/step"]
     add = writer.add_message
-    for row, (i, kk, s, theta, x, y, a0, a1, omega, v, r) in enumerate(zip(*columns)):
+    for row, (i, kk, s, theta, x, y, a0, a1, omega, v, r) in enumerate(zip(*columns, strict=True)):
         t = int(round(s * dt * 1e9))
         stamp = f'{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}'
         position = f'{{"x":{x!r},"y":{y!r},"z":0.0}}'

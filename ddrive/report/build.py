@@ -92,10 +92,10 @@ def _label(focus: dict[str, Any]) -> str:
 
 def reference_rows(tests: pa.Table, controller: str, n_tests: int) -> list[dict[str, Any]]:
     """The reference controller's indicators on the same start states, per input type and δ in the data."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     if n_tests == 0:
         return rows
-    combos = sorted(set(zip(tests["input_type"].to_pylist(), tests["delta"].to_pylist())))
+    combos = sorted(set(zip(tests["input_type"].to_pylist(), tests["delta"].to_pylist(), strict=True)))
     for input_type, delta in combos:
         validation = validate(make_controller(controller, input_type), RobotSpec(input_type, "c1", delta), n_tests)
         means = validation.means()
@@ -119,7 +119,7 @@ def focus_trajectories(store: Store, tests: pa.Table, focus: dict[str, Any]) -> 
             log.warning("%s; its trajectories are left out of Fig. 5-7", error)
             continue
         per_test: dict[int, dict[str, list]] = {}
-        for topic, _, _, message in mcap_log.read_messages(data, topics=["/ddrive/step"]):
+        for _topic, _, _, message in mcap_log.read_messages(data, topics=["/ddrive/step"]):
             t = per_test.setdefault(message["test"], {"x": [], "y": [], "theta": []})
             for key in ("x", "y", "theta"):
                 t[key].append(message[key])

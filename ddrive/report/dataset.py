@@ -49,7 +49,7 @@ def verified_files(store: Store, relative: str, tell: bool = True) -> list[Path]
     verifies; damaged ones are reported and left out, runs of other recipes are counted and
     left out (``ddrive report --recipes`` compares recipes). With ``tell``, says so in the log,
     and warns when the runs come from more than one engine."""
-    files, other_recipes, engines = [], 0, Counter()
+    files, other_recipes, engines = [], 0, Counter[str]()
     for folder, record in readable_records(store):
         if record.recipe != "paper":
             other_recipes += 1

@@ -9,6 +9,7 @@ import numpy as np
 import pyarrow as pa
 
 from ddrive.env import RobotSpec
+from ddrive.model import InputType
 from ddrive.noise import BatchedNoise, NoiseKind, NoiseParams
 from ddrive.rewards import COSTS, reward
 from ddrive.rollout import constant_policy, rollout
@@ -39,7 +40,7 @@ def open_loop_movements() -> dict[str, np.ndarray]:
     """The states of the two open-loop movements (Fig. 2), 800 steps each."""
     out = {}
     for name, (start, action) in OPEN_LOOP.items():
-        traj = rollout(constant_policy(action), np.array([start]), [RobotSpec("U", "c1", 1.0)], 800)
+        traj = rollout(constant_policy(action), np.array([start]), [RobotSpec(InputType.U, "c1", 1.0)], 800)
         out[name] = traj.states[0, : traj.lengths[0] + 1]
     return out
 
@@ -60,7 +61,7 @@ def fig3_rewards(path: Path, delta: float = 1.0) -> Path:
     plt = _pyplot()
     movements = open_loop_movements()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=False)
-    for ax, (name, states) in zip(axes, movements.items()):
+    for ax, (name, states) in zip(axes, movements.items(), strict=True):
         for cost in COSTS:
             ax.plot(np.arange(1, len(states)), reward(cost, states[1:], states[:-1], delta), label=cost, linewidth=1)
         ax.set(xlabel="step k (ΔT = 5 ms)", ylabel="reward r_k (–)", title=name, yscale="symlog")
@@ -131,9 +132,9 @@ def fig8_learning(path: Path, episodes: pa.Table) -> Path:
     data = episodes.select(["input_type", "cost", "seed", "episode", "mean_reward"])
     per_seed = data.group_by(["input_type", "cost", "seed", "episode"]).aggregate([("mean_reward", "mean")]).to_pydict()
     curves: dict[tuple, dict[int, dict[int, float]]] = {}
-    for i, c, s, e, r in zip(per_seed["input_type"], per_seed["cost"], per_seed["seed"], per_seed["episode"], per_seed["mean_reward_mean"]):
+    for i, c, s, e, r in zip(per_seed["input_type"], per_seed["cost"], per_seed["seed"], per_seed["episode"], per_seed["mean_reward_mean"], strict=True):
         curves.setdefault((i, c), {}).setdefault(s, {})[e] = r
-    for ax, input_type in zip(axes, ("U", "Omega")):
+    for ax, input_type in zip(axes, ("U", "Omega"), strict=True):
         for cost in COSTS:
             seeds = curves.get((input_type, cost))
             if not seeds:

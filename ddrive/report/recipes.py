@@ -18,6 +18,7 @@ from ddrive.env import RobotSpec
 from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.evaluate import validate
 from ddrive.logs import mcap_log
+from ddrive.model import InputType
 from ddrive.runs.record import RunRecord, readable_records
 from ddrive.store import Store, atomic_write_bytes
 
@@ -65,7 +66,7 @@ def recipe_rows(store: Store) -> list[dict[str, Any]]:
     rows = []
     for key, runs in sorted(groups.items()):
         c = runs[0].config
-        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5]))
+        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5], strict=True))
         row |= {"seeds": len(runs), "tests": sum(r.eval["tests"] for r in runs)}
         for name in ("success_rate", "escape_rate", *INDICATOR_KEYS):
             row[name] = float(np.mean([r.eval[name] for r in runs]))
@@ -83,7 +84,8 @@ def controller_rows(combos: set[tuple[str, float]], n_tests: int, controller: st
     """The reference controller on the same start states, per (input, δ)."""
     rows = []
     for input_type, delta in sorted(combos):
-        means = validate(make_controller(controller, input_type), RobotSpec(input_type, "c1", delta), n_tests).means()
+        kind = InputType.parse(input_type)
+        means = validate(make_controller(controller, kind), RobotSpec(kind, "c1", delta), n_tests).means()
         rows.append({"controller": controller, "input_type": input_type, "delta": delta} | means)
     return rows
 
@@ -106,7 +108,7 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
 
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
-    for ax, input_type in zip(axes, ("U", "Omega")):
+    for ax, input_type in zip(axes, ("U", "Omega"), strict=True):
         for row in curve_rows(rows, input_type):
             curves = []
             for run_id in row["run_ids"]:

@@ -37,7 +37,8 @@ class Row:
     def ratio(self) -> dict[str, float | None]:
         if self.paper is None:
             return {name: None for name in INDICATORS}
-        return {name: (self.ours[name] / self.paper[name] if self.ours[name] is not None else None) for name in INDICATORS}
+        paper = self.paper
+        return {name: (ours / paper[name] if (ours := self.ours[name]) is not None else None) for name in INDICATORS}
 
     def to_dict(self) -> dict[str, Any]:
         return {"key": self.key, "n": self.n, "ours": self.ours, "paper": self.paper, "ratio": self.ratio, "success_rate": self.success_rate, "escape_rate": self.escape_rate}
@@ -80,10 +81,10 @@ def build_table(tests: pa.Table, name: str, title: str, columns: list[str], expe
         values = paper.get(key) if paper else None
         table.rows.append(
             Row(
-                key=dict(zip(columns, key)),
+                key=dict(zip(columns, key, strict=True)),
                 n=m["n"] if m else 0,
                 ours={i: (m[i] if m else None) for i in INDICATORS},
-                paper=dict(zip(INDICATORS, values)) if values else None,
+                paper=dict(zip(INDICATORS, values, strict=True)) if values else None,
                 success_rate=m["success_rate"] if m else None,
                 escape_rate=m["escape_rate"] if m else None,
             )
@@ -119,7 +120,7 @@ class Claim:
 
 
 def _values(table: Table, column: str, indicator: str) -> dict[str, float]:
-    return {r.key[column]: r.ours[indicator] for r in table.rows if r.ours[indicator] is not None}
+    return {r.key[column]: value for r in table.rows if (value := r.ours[indicator]) is not None}
 
 
 def _fmt(values: dict[str, float]) -> str:
@@ -144,7 +145,7 @@ def check_claims(tables: list[Table]) -> list[Claim]:
         claims.append(_lowest(t6, indicators, "c8", text))
     values = _values(t6, "cost", "J_a")
     if len(values) >= 3 and {"c3", "c8"} <= set(values):
-        lowest_two = sorted(values, key=values.get)[:2]
+        lowest_two = sorted(values, key=values.__getitem__)[:2]
         claims.append(Claim("With U, c3 and c8 have the lowest J̄_a (Table 6)", set(lowest_two) == {"c3", "c8"}, f"J_a: {_fmt(values)}"))
     else:
         claims.append(Claim("With U, c3 and c8 have the lowest J̄_a (Table 6)", None, "needs U tests of c3, c8 and another cost"))
@@ -153,7 +154,7 @@ def check_claims(tables: list[Table]) -> list[Claim]:
     claims.append(_lowest(t5, ("J_q", "J_qk"), "c7", "With Ω, c7 has the lowest J̄_q and J̄_qk (Table 5)"))
     values = _values(t5, "cost", "J_a")
     if len(values) >= 2 and "c7" in values:
-        claims.append(Claim("With Ω, c7 has the highest J̄_a (Table 5)", max(values, key=values.get) == "c7", f"J_a: {_fmt(values)}"))
+        claims.append(Claim("With Ω, c7 has the highest J̄_a (Table 5)", max(values, key=values.__getitem__) == "c7", f"J_a: {_fmt(values)}"))
     else:
         claims.append(Claim("With Ω, c7 has the highest J̄_a (Table 5)", None, "needs Ω tests of c7 and another cost"))
 
@@ -175,6 +176,6 @@ def _lowest(table: Table, indicators: tuple[str, ...], cost: str, text: str) -> 
         values = _values(table, "cost", indicator)
         if len(values) < 2 or cost not in values:
             return Claim(text, None, f"needs tests of {cost} and another cost")
-        ok &= min(values, key=values.get) == cost
+        ok &= min(values, key=values.__getitem__) == cost
         parts.append(f"{indicator}: {_fmt(values)}")
     return Claim(text, ok, "; ".join(parts))

@@ -9,15 +9,17 @@ validated in one batched rollout.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from ddrive import faults
 from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
 from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, validate_many
+from ddrive.model import InputType
 from ddrive.rollout import held_policy
 from ddrive.runs.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, tests_mcap, tests_parquet, trained_actor, warn_about_damage, write_artifact
 from ddrive.runs.record import RunRecord
@@ -120,7 +122,7 @@ def evaluate_controller(name: str, input_type: str, delta: float, store: Store, 
     from ddrive.logs.tables import TESTS_SCHEMA, build_table, table_bytes
 
     check_tests(n_tests)
-    spec = RobotSpec(input_type, "c1", delta)
+    spec = RobotSpec(InputType.parse(input_type), "c1", delta)
     controller = make_controller(name, spec.input_type)
     store.ensure_writable()
     label = controller_label(name, spec.input_type.value, spec.delta)

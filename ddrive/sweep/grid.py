@@ -14,7 +14,6 @@ from ddrive.model import InputType, Profile
 from ddrive.noise import NoiseKind
 from ddrive.rewards import COSTS, DELTAS, check_cost, check_delta
 
-
 MAX_RUNS = 100_000
 """The largest grid one sweep may have (its run list is built in memory; the paper's has 384)."""
 

@@ -9,12 +9,16 @@ and resumes interrupted ones from their checkpoints.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import os
+import platform
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import (
@@ -75,12 +79,17 @@ def run_sweep(
     on_progress: ProgressFn | None = None,
 ) -> SweepResult:
     """Train and validate the shard's runs; return what each run ended as."""
-    cores = available_cores()
-    jobs = cores if jobs is None else jobs
-    if jobs < 1:
-        raise ConfigError(f"jobs must be >= 1, got {jobs}")
     if backend not in ("local", "ray"):
         raise ConfigError(f"unknown backend {backend!r}; allowed: 'local', 'ray'")
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"jobs must be >= 1, got {jobs}")
+    cores = available_cores()
+    if jobs is None:
+        jobs = cores
+        if backend == "ray":  # one chunk per CPU of the cluster, not of this machine
+            from ddrive.sweep.ray_backend import connect
+
+            jobs = connect(address)
     options = options or TrainOptions(log_every=SWEEP_LOG_EVERY)
     options = TrainOptions(options.checkpoint_every, options.log_every, threads=max(1, cores // jobs))
     store.ensure_writable()
@@ -142,10 +151,9 @@ def work_chunk(config_dicts: list[dict], store_root: str, options: dict, n_tests
         groups.setdefault(config.population_key(), []).append(config)
     outcome = []
     for group in groups.values():
-        progress = lambda p, n=len(group): report(("progress", os.getpid(), p.step, n))  # noqa: E731
-        results = train_population(group, store, train_options, progress, skip_busy=True)
+        results = train_population(group, store, train_options, functools.partial(_report_progress, report, len(group)), skip_busy=True)
         trained_steps = sum(group[i].steps for i, r in enumerate(results) if r.status != "busy" and not r.already_done)
-        report(("trained", os.getpid(), trained_steps))
+        report(("trained", _worker(), trained_steps))
         trained = [r for r in results if r.status == DONE]
         to_evaluate = [r.path for r in trained if not is_evaluated(r.path, RunRecord.read(r.path), n_tests)]
         evaluate_runs(to_evaluate, store, n_tests, skip_busy=True)
@@ -156,6 +164,15 @@ def work_chunk(config_dicts: list[dict], store_root: str, options: dict, n_tests
     return outcome
 
 
+def _worker() -> str:
+    """This process, unique across the nodes of a cluster."""
+    return f"{platform.node()}:{os.getpid()}"
+
+
+def _report_progress(report: Callable[[tuple], None], runs: int, progress) -> None:
+    report(("progress", _worker(), progress.step, runs))
+
+
 class _Tracker:
     """Adds up progress events from every worker.
 
@@ -164,10 +181,11 @@ class _Tracker:
     """
 
     def __init__(self, runs_total: int, runs_done: int, steps: int, on_progress: ProgressFn | None) -> None:
-        self.runs_total, self.runs_done, self.steps = runs_total, runs_done, steps
+        self.runs_total, self.runs_initially_done, self.steps = runs_total, runs_done, steps
         self.on_progress = on_progress
-        self.current: dict[int, int] = {}  # run-steps of the population a worker is training now
-        self.completed: dict[int, int] = {}  # run-steps of the populations it has finished
+        self.finished: set[str] = set()  # a task run again after its node died reports its runs again
+        self.current: dict[str, int] = {}  # run-steps of the population a worker is training now
+        self.completed: dict[str, int] = {}  # run-steps of the populations it has finished
         self.started = time.perf_counter()
         self.initial_steps = runs_done * steps
 
@@ -181,14 +199,15 @@ class _Tracker:
             self.completed[worker] = self.completed.get(worker, 0) + run_steps
             self.current[worker] = 0
         elif kind == "finished":
-            self.runs_done += 1
+            self.finished.add(rest[0])
         if self.on_progress is not None:
             self.on_progress(self.snapshot())
 
     def snapshot(self) -> SweepProgress:
         done_here = sum(self.current.values()) + sum(self.completed.values())
         elapsed = max(time.perf_counter() - self.started, 1e-9)
-        return SweepProgress(self.runs_total, self.runs_done, self.runs_total * self.steps, self.initial_steps + done_here, done_here / elapsed)
+        runs_done = min(self.runs_total, self.runs_initially_done + len(self.finished))
+        return SweepProgress(self.runs_total, runs_done, self.runs_total * self.steps, self.initial_steps + done_here, done_here / elapsed)
 
 
 _EVENTS = None
@@ -222,10 +241,8 @@ def _run_processes(payload: list[tuple], tracker: _Tracker) -> None:
     with ProcessPoolExecutor(max_workers=len(payload), mp_context=context, initializer=_worker_init, initargs=(events,)) as pool:
         futures = [pool.submit(_process_entry, *item) for item in payload]
         while not all(f.done() for f in futures):
-            try:
+            with contextlib.suppress(queue_module.Empty):
                 tracker.event(events.get(timeout=0.2))
-            except queue_module.Empty:
-                pass
         errors = [f.exception() for f in futures if f.exception() is not None]
     while True:
         try:

@@ -26,7 +26,7 @@ def test_three_concurrent_overlapping_sweeps_train_every_run_once(tmp_path):
     store = tmp_path / "shared"
     sweeps = [subprocess.Popen(_command(store, costs), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for costs in GRIDS]
     outputs = [p.communicate(timeout=600) for p in sweeps]
-    for p, (out, err) in zip(sweeps, outputs):
+    for p, (out, err) in zip(sweeps, outputs, strict=True):
         assert p.returncode == 0, err
         assert json.loads(out)["counts"] == {"done": 2}
     runs = sorted((store / "runs").iterdir())

@@ -68,7 +68,7 @@ def _damaged_copy(stores, tmp_path: Path, damage: str) -> tuple[Path, list[Path]
     store = tmp_path / "store"
     shutil.copytree(stores[0], store)
     runs = sorted((store / "runs").iterdir())
-    files = [run / relative for run, relative in zip(runs, DAMAGED)]
+    files = [run / relative for run, relative in zip(runs[: len(DAMAGED)], DAMAGED, strict=True)]  # the last run is unfinished
     files.append(next((runs[-1] / "checkpoints").glob("*.pt")))  # the interrupted run's only checkpoint
     for path in files:
         DAMAGE[damage](path)
