@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -74,10 +75,37 @@ class Validation:
             out.append({k: (float(v) if isinstance(v, np.floating) else v) for k, v in row.items()})
         return out
 
-    def means(self) -> dict[str, float]:
-        """The mean of each indicator, the success rate and the escape rate."""
-        out = {f"mean_{name}": float(np.mean(values)) for name, values in self.indicators.items()}
-        return out | {"success_rate": float(np.mean(self.success)), "escape_rate": float(np.mean(self.escaped)), "tests": len(self.success)}
+    def means(self) -> dict[str, Any]:
+        """The mean of each indicator, the success and escape rates, and their 95 % intervals
+        (``ddrive.stats``: a bootstrap over the tests, Wilson's interval for the rates)."""
+        return summary([self])
+
+
+class TestResults(Protocol):
+    """What a summary needs of a run's tests: each indicator's values, success and escape flags."""
+
+    @property
+    def indicators(self) -> dict[str, np.ndarray]: ...
+    @property
+    def success(self) -> np.ndarray: ...
+    @property
+    def escaped(self) -> np.ndarray: ...
+
+
+def summary(validations: Sequence[TestResults]) -> dict[str, Any]:
+    """Means and rates over the tests of one or more runs (seeds), with 95 % intervals: each
+    indicator's mean with a bootstrap that resamples runs, then tests; each rate with Wilson's
+    interval over all the tests."""
+    from ddrive.stats import mean_with_interval, rate_with_interval
+
+    out: dict[str, Any] = {}
+    for name in INDICATORS:
+        mean, interval = mean_with_interval([v.indicators[name] for v in validations])
+        out[f"mean_{name}"], out[f"mean_{name}_ci95"] = mean, list(interval)
+    for key, flags in (("success", [v.success for v in validations]), ("escape", [v.escaped for v in validations])):
+        rate, interval = rate_with_interval(np.concatenate(flags))
+        out[f"{key}_rate"], out[f"{key}_ci95"] = rate, list(interval)
+    return out | {"tests": int(sum(len(v.success) for v in validations)), "runs": len(validations)}
 
 
 def validate(policy: Policy, spec: RobotSpec, n_tests: int = DEFAULT_TESTS, params: DiffDriveParams = DEFAULT_PARAMS) -> Validation:
@@ -89,6 +117,13 @@ def validate_many(policy: Policy, specs: Sequence[RobotSpec], n_tests: int = DEF
     """Validate R policies at once: ``policy`` maps the states of all R·n tests, run-major
     (R·n, 3), to their actions; ``specs[r]`` is run r's robot."""
     starts = np.concatenate([evaluation_start_states(n_tests, spec.spawn, params) for spec in specs])
+    return validate_starts(policy, specs, starts, params)
+
+
+def validate_starts(policy: Policy, specs: Sequence[RobotSpec], starts: np.ndarray, params: DiffDriveParams = DEFAULT_PARAMS) -> list[Validation]:
+    """Validate R policies from given start states (R·n, 3), run-major, n per run; the robot is
+    simulated with ``params`` (which a suite may give other wheels than the policy assumes)."""
+    n_tests = len(starts) // len(specs)
     robots = [spec for spec in specs for _ in range(n_tests)]
     traj = rollout(policy, starts, robots, params.max_episode_steps, params)
     out = []

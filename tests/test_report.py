@@ -14,7 +14,7 @@ from ddrive.logs import mcap_log
 from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA, build_table, table_bytes
 from ddrive.model import start_states_from_uniforms
 from ddrive.report.build import build_report
-from ddrive.report.tables import check_claims, paper_results, paper_tables
+from ddrive.report.tables import StoreTests, check_claims, paper_results
 from ddrive.rewards import in_goal
 from ddrive.rollout import rollout
 from ddrive.store import RUN_FORMAT, Store, atomic_write_bytes, write_run_json
@@ -70,7 +70,11 @@ def test_every_cell_is_the_mean_computed_by_hand_and_missing_groups_are_missing(
     assert combo.n == 3 and combo.ours["J_xy"] == pytest.approx(2.0)
     assert tables["combinations"].row(input_type="Omega", cost="c1", noise="ou", delta=1.2).n == 0
     text = report.markdown.read_text()
-    assert "| c1 | missing | — | 0.43 |" in text
+    assert "| c1 | missing |  |  |  | — | 0.43 | — |" in text
+    assert u.ours_ci["J_xy"][0] >= 1 and u.ours_ci["J_xy"][1] <= 5 and u.ours_ci["J_xy"][0] < 3 < u.ours_ci["J_xy"][1]
+    assert u.success_ci == pytest.approx((0.1176, 0.7693), abs=1e-4)  # Wilson, 2 of 5
+    assert u.runs == 2 and u.seeds == 1
+    assert "93 combinations have no tests" in text  # collapsed into one line, not 106 rows
 
 
 def test_runs_of_other_recipes_stay_out_of_the_papers_tables(store, tmp_path):
@@ -87,16 +91,20 @@ def test_claims_flip_when_the_data_flips(tmp_path):
     make_run(bad, "Omega", "c8", "gaussian", 0.8, 0, [1.0])
     from ddrive.report.dataset import load_tests
 
-    claim = lambda s: check_claims(paper_tables(load_tests(s)))[0]  # noqa: E731
-    assert claim(good).supported is True and claim(bad).supported is False
-    assert "U 1, Omega 2" in claim(good).evidence
+    claim = lambda s: check_claims(StoreTests(load_tests(s)))[0]  # noqa: E731
+    assert claim(good).verdict == "supported" and claim(bad).verdict == "contradicted"
+    assert "J_xy: U − Omega = -1 [-1, -1] (supported)" in claim(good).evidence
+    unsure = Store(tmp_path / "unsure")
+    make_run(unsure, "U", "c8", "gaussian", 0.8, 0, [1.0, 3.0, 1.0, 3.0])
+    make_run(unsure, "Omega", "c8", "gaussian", 0.8, 0, [2.0, 2.0, 2.0, 2.0])
+    assert claim(unsure).verdict == "inconclusive"  # the means differ, the interval of the difference spans 0
 
 
 def test_a_claim_without_its_groups_says_so(store):
     from ddrive.report.dataset import load_tests
 
-    claims = {c.text: c for c in check_claims(paper_tables(load_tests(store)))}
-    assert claims["With Ω, c7 has the lowest J̄_q and J̄_qk (Table 5)"].supported is None
+    claims = {c.text: c for c in check_claims(StoreTests(load_tests(store)))}
+    assert claims["With Ω, c7 has the lowest J̄_q and J̄_qk (Table 5)"].verdict == "not enough data"
 
 
 def test_html_is_self_contained_and_figures_are_pngs(store, tmp_path):

@@ -77,6 +77,7 @@ app = typer.Typer(
 def _register_commands() -> None:
     from ddrive.cli import (
         env_cmd,
+        eval_cmd,
         export_cmd,
         report_cmd,
         run_cmd,
@@ -87,7 +88,7 @@ def _register_commands() -> None:
 
     for name, function, short_help in (
         ("train", run_cmd.train, "Train one run into the store (it resumes after a kill)."),
-        ("eval", run_cmd.evaluate, "Validate a run or a reference controller."),
+        ("eval", eval_cmd.evaluate, "Validate runs or a controller, or run a scenario suite."),
         ("sweep", sweep_cmd.sweep, "Train and validate a grid of runs (rerun to resume)."),
         ("report", report_cmd.report, "The paper's tables and figures, or a recipe comparison."),
         ("export", export_cmd.export, "A run's actor as ONNX, TorchScript or C, checked."),

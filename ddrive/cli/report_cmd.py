@@ -48,5 +48,8 @@ def report(
     if json_output:
         print_json(result.to_dict())
         return
-    supported = sum(1 for c in result.claims if c.supported)
-    stderr_console.print(f"Report of {result.n_runs} runs ({result.n_tests} tests): {supported}/{len(result.claims)} claims supported → {result.markdown}, {result.html}")
+    from collections import Counter
+
+    verdicts = Counter(c.verdict for c in result.claims)
+    tally = ", ".join(f"{n} {v}" for v, n in sorted(verdicts.items()))
+    stderr_console.print(f"Report of {result.n_runs} runs ({result.n_tests} tests), {len(result.claims)} claims: {tally} → {result.markdown}, {result.html}")

@@ -1,15 +1,13 @@
-"""``ddrive train`` and ``ddrive eval``."""
+"""``ddrive train``, and the options ``ddrive eval`` shares with it."""
 
 from __future__ import annotations
 
-from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
 from ddrive.cli.switches import RecipeOption, with_switches
-from ddrive.controllers import CONTROLLERS
 from ddrive.model import InputType, Profile, Spawn
 from ddrive.noise import NoiseKind
 
@@ -22,7 +20,6 @@ StoreOption = Annotated[Path, typer.Option("--store", help="The artifact store f
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout and nothing else.", rich_help_panel=OUTPUT_PANEL)]
 InputOption = Annotated[InputType, typer.Option("--input", help="Input type: U ([ω, v]) or Omega ([ω_R, ω_L]).", rich_help_panel=RUN_PANEL)]
 DeltaOption = Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2 (d_s = 0.05·δ m, α_s = 30°·δ).", rich_help_panel=RUN_PANEL)]
-Controller = Enum("Controller", {name: name for name in CONTROLLERS}, type=str)  # type: ignore[misc]
 
 
 @with_switches
@@ -78,45 +75,3 @@ def _report_training(result, json_output: bool) -> None:
         stderr_console.print(f"Resumed run {result.run_id} from step {result.resumed_from}.")
     stderr_console.print(f"[bold]{result.run_id}[/] trained in {result.train_seconds:.1f} s → {result.path}")
     stderr_console.print(f"Validate it with: ddrive eval {result.run_id} --store {result.path.parent.parent}")
-
-
-def evaluate(
-    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run of the store).", metavar="RUN")] = "latest",
-    tests: Annotated[int, typer.Option(help="Number of validation tests (no noise, 800 steps, fixed start states).")] = 10,
-    controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of a run: aicardi (Aicardi et al., 1995).")] = None,
-    input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.")] = InputType.U,
-    delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success.")] = 0.8,
-    store: StoreOption = DEFAULT_STORE,
-    json_output: JsonOption = False,
-) -> None:
-    """Validate a trained run (or a reference controller): J_xy, J_q, J_qk, J_a, success and escape of each test."""
-    from ddrive.cli.common import print_json
-    from ddrive.pipeline import evaluate_controller, evaluate_run
-    from ddrive.store import Store
-
-    result = evaluate_controller(controller.value, input_type.value, delta, Store(store), tests) if controller is not None else evaluate_run(run, Store(store), tests)
-    if json_output:
-        print_json({"run_id": result.run_id, "path": str(result.path), "tests": result.rows, "means": result.means})
-        return
-    _print_validation(result)
-
-
-def _print_validation(result) -> None:
-    from rich.table import Table
-
-    from ddrive.cli.common import stdout_console
-
-    table = Table(title=f"Validation of {result.run_id}", caption="d_N in m, α_N in rad; lower J is better; ok: the final state is in Q_s")
-    for column in ("test", "N", "J_xy", "J_q", "J_qk", "J_a", "d_N", "α_N", "result"):
-        table.add_column(column, justify="right")
-    for row in result.rows:
-        outcome = "ok" if row["success"] else ("escaped" if row["escaped"] else "")
-        table.add_row(
-            str(row["test"]), str(row["N"]), f"{row['J_xy']:.3g}", f"{row['J_q']:.3g}", f"{row['J_qk']:.3g}",
-            f"{row['J_a']:.3g}", f"{row['final_d']:.3f}", f"{row['final_alpha']:.3f}", outcome,
-        )
-    m = result.means
-    table.add_section()
-    table.add_row("mean", "", f"{m['mean_J_xy']:.3g}", f"{m['mean_J_q']:.3g}", f"{m['mean_J_qk']:.3g}", f"{m['mean_J_a']:.3g}", "", "", "")
-    stdout_console.print(table)
-    stdout_console.print(f"{m['success_rate']:.0%} of {m['tests']} tests ended in Q_s; {m['escape_rate']:.0%} left the world.")

@@ -55,6 +55,26 @@ TESTS_SCHEMA = pa.schema(
 )
 
 
+TEST_FIELDS = [f for f in TESTS_SCHEMA if f.name not in {g.name for g in FACTOR_FIELDS}]
+
+SUITE_SCHEMA = pa.schema(
+    FACTOR_FIELDS
+    + [
+        pa.field("scenario", pa.string()),
+        pa.field("starts", pa.string()),
+        pa.field("radius", pa.float64()),
+        pa.field("wheel_radius_scale", pa.float64()),
+        pa.field("half_track_scale", pa.float64()),
+        pa.field("obs_noise_xy", pa.float64()),
+        pa.field("obs_noise_theta", pa.float64()),
+        pa.field("latency", pa.float64()),
+    ]
+    + TEST_FIELDS
+)
+"""One row per test of a scenario suite (``ddrive eval --suite``): the scenario and its parameters, then
+the columns of the validation tests."""
+
+
 def factor_values(config_dict: dict[str, Any], run_id: str) -> dict[str, Any]:
     return {
         "run_id": run_id,
@@ -83,3 +103,8 @@ def table_bytes(table: pa.Table) -> bytes:
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, compression="zstd")
     return sink.getvalue().to_pybytes()
+
+
+def tables_bytes(tables: list[pa.Table]) -> bytes:
+    """Tables of one schema as one Parquet file."""
+    return table_bytes(pa.concat_tables(tables))

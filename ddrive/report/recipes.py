@@ -16,7 +16,7 @@ from ddrive.controllers import make_controller
 from ddrive.ddpg.recipes import canonical_name
 from ddrive.env import RobotSpec
 from ddrive.errors import CorruptArtifactError, NotFoundError
-from ddrive.evaluate import validate
+from ddrive.evaluate import INDICATORS, summary, validate
 from ddrive.logs import mcap_log
 from ddrive.model import InputType
 from ddrive.runs.record import RunRecord, readable_records
@@ -68,8 +68,12 @@ def recipe_rows(store: Store) -> list[dict[str, Any]]:
         c = runs[0].config
         row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5], strict=True))
         row |= {"seeds": len(runs), "tests": sum(r.eval["tests"] for r in runs)}
-        for name in ("success_rate", "escape_rate", *INDICATOR_KEYS):
-            row[name] = float(np.mean([r.eval[name] for r in runs]))
+        tests = [t for r in runs if (t := _tests(r)) is not None]
+        if tests:  # every figure from the tests themselves, with 95 % intervals over seeds, then tests
+            row |= {k: v for k, v in summary(tests).items() if k not in ("tests", "runs")}
+        else:
+            for name in ("success_rate", "escape_rate", *INDICATOR_KEYS):
+                row[name] = float(np.mean([r.eval[name] for r in runs]))
         row |= {
             "transitions": c["steps"],
             "dt_steps": c["steps"] * c.get("action_repeat", 1),
@@ -78,6 +82,25 @@ def recipe_rows(store: Store) -> list[dict[str, Any]]:
         }
         rows.append(row)
     return rows
+
+
+@dataclass
+class _RunTests:
+    indicators: dict[str, np.ndarray]
+    success: np.ndarray
+    escaped: np.ndarray
+
+
+def _tests(run: _Run) -> _RunTests | None:
+    """A run's validation tests from its verified table (None, with a warning, if it is damaged)."""
+    try:
+        record = RunRecord.read(run.folder)
+        table = pq.read_table(io.BytesIO(record.verified_bytes(run.folder, "eval/tests.parquet")))
+    except (CorruptArtifactError, NotFoundError) as error:
+        log.warning("%s; its row uses the means in its record", error)
+        return None
+    column = lambda name: table[name].to_numpy(zero_copy_only=False)  # noqa: E731
+    return _RunTests({name: column(name).astype(float) for name in INDICATORS}, column("success").astype(bool), column("escaped").astype(bool))
 
 
 def controller_rows(combos: set[tuple[str, float]], n_tests: int, controller: str = "aicardi") -> list[dict[str, Any]]:
@@ -173,6 +196,8 @@ def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") ->
     """Write recipes.md, its figures and recipes.json into ``out``; return the rows."""
     import json
 
+    from ddrive.report.robustness import suite_sections
+
     rows = recipe_rows(store)
     n_tests = max(r["tests"] // r["seeds"] for r in rows)
     references = controller_rows({(r["input_type"], r["delta"]) for r in rows}, n_tests, controller)
@@ -183,24 +208,51 @@ def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") ->
         if candidates:
             best = max(candidates, key=lambda r: (r["success_rate"], -r["mean_J_xy"]))
             figures[f"best-{input_type}"] = trajectories(store, best, out / f"recipes-best-{input_type}.png")
-    atomic_write_bytes(out / "recipes.md", _markdown(rows, references, figures, out).encode())
-    result = {"rows": [{k: v for k, v in r.items() if k != "run_ids"} for r in rows], "references": references, "figures": {k: str(v) for k, v in figures.items()}}
+    chosen = {run_id for r in rows for run_id in r["run_ids"]}
+    runs = [(folder, record) for folder, record in readable_records(store) if record.run_id in chosen]
+    sections = suite_sections(runs, controller, _section_group, out)
+    for section in sections:
+        if "figure" in section:
+            figures["region " + " ".join(str(v) for v in section["group"].values())] = section["figure"]
+    atomic_write_bytes(out / "recipes.md", _markdown(rows, references, sections, figures, out).encode())
+    result = {
+        "rows": [{k: v for k, v in r.items() if k != "run_ids"} for r in rows], "references": references,
+        "robustness": [{k: (str(v) if k == "figure" else v) for k, v in s.items()} for s in sections], "figures": {k: str(v) for k, v in figures.items()},
+    }
     atomic_write_bytes(out / "recipes.json", (json.dumps(result, indent=1) + "\n").encode())
     return result
 
 
-def _markdown(rows: list[dict], references: list[dict], figures: dict[str, Path], out: Path) -> str:
-    lines = ["# Recipes", "", "Means over seeds of 10 validation tests each (the paper's start states, default limits).", ""]
-    lines += ["| recipe | input | cost | noise | δ | seeds | success | escaped | J̄_xy | J̄_q | J̄_qk | J̄_a | transitions | ΔT steps | train s/run |", "|" + "---|" * 15]
+def _section_group(record: RunRecord) -> dict[str, Any]:
+    c = record.config
+    engine = c.get("engine", "torch")
+    return {"recipe": canonical_name(c.get("recipe", "paper")) + ("" if engine == "torch" else f"@{engine}"), "input_type": c["input_type"], "cost": c["cost"], "delta": c["delta"]}
+
+
+def _markdown(rows: list[dict], references: list[dict], sections: list[dict], figures: dict[str, Path], out: Path) -> str:
+    from ddrive.report.render import _markdown_table, _section_cells, _section_title, figure_text, plus_minus, rate
+
+    lines = [
+        "# Recipes", "",
+        "Each row: the runs (seeds) of one recipe and configuration, validated on the paper's start states with the default limits. "
+        "Means with the half-width of their 95 % bootstrap interval (resampling seeds, then tests); rates with their 95 % Wilson interval.", "",
+    ]
+    lines += ["| recipe | input | cost | noise | δ | seeds | tests | success | escaped | J̄_xy | J̄_q | J̄_qk | J̄_a | transitions | ΔT steps | train s/run |", "|" + "---|" * 16]
     for r in rows:
+        cells = [plus_minus(r[f"mean_{n}"], r.get(f"mean_{n}_ci95")) for n in INDICATORS]
         lines.append(
-            f"| {r['recipe']} | {r['input_type']} | {r['cost']} | {r['noise']} | {r['delta']} | {r['seeds']} | {r['success_rate']:.0%} | {r['escape_rate']:.0%} | "
-            f"{r['mean_J_xy']:.3f} | {r['mean_J_q']:.2f} | {r['mean_J_qk']:.0f} | {r['mean_J_a']:.0f} | {r['transitions']:,} | {r['dt_steps']:,} | {r['train_seconds_per_run']:.0f} |"
+            f"| {r['recipe']} | {r['input_type']} | {r['cost']} | {r['noise']} | {r['delta']} | {r['seeds']} | {r['tests']} | {rate(r['success_rate'], r.get('success_ci95'))} | "
+            f"{rate(r['escape_rate'], r.get('escape_ci95'))} | {' | '.join(cells)} | {r['transitions']:,} | {r['dt_steps']:,} | {r['train_seconds_per_run']:.0f} |"
         )
-    lines += ["", "Reference controller on the same start states:", "", "| controller | input | δ | success | J̄_xy | J̄_q | J̄_qk | J̄_a |", "|---|---|---|---|---|---|---|---|"]
+    lines += ["", "Reference controller on the same start states:", "", "| controller | input | δ | tests | success | J̄_xy | J̄_q | J̄_qk | J̄_a |", "|" + "---|" * 9]
     for r in references:
-        lines.append(f"| {r['controller']} | {r['input_type']} | {r['delta']} | {r['success_rate']:.0%} | {r['mean_J_xy']:.3f} | {r['mean_J_q']:.2f} | {r['mean_J_qk']:.0f} | {r['mean_J_a']:.0f} |")
+        cells = [plus_minus(r[f"mean_{n}"], r.get(f"mean_{n}_ci95")) for n in INDICATORS]
+        lines.append(f"| {r['controller']} | {r['input_type']} | {r['delta']} | {r['tests']} | {rate(r['success_rate'], r.get('success_ci95'))} | {' | '.join(cells)} |")
+    if sections:
+        lines += ["", "## Robustness", ""]
+        for section in sections:
+            lines += [f"### {_section_title(section)}", ""] + _markdown_table(*_section_cells(section)) + [""]
     lines.append("")
     for name, path in figures.items():
-        lines += [f"![{name}]({Path(path).relative_to(out)})", ""]
+        lines += [f"![{figure_text(name)}]({Path(path).relative_to(out)})", ""]
     return "\n".join(lines)

@@ -88,6 +88,8 @@ class RunRecord:
     """After training: ``episodes`` and ``steps``."""
     eval: dict[str, Any] | None = None
     """After validation: the means, the success and escape rates (with intervals), ``tests`` and ``eval_seed``."""
+    suites: dict[str, Any] = field(default_factory=dict)
+    """After ``ddrive eval --suite``: per suite, its seed, tests per scenario and each scenario's summary."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Keys of the JSON this version does not know, written back unchanged."""
 
@@ -127,6 +129,7 @@ class RunRecord:
                 artifacts={_text(k): Artifact(_text(v["sha256"]), int(v["bytes"])) for k, v in (data.get("artifacts") or {}).items()},
                 summary=data.get("summary"),
                 eval=data.get("eval"),
+                suites=dict(data.get("suites") or {}),
                 extra={k: v for k, v in data.items() if k not in _KNOWN},
             )
         except (KeyError, TypeError, ValueError, AttributeError) as error:
@@ -158,6 +161,8 @@ class RunRecord:
             data["summary"] = self.summary
         if self.eval is not None:
             data["eval"] = self.eval
+        if self.suites:
+            data["suites"] = self.suites
         if self.updated is not None:
             data["updated"] = self.updated
         return data | self.extra
@@ -227,7 +232,7 @@ def readable_records(store: Store) -> Iterator[tuple[Path, RunRecord]]:
 
 _KNOWN = {
     "format", "run_id", "config_hash", "config", "versions", "status", "reason", "created", "updated", "timings",
-    "progress", "history", "artifacts", "summary", "eval", RECORD_CHECKSUM,
+    "progress", "history", "artifacts", "summary", "eval", "suites", RECORD_CHECKSUM,
 }
 
 

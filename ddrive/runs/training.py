@@ -209,7 +209,8 @@ def _reopen_for_rebuild(record: RunRecord) -> None:
     record.status = RUNNING
     record.eval = None
     record.summary = None
-    for relative in (*TRAINING_ARTIFACTS, *VALIDATION_ARTIFACTS):
+    record.suites = {}
+    for relative in [*TRAINING_ARTIFACTS, *VALIDATION_ARTIFACTS, *(r for r in record.artifacts if r.startswith("eval/suite-"))]:
         record.artifacts.pop(relative, None)
 
 

@@ -8,6 +8,8 @@ validated in one batched rollout.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from collections.abc import Sequence
 from contextlib import ExitStack
@@ -18,7 +20,7 @@ from typing import Any
 from ddrive import faults
 from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
-from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, validate_many
+from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, Validation, validate_many
 from ddrive.model import InputType
 from ddrive.rollout import held_policy
 from ddrive.runs.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, tests_mcap, tests_parquet, trained_actor, warn_about_damage, write_artifact
@@ -34,6 +36,7 @@ class EvalResult:
     path: Path
     rows: list[dict]
     means: dict[str, Any]
+    validation: Validation
 
 
 def check_tests(n_tests: int) -> int:
@@ -99,7 +102,7 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
                 run.record.eval_seconds = seconds
                 run.record.eval = validation.means() | {"eval_seed": EVAL_SEED}
                 run.record.write(run.folder)
-                results[run.index] = EvalResult(run.record.run_id, run.folder, validation.rows(), validation.means())
+                results[run.index] = EvalResult(run.record.run_id, run.folder, validation.rows(), validation.means(), validation)
     return results
 
 
@@ -131,9 +134,14 @@ def evaluate_controller(name: str, input_type: str, delta: float, store: Store, 
     rows = validation.rows()
     factors = {"run_id": label, "input_type": spec.input_type.value, "cost": "", "noise": "", "delta": spec.delta, "seed": 0, "profile": "bounded"}
     columns = {key: [row[key] for row in rows] for key in rows[0]}
-    atomic_write_bytes(folder / TESTS_PARQUET, table_bytes(build_table(TESTS_SCHEMA, columns, factors)))
-    atomic_write_json(folder / "controller.json", {"controller": name, "input_type": spec.input_type.value, "delta": spec.delta, "eval": validation.means() | {"eval_seed": EVAL_SEED}})
-    return EvalResult(label, folder, rows, validation.means())
+    data = table_bytes(build_table(TESTS_SCHEMA, columns, factors))
+    atomic_write_bytes(folder / TESTS_PARQUET, data)
+    record_path = folder / "controller.json"
+    record = json.loads(record_path.read_text()) if record_path.is_file() else {}  # keeps its suites
+    record |= {"controller": name, "input_type": spec.input_type.value, "delta": spec.delta, "eval": validation.means() | {"eval_seed": EVAL_SEED}}
+    record.setdefault("artifacts", {})[TESTS_PARQUET] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+    atomic_write_json(record_path, record)
+    return EvalResult(label, folder, rows, validation.means(), validation)
 
 
 def controller_label(name: str, input_type: str, delta: float) -> str:

@@ -10,6 +10,7 @@ Ray is an optional extra (``pip install "ddrive[ray]"``) and is imported only he
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from typing import Any
 
@@ -44,10 +45,8 @@ def _task(config_dicts: list[dict], store_root: str, options: dict, n_tests: int
     from ddrive.sweep.runner import work_chunk
 
     def report(event: tuple) -> None:
-        try:
+        with contextlib.suppress(Exception):  # progress is best effort: a full or lost queue must not stop training
             events.put_nowait(event)
-        except Exception:  # progress is best effort: a full or lost queue must not stop training
-            pass
 
     return work_chunk(config_dicts, store_root, options | {"threads": 1}, n_tests, report=report)
 

@@ -1,0 +1,146 @@
+"""``ddrive eval``: the paper's validation of runs or of a reference controller, or a scenario suite."""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Annotated, Any
+
+import typer
+
+from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
+from ddrive.controllers import CONTROLLERS
+from ddrive.model import InputType
+
+Controller = Enum("Controller", {name: name for name in CONTROLLERS}, type=str)  # type: ignore[misc]
+SUITE_PANEL = "Scenario suites"
+CONTROLLER_PANEL = "A reference controller instead of runs"
+
+
+def evaluate(
+    runs: Annotated[list[str] | None, typer.Argument(help="Run ids, run folders, or 'latest' (the most recently updated run of the store).", metavar="RUN...", show_default=False)] = None,
+    tests: Annotated[int | None, typer.Option(help="Tests: of the validation (default 10, the paper's start states), or per scenario of a suite (default 1000).", show_default=False)] = None,
+    suite: Annotated[str | None, typer.Option(help="Run a scenario suite instead of the validation: robustness (held-out starts, model mismatch, noise, latency) or region (a grid of starts over the world). See docs/evaluation.md.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
+    scenario: Annotated[list[str] | None, typer.Option(help="Only this scenario of the suite; repeat it for several.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
+    controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of runs: aicardi (Aicardi et al., 1995).", rich_help_panel=CONTROLLER_PANEL, show_default=False)] = None,
+    input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.", rich_help_panel=CONTROLLER_PANEL)] = InputType.U,
+    delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success.", rich_help_panel=CONTROLLER_PANEL)] = 0.8,
+    store: StoreOption = DEFAULT_STORE,
+    json_output: JsonOption = False,
+) -> None:
+    """Validate runs (or a reference controller) on the paper's start states, or run a scenario
+    suite: J_xy, J_q, J_qk, J_a, success and escape, with 95 % intervals."""
+    from ddrive.cli.common import print_json
+    from ddrive.errors import ConfigError
+    from ddrive.store import Store
+
+    root = Store(store)
+    if scenario and suite is None:
+        raise ConfigError("--scenario picks scenarios of a suite: give --suite too")
+    if controller is not None and runs:
+        raise ConfigError("give either runs or --controller, not both")
+    if suite is not None:
+        from ddrive.runs.suites import evaluate_controller_suite, evaluate_suite
+        from ddrive.suites import DEFAULT_SUITE_TESTS, scenarios
+
+        scenarios(suite, scenario)  # an unknown suite or scenario fails before anything is read
+        n = DEFAULT_SUITE_TESTS if tests is None else tests
+        if controller is not None:
+            suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario)
+        else:
+            suite_result = evaluate_suite([root.resolve(r) for r in runs or ["latest"]], root, suite, n, scenario)
+        if json_output:
+            print_json(suite_result.to_dict())
+        else:
+            _print_suite(suite_result)
+        return
+    from ddrive.pipeline import evaluate_controller, evaluate_runs
+
+    n = 10 if tests is None else tests
+    if controller is not None:
+        results = [evaluate_controller(controller.value, input_type.value, delta, root, n)]
+    else:
+        results = [r for r in evaluate_runs([root.resolve(r) for r in runs or ["latest"]], root, n) if r is not None]
+    if json_output:
+        documents = [{"run_id": r.run_id, "path": str(r.path), "tests": r.rows, "means": r.means} for r in results]
+        print_json(documents[0] if len(documents) == 1 else {"runs": documents, "pooled": _pooled(results)})
+        return
+    for result in results:
+        _print_validation(result)
+    if len(results) > 1:
+        _print_pooled(_pooled(results), len(results))
+
+
+def _pooled(results: list[Any]) -> dict[str, Any]:
+    from ddrive.evaluate import summary
+
+    return summary([r.validation for r in results])
+
+
+def _plus_minus(mean: float, interval: list[float]) -> str:
+    half = (interval[1] - interval[0]) / 2
+    return f"{mean:.3g} ±{round(half) if half >= 10 else f'{half:.1g}'}"
+
+
+def _ci(values: list[float], digits: str = ".3g") -> str:
+    return f"[{values[0]:{digits}}, {values[1]:{digits}}]"
+
+
+def _print_validation(result: Any) -> None:
+    from rich.table import Table
+
+    from ddrive.cli.common import stdout_console
+
+    table = Table(title=f"Validation of {result.run_id}", caption="d_N in m, α_N in rad; lower J is better; ok: the final state is in Q_s")
+    for column in ("test", "N", "J_xy", "J_q", "J_qk", "J_a", "d_N", "α_N", "result"):
+        table.add_column(column, justify="right")
+    for row in result.rows:
+        outcome = "ok" if row["success"] else ("escaped" if row["escaped"] else "")
+        table.add_row(
+            str(row["test"]), str(row["N"]), f"{row['J_xy']:.3g}", f"{row['J_q']:.3g}", f"{row['J_qk']:.3g}",
+            f"{row['J_a']:.3g}", f"{row['final_d']:.3f}", f"{row['final_alpha']:.3f}", outcome,
+        )
+    m = result.means
+    table.add_section()
+    table.add_row("mean", "", f"{m['mean_J_xy']:.3g}", f"{m['mean_J_q']:.3g}", f"{m['mean_J_qk']:.3g}", f"{m['mean_J_a']:.3g}", "", "", "")
+    table.add_row("95 % CI", "", *(_ci(m[f"mean_{n}_ci95"]) for n in ("J_xy", "J_q", "J_qk", "J_a")), "", "", "")
+    stdout_console.print(table)
+    stdout_console.print(_rates_line(m))
+
+
+def _rates_line(m: dict[str, Any]) -> str:
+    return (
+        f"{m['success_rate']:.0%} of {m['tests']} tests ended in Q_s (95 % CI {_ci(m['success_ci95'], '.0%')}); "
+        f"{m['escape_rate']:.0%} left the world ({_ci(m['escape_ci95'], '.0%')})."
+    )
+
+
+def _print_pooled(m: dict[str, Any], runs: int) -> None:
+    from ddrive.cli.common import stdout_console
+
+    stdout_console.print(f"All {runs} runs: J̄_xy {m['mean_J_xy']:.3g} {_ci(m['mean_J_xy_ci95'])}, J̄_qk {m['mean_J_qk']:.3g} {_ci(m['mean_J_qk_ci95'])}. " + _rates_line(m))
+
+
+def _print_suite(result: Any) -> None:
+    from rich import box
+    from rich.table import Table
+
+    from ddrive.cli.common import stdout_console
+
+    runs = ", ".join(result.labels) if len(result.labels) <= 2 else f"{len(result.labels)} runs"
+    table = Table(
+        title=f"Suite {result.suite} of {runs}", box=box.SIMPLE_HEAD, padding=(0, 1),
+        caption=(
+            f"{result.scenarios[0]['tests'] if result.scenarios else 0} tests per scenario; (…) and ±: 95 % intervals (Wilson; bootstrap "
+            "over runs, then tests; ± is half the interval's width); --json has every interval"
+        ),
+    )
+    table.add_column("scenario", no_wrap=True)
+    for column in ("success %", "esc. %", "J̄_xy", "J̄_qk"):
+        table.add_column(column, justify="right", no_wrap=True)
+    for s in result.scenarios:
+        lo, hi = s["success_ci95"]
+        table.add_row(
+            s["scenario"], f"{100 * s['success_rate']:.1f} ({100 * lo:.1f}–{100 * hi:.1f})", f"{100 * s['escape_rate']:.1f}",
+            _plus_minus(s["mean_J_xy"], s["mean_J_xy_ci95"]), _plus_minus(s["mean_J_qk"], s["mean_J_qk_ci95"]),
+        )
+    stdout_console.print(table)

@@ -1,0 +1,145 @@
+"""Run scenario suites (``ddrive.suites``) for trained runs of a store, or for a reference controller.
+
+Every run of the command goes through each scenario in one batched rollout (runs that share a
+robot, network and control period). Each run gets ``eval/suite-<suite>.parquet`` (one row per
+test: the scenario, its parameters, the start, the indicators, success and escape; checksummed
+in the run record) and a summary in its record under ``suites``. The paper's validation
+(``eval/tests.*``) is left exactly as it is. A controller's suite goes to
+``<store>/controllers/<label>/suite-<suite>.parquet``, its checksum and summary into the
+``controller.json`` beside it.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ddrive.errors import ConfigError
+from ddrive.evaluate import Validation
+from ddrive.model import DEFAULT_PARAMS, InputType
+from ddrive.runs.artifacts import trained_actor, warn_about_damage, write_artifact
+from ddrive.runs.record import RunRecord
+from ddrive.store import Store, atomic_write_bytes, atomic_write_json, run_lock
+from ddrive.suites import DEFAULT_SUITE_TESTS, SUITE_SEED, Scenario, run_scenario, scenario_rows, scenario_summary, scenarios
+
+MAX_SUITE_TESTS = 100_000
+
+
+def suite_file(suite: str) -> str:
+    """A run's suite table, relative to its folder."""
+    return f"eval/suite-{suite}.parquet"
+
+
+@dataclass
+class SuiteResult:
+    """A suite over the runs (or the controller) of one command."""
+
+    suite: str
+    labels: list[str]
+    """The run ids, or the controller's label."""
+    tests_per_scenario: int
+    scenarios: list[dict[str, Any]] = field(default_factory=list)
+    """Per scenario: the summary over every run with 95 % intervals, and ``per_run`` summaries."""
+    paths: list[Path] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"suite": self.suite, "runs": self.labels, "tests_per_scenario": self.tests_per_scenario, "seed": SUITE_SEED, "scenarios": self.scenarios}
+
+
+def check_suite_tests(n_tests: int) -> int:
+    if isinstance(n_tests, bool) or not isinstance(n_tests, int) or not 1 <= n_tests <= MAX_SUITE_TESTS:
+        raise ConfigError(f"tests must be between 1 and {MAX_SUITE_TESTS}, got {n_tests}")
+    return n_tests
+
+
+def _summaries(chosen: Sequence[Scenario], labels: list[str], results: dict[str, list[tuple[Scenario, Validation]]]) -> list[dict[str, Any]]:
+    """Per scenario: every run pooled (intervals resample runs, then tests), and each run alone."""
+    out = []
+    for scenario in chosen:
+        validations = [dict((s.name, v) for s, v in results[label])[scenario.name] for label in labels]
+        pooled = scenario_summary(scenario, validations)
+        pooled["per_run"] = [{"run": label} | scenario_summary(scenario, [v]) for label, v in zip(labels, validations, strict=True)]
+        out.append(pooled)
+    return out
+
+
+def _table_bytes(factors: dict[str, Any], results: list[tuple[Scenario, Validation]]) -> bytes:
+    from ddrive.logs.tables import SUITE_SCHEMA, build_table, tables_bytes
+
+    return tables_bytes([build_table(SUITE_SCHEMA, scenario_rows(s, v), factors) for s, v in results])
+
+
+def _record_summary(n_tests: int, results: list[tuple[Scenario, Validation]]) -> dict[str, Any]:
+    return {"tests_per_scenario": n_tests, "seed": SUITE_SEED, "scenarios": [scenario_summary(s, [v]) for s, v in results]}
+
+
+def evaluate_suite(folders: Sequence[Path], store: Store, suite: str, n_tests: int = DEFAULT_SUITE_TESTS, names: Sequence[str] | None = None) -> SuiteResult:
+    """Run ``suite`` (or the named scenarios of it) for trained runs; write each run's suite table."""
+    from ddrive.ddpg.policy import ActorPolicy
+    from ddrive.logs.tables import factor_values
+
+    chosen = scenarios(suite, names)
+    check_suite_tests(n_tests)
+    import torch
+
+    torch.set_num_threads(1)
+    with ExitStack() as locks:
+        runs = []
+        for folder in folders:
+            locks.enter_context(run_lock(folder))
+            record = RunRecord.read(folder)
+            config, arrays = trained_actor(folder, record, "a suite")
+            warn_about_damage(folder, record, "a suite")
+            runs.append((folder, record, config, arrays))
+        groups: dict[tuple, list] = {}
+        for run in runs:
+            c = run[2]
+            groups.setdefault((c.robot, c.actor_hidden, c.action_repeat, c.observation), []).append(run)
+        results: dict[str, list[tuple[Scenario, Validation]]] = {}
+        for group in groups.values():
+            configs = [c for _, _, c, _ in group]
+            policy = ActorPolicy(configs, [a for *_, a in group])
+            for scenario in chosen:
+                _, validations = run_scenario(policy, scenario, [c.robot_spec for c in configs], n_tests, configs[0].action_repeat, configs[0].robot)
+                for (_, record, _, _), validation in zip(group, validations, strict=True):
+                    results.setdefault(record.run_id, []).append((scenario, validation))
+        labels = [record.run_id for _, record, _, _ in runs]
+        result = SuiteResult(suite, labels, n_tests, _summaries(chosen, labels, results))
+        for folder, record, config, _ in runs:
+            write_artifact(folder, record, suite_file(suite), _table_bytes(factor_values(config.to_dict(), record.run_id), results[record.run_id]))
+            record.suites[suite] = _record_summary(n_tests, results[record.run_id])
+            record.write(folder)
+            result.paths.append(folder / suite_file(suite))
+    return result
+
+
+def evaluate_controller_suite(name: str, input_type: str, delta: float, store: Store, suite: str, n_tests: int = DEFAULT_SUITE_TESTS, names: Sequence[str] | None = None) -> SuiteResult:
+    """Run a suite for a classical reference controller, on the same start states and noise as runs get."""
+    import hashlib
+
+    from ddrive.controllers import make_controller
+    from ddrive.env import RobotSpec
+    from ddrive.runs.validation import controller_label
+
+    chosen = scenarios(suite, names)
+    check_suite_tests(n_tests)
+    spec = RobotSpec(InputType.parse(input_type), "c1", delta)
+    policy = make_controller(name, spec.input_type)
+    store.ensure_writable()
+    label = controller_label(name, spec.input_type.value, spec.delta)
+    folder = store.root / "controllers" / label
+    results = [(scenario, run_scenario(policy, scenario, [spec], n_tests, 1, DEFAULT_PARAMS)[1][0]) for scenario in chosen]
+    factors = {"run_id": label, "input_type": spec.input_type.value, "cost": "", "noise": "", "delta": spec.delta, "seed": 0, "profile": "bounded"}
+    data = _table_bytes(factors, results)
+    relative = f"suite-{suite}.parquet"
+    atomic_write_bytes(folder / relative, data)
+    record_path = folder / "controller.json"
+    record: dict[str, Any] = json.loads(record_path.read_text()) if record_path.is_file() else {"controller": name, "input_type": spec.input_type.value, "delta": spec.delta}
+    record.setdefault("suites", {})[suite] = _record_summary(n_tests, results)
+    record.setdefault("artifacts", {})[relative] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
+    atomic_write_json(record_path, record)
+    return SuiteResult(suite, [label], n_tests, _summaries(chosen, [label], {label: results}), [folder / relative])

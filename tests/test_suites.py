@@ -1,0 +1,220 @@
+"""Scenario suites and intervals: known interval values, every perturbation's physics, equality
+with validation when nothing is perturbed, the suite's own start states, artifacts, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from ddrive.cli import app
+from ddrive.controllers import AicardiController
+from ddrive.ddpg.config import TrainConfig
+from ddrive.ddpg.policy import ActorPolicy
+from ddrive.ddpg.recipes import recipe_fields
+from ddrive.env import RobotSpec
+from ddrive.evaluate import evaluation_start_states, validate_starts
+from ddrive.model import DEFAULT_PARAMS, InputType
+from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
+from ddrive.rollout import constant_policy, held_policy
+from ddrive.runs.record import RunRecord
+from ddrive.stats import bootstrap_means, difference_interval, mean_with_interval, verdict, wilson_interval
+from ddrive.store import Store, read_run_json
+from ddrive.suites import ROBUSTNESS, SUITES, Scenario, region_grid, run_scenario, scenarios
+
+runner = CliRunner()
+Z = 1.959963984540054  # the 97.5 % quantile of the standard normal
+
+
+def _wilson_by_hand(k: int, n: int) -> tuple[float, float]:
+    p = k / n
+    centre = (p + Z**2 / (2 * n)) / (1 + Z**2 / n)
+    half = Z / (1 + Z**2 / n) * math.sqrt(p * (1 - p) / n + Z**2 / (4 * n**2))
+    return centre - half, centre + half
+
+
+@pytest.mark.parametrize(("k", "n", "low", "high"), [(10, 10, 0.7225, 1.0), (0, 10, 0.0, 0.2775), (500, 1000, 0.4691, 0.5309)])
+def test_wilson_intervals_have_their_known_values(k, n, low, high):
+    lo, hi = wilson_interval(k, n)
+    assert (lo, hi) == pytest.approx((low, high), abs=1e-4)
+    assert (lo, hi) == pytest.approx(_wilson_by_hand(k, n), abs=1e-12)
+
+
+def test_the_bootstrap_resamples_runs_then_tests():
+    from scipy.stats import bootstrap
+
+    values = np.random.default_rng(3).exponential(size=200)
+    ours = mean_with_interval([values])[1]
+    theirs = bootstrap((values,), np.mean, method="percentile", random_state=np.random.default_rng(4)).confidence_interval
+    assert ours == pytest.approx((theirs.low, theirs.high), rel=0.05)  # one run: scipy's percentile bootstrap
+    assert mean_with_interval([np.full(50, 2.0), np.full(50, 2.0)]) == (2.0, (2.0, 2.0))
+    # Two seeds that learned differently: the interval spans the spread between them, not only the tests' noise.
+    seeds = [np.full(500, 1.0) + 0.01 * np.arange(500) % 0.02, np.full(500, 3.0)]
+    mean, (lo, hi) = mean_with_interval(seeds)
+    assert mean == pytest.approx(2.0, abs=0.01) and lo <= 1.01 and hi >= 2.99
+    replicates = bootstrap_means(seeds)
+    assert set(np.round(replicates, 0)) <= {1.0, 2.0, 3.0}
+    assert verdict(difference_interval([np.zeros(100)], [np.ones(100)])[1]) == "supported"
+    assert verdict(difference_interval([np.ones(100)], [np.zeros(100)])[1]) == "contradicted"
+    noisy = np.random.default_rng(5).normal(size=(2, 30))
+    assert verdict(difference_interval([noisy[0]], [noisy[1]])[1]) == "inconclusive"
+
+
+def test_the_suites_have_the_named_scenarios_and_refuse_others():
+    assert [s.name for s in SUITES["robustness"]] == [
+        "nominal", "radius-0.5", "radius-1.5", "radius-2.0", "disk", "wheel-radius+5%", "half-track+5%",
+        "obs-noise-1cm-1deg", "latency-10ms", "latency-50ms", "latency-100ms",
+    ]
+    with pytest.raises(Exception, match="unknown suite 'x'"):
+        scenarios("x")
+    with pytest.raises(Exception, match="unknown scenario of suite robustness 'radius-3'"):
+        scenarios("robustness", ["radius-3"])
+
+
+def test_start_states_are_the_suites_own_and_where_they_should_be():
+    validation = evaluation_start_states(1000)
+    nominal = ROBUSTNESS[0].start_states(1000)
+    distances = np.linalg.norm(nominal[:, None, :] - validation[None, :, :], axis=2)
+    assert distances.min() > 1e-6  # never one of the validation's start states
+    for scenario in ROBUSTNESS:
+        starts = scenario.start_states(1000)
+        radius = np.hypot(starts[:, 1], starts[:, 2])
+        if scenario.starts == "circle":
+            np.testing.assert_allclose(radius, scenario.radius)
+        else:
+            assert radius.max() <= 1 and abs(np.median(radius) - math.sqrt(0.5)) < 0.05  # uniform area
+        assert starts[:, 0].min() >= -math.pi and starts[:, 0].max() < math.pi
+    assert np.array_equal(ROBUSTNESS[5].start_states(50), ROBUSTNESS[0].start_states(50))  # a perturbation starts where nominal does
+    grid = region_grid()
+    assert len(grid) >= 19 * 19 * 8 and np.abs(grid[:, 1:]).max() <= 2.25
+    spacing = np.diff(np.unique(grid[:, 1]))
+    assert spacing.max() <= 0.25 + 1e-12 and len(np.unique(grid[:, 0])) >= 8
+
+
+def _controller_run(scenario: Scenario, input_type: str, n: int = 6):
+    spec = RobotSpec(InputType(input_type), "c1", 1.0)
+    return run_scenario(AicardiController(input_type), scenario, [spec], n)[1][0]
+
+
+@pytest.mark.parametrize("name", ["wheel-radius+5%", "half-track+5%", "obs-noise-1cm-1deg", "latency-10ms", "latency-50ms", "latency-100ms"])
+@pytest.mark.parametrize("input_type", ["U", "Omega"])
+def test_every_perturbation_changes_the_trajectories_from_the_same_starts(name, input_type):
+    scenario = dict((s.name, s) for s in ROBUSTNESS)[name]
+    nominal, perturbed = _controller_run(ROBUSTNESS[0], input_type), _controller_run(scenario, input_type)
+    np.testing.assert_array_equal(nominal.start_states, perturbed.start_states)
+    gap = np.nanmax(np.abs(np.nan_to_num(perturbed.trajectories.states[:, :50]) - np.nan_to_num(nominal.trajectories.states[:, :50])))
+    assert gap > 1e-4, f"{name} did not change the trajectories"
+
+
+@pytest.mark.parametrize("input_type", ["U", "Omega"])
+def test_model_mismatch_has_the_physics_of_the_true_wheels(input_type):
+    """A constant command through the nominal J, executed by the true one: with 5 % larger wheels
+    both ω and v are 5 % larger; with a 5 % wider track ω is 5 % smaller and v unchanged."""
+    command = [0.8, 0.4] if input_type == "U" else [20.0, 10.0]
+    spec = RobotSpec(InputType(input_type), "c1", 1.0)
+    start = np.array([[0.3, 0.5, -0.2]])
+
+    def first_step(scenario: Scenario) -> np.ndarray:
+        from ddrive.suites import PerturbedPolicy, plant
+
+        policy = PerturbedPolicy(constant_policy(command), scenario, [spec], 1, 1, DEFAULT_PARAMS)
+        traj = validate_starts(policy, [spec], start, plant(scenario, DEFAULT_PARAMS))[0].trajectories
+        return traj.omega_v[0, 0]
+
+    nominal = first_step(ROBUSTNESS[0])
+    np.testing.assert_allclose(first_step(Scenario("r", wheel_radius_scale=1.05)), nominal * 1.05, rtol=1e-12)
+    np.testing.assert_allclose(first_step(Scenario("b", half_track_scale=1.05)), [nominal[0] / 1.05, nominal[1]], rtol=1e-12)
+
+
+def test_latency_holds_still_until_the_first_action_arrives_and_noise_touches_only_observations():
+    spec = RobotSpec(InputType.U, "c1", 1.0)
+    for scenario, still in ((Scenario("l", latency=0.05), 10), (Scenario("l2", latency=0.1), 20)):
+        states = _controller_run(scenario, "U", 3).trajectories.states
+        assert np.array_equal(states[:, still], states[:, 0]) and not np.array_equal(states[:, still + 1], states[:, 0])
+    # the robot's own state stays exact: a policy that ignores its input drives the same path with or without noise
+    quiet = run_scenario(constant_policy([0.5, 0.3]), ROBUSTNESS[0], [spec], 4)[1][0]
+    noisy = run_scenario(constant_policy([0.5, 0.3]), dict((s.name, s) for s in ROBUSTNESS)["obs-noise-1cm-1deg"], [spec], 4)[1][0]
+    np.testing.assert_array_equal(quiet.trajectories.states, noisy.trajectories.states)
+
+
+@pytest.fixture(scope="module")
+def held_run(tmp_path_factory):
+    store = Store(tmp_path_factory.mktemp("suites"))
+    config = TrainConfig(steps=300, delta=1.0, **recipe_fields("paper+repeat"))
+    result = train(config, store, TrainOptions(checkpoint_every=300))
+    evaluate_run(result.run_id, store, 4)
+    return store, result, config
+
+
+def test_a_suite_without_perturbation_is_the_validation_on_the_same_starts(held_run):
+    """Nothing perturbed and nothing delayed: the suite's closed loop, held actions included, is
+    the validation's, number for number."""
+    store, result, config = held_run
+    actor = ActorPolicy(config, load_actor(result.path, RunRecord.read(result.path)))
+    starts, suite = run_scenario(actor, ROBUSTNESS[0], [config.robot_spec], 25, config.action_repeat)
+    plain = validate_starts(held_policy(actor, config.action_repeat), [config.robot_spec], starts)[0]
+    np.testing.assert_array_equal(suite[0].trajectories.states, plain.trajectories.states)
+    assert all(np.array_equal(suite[0].indicators[k], plain.indicators[k]) for k in plain.indicators)
+
+
+def test_the_cli_runs_a_suite_writes_checksummed_rows_and_prints_intervals(held_run, tmp_path):
+    import pyarrow.parquet as pq
+
+    store, result, _ = held_run
+    args = ["eval", result.run_id, "--store", str(store.root), "--suite", "robustness", "--tests", "20", "--json"]
+    out = runner.invoke(app, args)
+    assert out.exit_code == 0, out.output
+    report = json.loads(out.stdout)
+    assert report["suite"] == "robustness" and [s["scenario"] for s in report["scenarios"]] == [s.name for s in ROBUSTNESS]
+    for s in report["scenarios"]:
+        assert s["tests"] == 20 and len(s["success_ci95"]) == 2 and s["success_ci95"][0] <= s["success_rate"] <= s["success_ci95"][1]
+        assert s["mean_J_xy_ci95"][0] <= s["mean_J_xy"] <= s["mean_J_xy_ci95"][1] and "escape_ci95" in s
+    record = read_run_json(result.path)
+    entry = record["artifacts"]["eval/suite-robustness.parquet"]
+    table = pq.read_table(result.path / "eval/suite-robustness.parquet")
+    assert table.num_rows == 20 * 11 and set(table["scenario"].to_pylist()) == {s.name for s in ROBUSTNESS}
+    assert {"latency", "wheel_radius_scale", "obs_noise_xy", "radius", "J_xy", "success"} <= set(table.column_names)
+    assert entry["bytes"] == (result.path / "eval/suite-robustness.parquet").stat().st_size
+    assert record["suites"]["robustness"]["tests_per_scenario"] == 20 and record["eval"]["tests"] == 4  # the validation is untouched
+    verify = runner.invoke(app, ["store", "verify", "--store", str(store.root)])
+    assert verify.exit_code == 0
+    controller = runner.invoke(app, ["eval", "--controller", "aicardi", "--input", "U", "--delta", "1.0", "--store", str(store.root), "--suite", "region", "--json"])
+    assert controller.exit_code == 0, controller.output
+    assert json.loads(controller.stdout)["scenarios"][0]["tests"] == len(region_grid())
+
+
+def test_bad_suite_input_is_one_line_writes_nothing(held_run, tmp_path):
+    store, result, _ = held_run
+    failed = train(TrainConfig(steps=300, critic_lr=1e30, actor_lr=1e30), Store(tmp_path / "f"))
+    cases = [
+        (["eval", result.run_id, "--suite", "nope"], 2, "unknown suite 'nope'; allowed: 'robustness', 'region'"),
+        (["eval", result.run_id, "--suite", "robustness", "--scenario", "latency-1s"], 2, "unknown scenario of suite robustness 'latency-1s'"),
+        (["eval", result.run_id, "--suite", "robustness", "--tests", "0"], 2, "tests must be between 1 and 100000, got 0"),
+        (["eval", result.run_id, "--scenario", "nominal"], 2, "give --suite too"),
+    ]
+    before = read_run_json(result.path)
+    for args, code, message in cases:
+        out = runner.invoke(app, [*args, "--store", str(store.root)])
+        assert out.exit_code == code and message in out.stderr, out.output
+        assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.output
+    assert read_run_json(result.path)["artifacts"] == before["artifacts"]
+    not_done = runner.invoke(app, ["eval", failed.run_id, "--suite", "robustness", "--store", str(tmp_path / "f")])
+    assert not_done.exit_code == 3 and "has no trained actor" in not_done.stderr
+    assert not list((tmp_path / "f").rglob("suite-*.parquet"))
+
+
+def test_the_recipe_report_shows_the_suite_beside_the_controller(held_run, tmp_path):
+    store, result, _ = held_run
+    assert runner.invoke(app, ["eval", result.run_id, "--store", str(store.root), "--suite", "robustness", "--tests", "15"]).exit_code == 0
+    out = runner.invoke(app, ["report", "--recipes", "--store", str(store.root), "--out", str(tmp_path / "r"), "--json"])
+    assert out.exit_code == 0, out.output
+    section = next(s for s in json.loads(out.stdout)["robustness"] if s["suite"] == "robustness")
+    assert section["runs"] == 1 and section["tests_per_scenario"] == 15 and len(section["rows"]) == 11
+    nominal = section["rows"][0]
+    assert nominal["controller"]["success_rate"] == 1.0 and nominal["controller"]["tests"] == 15  # the controller parks from every start
+    assert nominal["learned"]["tests"] == 15 and len(nominal["seed_success"]) == 1
+    text = (tmp_path / "r" / "recipes.md").read_text()
+    assert "## Robustness" in text and "| latency-100ms |" in text and "controller success" in text
