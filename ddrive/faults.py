@@ -10,7 +10,7 @@ points the store and the pipeline mark with :func:`point`. ``DDRIVE_FAULTS`` hol
 
 Point names are ``<artifact>:<stage>`` for writes, where artifact is ``checkpoint``,
 ``run.json``, ``actor.safetensors``, ``episodes.parquet``, ``episodes.mcap``,
-``tests.parquet``, ``tests.mcap`` or ``sweep.json``, and stage is ``partial`` (half the
+``tests.parquet``, ``tests.mcap``, ``sweep.json`` or ``index`` (the store's index tables), and stage is ``partial`` (half the
 bytes are in the temporary file), ``synced`` (all of them, not yet renamed) or ``renamed``
 (in place, not yet recorded); and ``validation`` (a validation has been computed, nothing of
 it written yet). Counters are per process.
@@ -34,6 +34,8 @@ def artifact_kind(path: Path) -> str:
         return "checkpoint"
     if path.parent.name == "sweeps":
         return "sweep.json"
+    if path.parent.name == "index":
+        return "index"
     return path.name
 
 

@@ -9,7 +9,7 @@ import numpy as np
 from gymnasium import spaces
 
 from ddrive.env import check_actions
-from ddrive.errors import ConfigError
+from ddrive.errors import ConfigError, choice_error
 from ddrive.model import (
     DEFAULT_PARAMS,
     DiffDriveParams,
@@ -48,15 +48,20 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
     | ``"Omega"`` | 0 | ω_R, right wheel speed | rad/s | ±1/r ≈ ±38.5 |
     | ``"Omega"`` | 1 | ω_L, left wheel speed | rad/s | ±1/r ≈ ±38.5 |
 
+    ``normalize_actions=True`` (bounded only) gives a ``Box(−1, 1)`` action space instead, scaled
+    to the limits inside: what generic agents and both environment checkers expect.
+
     ## Observation space
 
     | index | observation | unit | range |
     |---|---|---|---|
     | 0 | θ, orientation | rad | [−π, π) |
-    | 1 | x, position | m | (−∞, ∞); the episode ends at \\|x\\| ≥ 2.5 |
-    | 2 | y, position | m | (−∞, ∞); the episode ends at \\|y\\| ≥ 2.5 |
+    | 1 | x, position | m | the world, \\|x\\| < 2.5, and at most one step beyond it when the episode ends there |
+    | 2 | y, position | m | the same for y |
 
-    float32. The environment integrates in float64 internally.
+    float32. The environment integrates in float64 internally. The bound on x and y is
+    2.5 m plus the farthest one step of ΔT can go at the action limits (2.505 m by default);
+    with ``profile="paper"`` actions are unbounded and so are x and y.
 
     ## Rewards
 
@@ -90,7 +95,12 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
     ``input_type`` (``"U"``, ``"Omega"`` or ``"Ω"``; default ``"U"``), ``cost`` (``"c1"``…``"c8"``;
     ``"c8"``), ``delta`` (0.8, 1.0 or 1.2; 0.8), ``profile`` (``"bounded"`` or ``"paper"``;
     ``"bounded"``), ``spawn`` (``"circle"`` or ``"disk"``; ``"circle"``), ``params``
-    (a ``DiffDriveParams``).
+    (a ``DiffDriveParams``), ``render_mode`` (None or ``"rgb_array"``: a top-down drawing of the
+    world, the goal region, the robot and its trail, ``RENDER_SIZE`` pixels square, uint8;
+    ``render_fps`` is 1/ΔT, one frame per step), ``normalize_actions`` (False).
+
+    ``gym.make_vec("ddrive/DiffDrive-v0", num_envs=N)`` builds ``DiffDriveVectorEnv``, the batched
+    NumPy environment the trainers use, with Gymnasium's same-step autoreset.
 
     ## Info
 
@@ -98,7 +108,7 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
     ``omega_v`` (the applied action as ``[ω, v]``).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / DEFAULT_PARAMS.dt)}
 
     def __init__(
         self,
@@ -108,6 +118,8 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         profile: str = "bounded",
         spawn: str = "circle",
         params: DiffDriveParams = DEFAULT_PARAMS,
+        render_mode: str | None = None,
+        normalize_actions: bool = False,
     ) -> None:
         self.input_type = InputType.parse(input_type)
         self.cost = check_cost(cost)
@@ -115,12 +127,16 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         self.profile = Profile.parse(profile)
         self.spawn = Spawn.parse(spawn)
         self.params = params
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise choice_error("render mode", render_mode, [None, *self.metadata["render_modes"]])
+        self.render_mode = render_mode
         self._limits = effective_limits(self.input_type, self.profile, params)
-        self.action_space = spaces.Box(-self._limits.astype(np.float32), self._limits.astype(np.float32), dtype=np.float32)
-        high = np.array([np.pi, np.inf, np.inf], dtype=np.float32)
-        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self._action_scale = action_scale(self._limits, normalize_actions)
+        self.action_space = action_space(self._limits, normalize_actions)
+        self.observation_space = observation_space(self.input_type, self.profile, params)
         self._state = np.zeros(3)
         self._steps = 0
+        self._trail: list[tuple[float, float]] = []
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
@@ -132,18 +148,29 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         else:
             self._state = sample_start_states(self.np_random, 1, self.spawn, self.params)[0]
         self._steps = 0
+        self._trail = [(float(self._state[1]), float(self._state[2]))]
         return self._observation(), self._info(np.zeros(2))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        applied = np.clip(check_actions(np.reshape(action, (1, 2)), 1)[0], -self._limits, self._limits)
+        commanded = check_actions(np.reshape(action, (1, 2)), 1)[0] * self._action_scale
+        applied = np.clip(commanded, -self._limits, self._limits)
         omega_v = to_body(applied, self.input_type, self.params)
         previous = self._state
         self._state = euler_step(previous, omega_v, self.params.dt)
         self._steps += 1
+        self._trail.append((float(self._state[1]), float(self._state[2])))
         r = float(reward(self.cost, self._state, previous, self.delta, self.params))
         terminated = bool(outside_world(self._state, self.params))
         truncated = not terminated and self._steps >= self.params.max_episode_steps
         return self._observation(), r, terminated, truncated, self._info(omega_v)
+
+    def render(self) -> np.ndarray | None:
+        """The top-down drawing (``render_mode="rgb_array"``), or None without a render mode."""
+        if self.render_mode is None:
+            return None
+        from ddrive.render import draw
+
+        return draw(self._state, np.array(self._trail), self.delta, self.params)
 
     @property
     def state(self) -> np.ndarray:
@@ -162,10 +189,40 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         }
 
 
+def action_scale(limits: np.ndarray, normalize: bool) -> np.ndarray:
+    """What an action is multiplied by before it is clipped: 1, or the limits when normalised."""
+    if not normalize:
+        return np.ones(2)
+    if not np.isfinite(limits).all():
+        raise ConfigError("normalize_actions needs bounded actions: the paper profile has no limits to scale [−1, 1] to")
+    return limits
+
+
+def action_space(limits: np.ndarray, normalize: bool) -> spaces.Box:
+    """The physical limits, or [−1, 1]² when normalised (scaled to the limits inside)."""
+    if normalize:
+        action_scale(limits, normalize)
+        return spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    return spaces.Box(-limits.astype(np.float32), limits.astype(np.float32), dtype=np.float32)
+
+
+def observation_space(input_type: InputType, profile: Profile, params: DiffDriveParams) -> spaces.Box:
+    """θ in [−π, π]; x and y within the world and the farthest one step can go past its edge."""
+    limits = effective_limits(input_type, profile, params)
+    speed = limits[1] if input_type is InputType.U else params.wheel_radius * limits[0]
+    reach = params.dt * speed if np.isfinite(speed) else np.inf
+    high = np.array([np.float32(np.pi), params.x_max + reach, params.y_max + reach], dtype=np.float32)
+    return spaces.Box(-high, high, dtype=np.float32)
+
+
 def register_envs() -> None:
-    """Register ``ddrive/DiffDrive-v0`` with Gymnasium (idempotent)."""
+    """Register ``ddrive/DiffDrive-v0`` with Gymnasium (idempotent), with its episode length and
+    its vector entry point (``ddrive.gym_vector.DiffDriveVectorEnv``)."""
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="ddrive.gym_env:DiffDriveEnv", max_episode_steps=None)
+        gym.register(
+            id=ENV_ID, entry_point="ddrive.gym_env:DiffDriveEnv", vector_entry_point="ddrive.gym_vector:DiffDriveVectorEnv",
+            max_episode_steps=DEFAULT_PARAMS.max_episode_steps,
+        )
 
 
 register_envs()

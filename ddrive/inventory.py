@@ -70,6 +70,9 @@ def verify_store(store: Store) -> VerifyReport:
             continue
         report.files += len(record.artifacts) + 1
         report.problems += run_problems(folder, record)
+    from ddrive.store_index import index_problems
+
+    report.problems += index_problems(store)
     return report
 
 

@@ -39,6 +39,7 @@ from ddrive.errors import (
 )
 
 RUN_FILE = "run.json"
+LAYOUT_FILE = "foxglove-layout.json"
 log = logging.getLogger(__name__)
 LOCK_FILE = ".lock"
 RUN_FORMAT = 1
@@ -152,6 +153,24 @@ class Store:
             raise ConfigError(f"cannot create the store at {self.root}: {error.strerror}") from None
         if not os.access(self.runs_dir, os.W_OK):
             raise ConfigError(f"the store at {self.root} is not writable")
+        self._write_layout()
+
+    def _write_layout(self) -> None:
+        """Put ddrive's Foxglove layout beside the runs (``<store>/foxglove-layout.json``), for
+        Foxglove's Layouts → Import from file (docs/artifacts.md); only when it is missing or old."""
+        from importlib import resources
+
+        layout = resources.files("ddrive.data").joinpath("foxglove", "layout.json").read_bytes()
+        target = self.root / LAYOUT_FILE
+        try:
+            if target.read_bytes() == layout:
+                return
+        except OSError:
+            pass
+        with file_lock(self.root / f".{LAYOUT_FILE}.lock", True, "the store's Foxglove layout"):
+            for leftover in self.root.glob(f".{LAYOUT_FILE}{TEMP_MARK}*"):  # of a write that was killed
+                leftover.unlink(missing_ok=True)
+            atomic_write_bytes(target, layout)
 
     def run_ids(self) -> list[str]:
         if not self.runs_dir.is_dir():

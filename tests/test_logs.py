@@ -22,8 +22,8 @@ def test_eval_mcap_has_every_step_of_every_test_valid_against_its_schema(trained
     messages = _messages(result.path / "eval/tests.mcap")
     validators = {topic: jsonschema.Draft7Validator(schema) for topic, schema in mcap_log.schemas().items()}
     expected = sum(row["N"] + 1 for row in tests)
-    for topic in mcap_log.TOPICS:
-        assert sum(1 for m in messages if m[0] == topic) == expected
+    counts = {topic: sum(1 for m in messages if m[0] == topic) for topic in mcap_log.TOPICS}
+    assert counts == {"/tf": expected + 1, "/robot/pose": expected, "/ddrive/step": expected, "/goal": 1, "/robot/footprint": 1}
     for topic, schema_name, _, message in messages:
         assert schema_name == mcap_log.TOPICS[topic]
         validators[topic].validate(message)
@@ -60,7 +60,67 @@ def test_parquet_schemas_and_content(trained_store):
     assert rows[0]["first_step"] == 0 and rows[1]["first_step"] == rows[0]["length"]
     for r in rows:
         assert r["terminated"] != r["truncated"]
-        assert r["mean_reward"] == pytest.approx(r["return"] / r["length"])
+        assert r["mean_reward"] == pytest.approx(r["episode_return"] / r["length"])
     record = read_run_json(result.path)
     assert {r["run_id"] for r in rows} == {record["run_id"]} and len(tests) == 4
     assert json.loads(json.dumps(record["eval"]))["tests"] == 4
+
+
+def _protobuf_json(value, key=""):
+    """Foxglove's JSON encoding in protobuf's JSON mapping: a ``timestamp`` as RFC 3339, a
+    ``lifetime`` as seconds ("0.000000000s")."""
+    import datetime
+
+    if isinstance(value, dict) and set(value) == {"sec", "nsec"}:
+        if key == "lifetime":
+            return f"{value['sec']}.{value['nsec']:09d}s"
+        moment = datetime.datetime.fromtimestamp(value["sec"], datetime.UTC).strftime("%Y-%m-%dT%H:%M:%S")
+        return f"{moment}.{value['nsec']:09d}Z"
+    if isinstance(value, dict):
+        return {k: _protobuf_json(v, k) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_protobuf_json(v, key) for v in value]
+    return value
+
+
+def _official(schema_name: str, message: dict):
+    """The message parsed by Foxglove's own definition of its schema (the foxglove-schemas-protobuf
+    package): an unknown field, a wrong type or a bad enum value is an error."""
+    import importlib
+
+    from google.protobuf import json_format
+
+    name = schema_name.split(".")[1]
+    message_class = getattr(importlib.import_module(f"foxglove_schemas_protobuf.{name}_pb2"), name)
+    return json_format.ParseDict(_protobuf_json(message), message_class())
+
+
+def test_every_foxglove_message_parses_with_foxglove_s_own_schemas_in_rep_105_frames(trained_store):
+    pytest.importorskip("foxglove_schemas_protobuf", reason="Foxglove's schema package (pip install foxglove-schemas-protobuf) is needed")
+    store, result = trained_store
+    messages = _messages(result.path / "eval/tests.mcap")
+    for _topic, schema_name, _, message in messages[:400] + [m for m in messages if m[0] in ("/goal", "/robot/footprint")]:
+        if schema_name.startswith("foxglove."):
+            _official(schema_name, message)
+    frames = {(m[3]["parent_frame_id"], m[3]["child_frame_id"]) for m in messages if m[0] == "/tf"}
+    assert frames == {("map", "odom"), ("odom", "base_link")}
+    assert {m[3]["frame_id"] for m in messages if m[0] == "/robot/pose"} == {"odom"}
+    goal = next(m[3] for m in messages if m[0] == "/goal")["entities"][0]
+    record = read_run_json(result.path)
+    assert goal["frame_id"] == "map" and goal["cylinders"][0]["size"]["x"] == pytest.approx(2 * 0.05 * record["config"]["delta"])
+    footprint = next(m[3] for m in messages if m[0] == "/robot/footprint")["entities"][0]
+    assert footprint["frame_id"] == "base_link" and footprint["frame_locked"] is True
+    wheels = [c["pose"]["position"]["y"] for c in footprint["cylinders"]]
+    assert sorted(wheels) == pytest.approx([-0.033, 0.033])  # 2b apart
+
+
+def test_the_layout_ships_with_the_package_and_lands_beside_each_store(trained_store):
+    store, result = trained_store
+    layout = mcap_log.layout()
+    panel = layout["configById"]["3D!ddrive"]
+    assert panel["followTf"] == "map" and {"/goal", "/robot/footprint", "/robot/pose"} <= set(panel["topics"])
+    paths = [p["value"] for k, v in layout["configById"].items() if k.startswith("Plot!") for p in v["paths"]]
+    assert {"/ddrive/step.x", "/ddrive/step.y", "/ddrive/step.theta", "/ddrive/step.reward"} <= set(paths)
+    assert json.loads((store.root / "foxglove-layout.json").read_text()) == layout
+    referenced = {layout["layout"]["first"], layout["layout"]["second"]["first"], layout["layout"]["second"]["second"]["first"], layout["layout"]["second"]["second"]["second"]}
+    assert referenced == set(layout["configById"])  # every panel is placed, and every placed panel is configured

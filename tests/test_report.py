@@ -11,7 +11,7 @@ from ddrive.cli import app
 from ddrive.controllers import AicardiController
 from ddrive.env import RobotSpec
 from ddrive.logs import mcap_log
-from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA, build_table, table_bytes
+from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA, build_table, factor_values, table_bytes
 from ddrive.model import start_states_from_uniforms
 from ddrive.report.build import build_report
 from ddrive.report.tables import StoreTests, check_claims, paper_results
@@ -25,14 +25,14 @@ def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, succe
     run_id = f"{recipe + '-' if recipe else ''}{input_type}-{cost}-{noise}-d{delta}-s{seed}-synthetic"
     folder = store.run_dir(run_id)
     n = len(j_values)
-    factors = {"run_id": run_id, "input_type": input_type, "cost": cost, "noise": noise, "delta": delta, "seed": seed, "profile": "bounded"}
+    factors = factor_values({"input_type": input_type, "cost": cost, "noise": noise, "delta": delta, "seed": seed, "profile": "bounded", "recipe": recipe or "paper"}, run_id)
     columns = {"test": list(range(n)), "start_theta": [0.0] * n, "start_x": [1.0] * n, "start_y": [0.0] * n, "N": [800] * n}
     columns |= {name: list(map(float, j_values)) for name in ("J_xy", "J_q", "J_qk", "J_a")}
     columns |= {"final_d": [0.1] * n, "final_alpha": [0.1] * n, "success": success or [False] * n, "escaped": [False] * n}
     record = {"format": RUN_FORMAT, "run_id": run_id, "config_hash": "synthetic", "config": {"recipe": recipe} if recipe else {}, "versions": {}, "status": "done", "artifacts": {}, "timings": {}}
     sha = atomic_write_bytes(folder / "eval/tests.parquet", table_bytes(build_table(TESTS_SCHEMA, columns, factors)))
     record["artifacts"]["eval/tests.parquet"] = {"sha256": sha, "bytes": (folder / "eval/tests.parquet").stat().st_size}
-    episodes = {"episode": [0, 1], "first_step": [0, 800], "length": [800, 800], "return": [-80.0, -40.0], "mean_reward": [-0.1, -0.05],
+    episodes = {"episode": [0, 1], "first_step": [0, 800], "length": [800, 800], "episode_return": [-80.0, -40.0], "mean_reward": [-0.1, -0.05],
                 "terminated": [False] * 2, "truncated": [True] * 2, "final_d": [0.5] * 2, "final_alpha": [0.1] * 2, "in_goal": [False] * 2}
     sha = atomic_write_bytes(folder / "train/episodes.parquet", table_bytes(build_table(EPISODES_SCHEMA, episodes, factors)))
     record["artifacts"]["train/episodes.parquet"] = {"sha256": sha, "bytes": (folder / "train/episodes.parquet").stat().st_size}

@@ -8,7 +8,7 @@ import typer
 
 from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
-app = typer.Typer(help="Inspect and look after an artifact store: ls, show, verify, gc.", no_args_is_help=True, rich_markup_mode=None)
+app = typer.Typer(help="Inspect and look after an artifact store: ls, show, verify, index, gc.", no_args_is_help=True, rich_markup_mode=None)
 
 
 @app.command("ls", short_help="List the runs with their status and results.")
@@ -24,7 +24,7 @@ def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = F
     if json_output:
         print_json(rows)
         return
-    table = Table(title=f"{len(rows)} runs in {store}")
+    table = Table(title=f"{len(rows)} run{'' if len(rows) == 1 else 's'} in {store}")
     for column in ("run", "status", "step", "success", "J̄_xy"):
         table.add_column(column, justify="left" if column in ("run", "status") else "right")
     for r in rows:
@@ -72,6 +72,23 @@ def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption =
         stderr_console.print(f"{report.runs} runs, {report.files} files checked, {len(report.problems)} problems")
     if report.problems:
         raise CorruptArtifactError(f"{len(report.problems)} damaged files in store {store}")
+
+
+@app.command("index", short_help="Rebuild the store's tables for pandas, polars and duckdb.")
+def index_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
+    """Rebuild <store>/index/{runs,tests,episodes,suites}.parquet from every run's verified files:
+    one file per kind, with every config column, for pandas, polars and duckdb (docs/artifacts.md)."""
+    from ddrive.cli.common import print_json, stderr_console
+    from ddrive.store import Store
+    from ddrive.store_index import build_index
+
+    report = build_index(Store(store))
+    if json_output:
+        print_json(report.to_dict())
+        return
+    rows = ", ".join(f"{n:,} {name}" for name, n in report.rows.items())
+    skipped = f"; {len(report.skipped)} damaged files left out" if report.skipped else ""
+    stderr_console.print(f"Indexed {report.runs} runs: {rows}{skipped} → {report.folder}")
 
 
 @app.command("gc", short_help="Remove finished runs' checkpoints and temporary files.")

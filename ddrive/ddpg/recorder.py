@@ -6,7 +6,7 @@ import numpy as np
 
 from ddrive.model import distance, heading_error
 
-EPISODE_COLUMNS = ("episode", "first_step", "length", "return", "terminated", "truncated", "final_d", "final_alpha", "in_goal")
+EPISODE_COLUMNS = ("episode", "first_step", "length", "episode_return", "terminated", "truncated", "final_d", "final_alpha", "in_goal")
 STEP_COLUMNS = ("episode", "k", "global_step", "theta", "x", "y", "action0", "action1", "omega", "v", "reward")
 
 
@@ -74,7 +74,7 @@ class EpisodeRecorder:
         rows = self.rows[member]
         columns = {name: np.array([r[i] for r in rows]) for i, name in enumerate(EPISODE_COLUMNS)}
         if rows:
-            columns["mean_reward"] = columns["return"] / columns["length"]
+            columns["mean_reward"] = columns["episode_return"] / columns["length"]
         else:
             columns = {name: np.zeros(0) for name in EPISODE_COLUMNS} | {"mean_reward": np.zeros(0)}
         return columns

@@ -1,10 +1,20 @@
-"""MCAP logs of robot steps with Foxglove schemas (JSON encoding, zstd chunks).
+"""MCAP logs of robot steps with Foxglove schemas (JSON encoding, zstd chunks), ready to watch.
 
-Topics: ``/tf`` (``foxglove.FrameTransform``, world → base_link), ``/robot/pose``
-(``foxglove.PoseInFrame`` in ``world``) and ``/ddrive/step`` (``ddrive.Step``, below). Log
-time is simulated time: ``k·ΔT`` from the start of the run for training episodes; for
+Frames follow REP 105: ``map`` (the world; the goal is its origin) → ``odom`` (the same, as the
+simulated odometry does not drift) → ``base_link`` (the robot). Topics:
+
+- ``/tf`` (``foxglove.FrameTransform``): ``map`` → ``odom`` once at the start, then ``odom`` →
+  ``base_link`` at every step;
+- ``/robot/pose`` (``foxglove.PoseInFrame``): the pose in ``odom``;
+- ``/goal`` (``foxglove.SceneUpdate``, once): in ``map``, the goal region Q_s (a disc of d_s),
+  its heading tolerance ±α_s, the goal heading and the world's walls;
+- ``/robot/footprint`` (``foxglove.SceneUpdate``, once, locked to ``base_link``): the body, its
+  wheels 2b apart and its heading;
+- ``/ddrive/step`` (``ddrive.Step``, below).
+
+Log time is simulated time: ``k·ΔT`` from the start of the run for training episodes; for
 validation tests, test i's step k is logged at ``(i·(T + 1) + k)·ΔT`` with T the step limit,
-so tests play one after another.
+so tests play one after another. ``ddrive/data/foxglove/layout.json`` opens them in Foxglove.
 """
 
 from __future__ import annotations
@@ -36,22 +46,81 @@ STEP_SCHEMA = {
     "required": ["k", "theta", "x", "y", "action", "omega", "v", "reward"],
 }
 
-TOPICS = {"/tf": "foxglove.FrameTransform", "/robot/pose": "foxglove.PoseInFrame", "/ddrive/step": "ddrive.Step"}
+TOPICS = {
+    "/tf": "foxglove.FrameTransform", "/robot/pose": "foxglove.PoseInFrame", "/ddrive/step": "ddrive.Step",
+    "/goal": "foxglove.SceneUpdate", "/robot/footprint": "foxglove.SceneUpdate",
+}
+STEP_TOPICS = ("/tf", "/robot/pose", "/ddrive/step")
+"""The topics with a message at every step (``/tf`` has one more, map → odom, at the start)."""
+MAP, ODOM, BASE = "map", "odom", "base_link"
 
 
 def foxglove_schema(name: str) -> dict:
-    """A Foxglove JSON schema embedded in the package (``FrameTransform`` or ``PoseInFrame``)."""
+    """A Foxglove JSON schema embedded in the package (``FrameTransform``, ``PoseInFrame`` or ``SceneUpdate``)."""
     text = resources.files("ddrive.data").joinpath("foxglove", f"{name}.json").read_text()
     return json.loads(text)
 
 
+def layout() -> dict:
+    """The Foxglove layout shipped with ddrive: a 3D view following the robot, plots of the state,
+    the action and the reward, and the raw step messages."""
+    return json.loads(resources.files("ddrive.data").joinpath("foxglove", "layout.json").read_text())
+
+
 def schemas() -> dict[str, dict]:
     """The JSON schema of each topic."""
+    scene = foxglove_schema("SceneUpdate")
     return {
         "/tf": foxglove_schema("FrameTransform"),
         "/robot/pose": foxglove_schema("PoseInFrame"),
         "/ddrive/step": STEP_SCHEMA,
+        "/goal": scene,
+        "/robot/footprint": scene,
     }
+
+
+_ZERO = {"sec": 0, "nsec": 0}
+_IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+def _colour(r: float, g: float, b: float, a: float = 1.0) -> dict:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def _yaw(theta: float, x: float = 0.0, y: float = 0.0, z: float = 0.0) -> dict:
+    return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(theta / 2), "w": math.cos(theta / 2)}}
+
+
+def _entity(frame: str, name: str, locked: bool, **primitives: list) -> dict:
+    empty: dict[str, list] = {k: [] for k in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")}
+    return {"timestamp": _ZERO, "frame_id": frame, "id": name, "lifetime": _ZERO, "frame_locked": locked, "metadata": []} | empty | primitives
+
+
+def goal_scene(delta: float, x_max: float, y_max: float) -> dict:
+    """The goal region Q_s of δ, its heading tolerance, the goal heading and the walls, in ``map``."""
+    from ddrive.rewards import vicinity
+
+    goal = vicinity(delta)
+    disc = {"pose": _IDENTITY, "size": {"x": 2 * goal.d_s, "y": 2 * goal.d_s, "z": 0.002}, "bottom_scale": 1.0, "top_scale": 1.0, "color": _colour(0.16, 0.63, 0.24, 0.5)}
+    wedge = [{"x": 0.3 * math.cos(a), "y": 0.3 * math.sin(a), "z": 0.0} for a in (goal.alpha_s, -goal.alpha_s)]
+    tolerance = {"type": 0, "pose": _IDENTITY, "thickness": 0.006, "scale_invariant": False, "points": [wedge[0], {"x": 0.0, "y": 0.0, "z": 0.0}, wedge[1]], "color": _colour(0.16, 0.63, 0.24), "colors": [], "indices": []}
+    corners = [{"x": sx * x_max, "y": sy * y_max, "z": 0.0} for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+    walls = {"type": 1, "pose": _IDENTITY, "thickness": 0.02, "scale_invariant": False, "points": corners, "color": _colour(0.25, 0.25, 0.25), "colors": [], "indices": []}
+    heading = {"pose": _IDENTITY, "shaft_length": 0.15, "shaft_diameter": 0.01, "head_length": 0.05, "head_diameter": 0.03, "color": _colour(0.16, 0.63, 0.24)}
+    label = {"pose": _yaw(0.0, 0.0, -0.12, 0.0), "billboard": True, "font_size": 14.0, "scale_invariant": True, "color": _colour(0.1, 0.1, 0.1), "text": f"goal: d ≤ {goal.d_s:g} m, |θ| ≤ {math.degrees(goal.alpha_s):g}°"}
+    return {"deletions": [], "entities": [_entity(MAP, "goal", False, cylinders=[disc], lines=[tolerance, walls], arrows=[heading], texts=[label])]}
+
+
+def footprint_scene(half_track: float, wheel_radius: float) -> dict:
+    """The robot in ``base_link``, locked to it: the body, the two wheels 2b apart and the heading."""
+    body = {"pose": _yaw(0.0, 0.0, 0.0, wheel_radius), "size": {"x": 0.09, "y": 2 * half_track * 0.8, "z": 0.03}, "color": _colour(0.78, 0.2, 0.16, 0.9)}
+    wheels = [
+        {"pose": {"position": {"x": 0.0, "y": side * half_track, "z": wheel_radius}, "orientation": {"x": math.sqrt(0.5), "y": 0.0, "z": 0.0, "w": math.sqrt(0.5)}},
+         "size": {"x": 2 * wheel_radius, "y": 2 * wheel_radius, "z": 0.01}, "bottom_scale": 1.0, "top_scale": 1.0, "color": _colour(0.15, 0.15, 0.15)}
+        for side in (1, -1)
+    ]
+    heading = {"pose": _yaw(0.0, 0.0, 0.0, wheel_radius + 0.02), "shaft_length": 0.08, "shaft_diameter": 0.008, "head_length": 0.03, "head_diameter": 0.02, "color": _colour(0.78, 0.2, 0.16)}
+    return {"deletions": [], "entities": [_entity(BASE, "robot", True, cubes=[body], cylinders=wheels, arrows=[heading])]}
 
 
 def _json_number(value: float) -> str:
@@ -70,11 +139,15 @@ def write_steps(
     rewards: np.ndarray,
     dt: float,
     metadata: dict[str, str] | None = None,
+    delta: float = 0.8,
+    robot: tuple[float, float] = (0.026, 0.033),
+    world: tuple[float, float] = (2.5, 2.5),
 ) -> bytes:
-    """An MCAP file's bytes with one message per topic for each row.
+    """An MCAP file's bytes: the scenes and map → odom once, then one message per step topic for each row.
 
     ``index_name`` is ``"episode"`` or ``"test"``; ``log_step`` is the step count whose
-    ``·ΔT`` is the log time; NaN actions and rewards are written as null.
+    ``·ΔT`` is the log time; NaN actions and rewards are written as null. ``delta`` draws the
+    goal region, ``robot`` is (wheel radius, half-track) and ``world`` (x_max, y_max), in m.
     """
     from mcap.writer import CompressionType, Writer
 
@@ -90,6 +163,12 @@ def write_steps(
     columns = [np.asarray(c, dtype=float).tolist() for c in (index, k, log_step, states[:, 0], states[:, 1], states[:, 2], actions[:, 0], actions[:, 1], omega_v[:, 0], omega_v[:, 1], rewards)]
     tf, pose, step_channel = channels["/tf"], channels["/robot/pose"], channels["/ddrive/step"]
     add = writer.add_message
+    start = int(round(columns[2][0] * dt * 1e9)) if columns[2] else 0
+    fixed = {"timestamp": {"sec": start // 1_000_000_000, "nsec": start % 1_000_000_000}, "parent_frame_id": MAP, "child_frame_id": ODOM,
+             "translation": {"x": 0.0, "y": 0.0, "z": 0.0}, "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+    add(tf, log_time=start, publish_time=start, sequence=0, data=json.dumps(fixed).encode())
+    add(channels["/goal"], log_time=start, publish_time=start, sequence=0, data=json.dumps(goal_scene(delta, *world)).encode())
+    add(channels["/robot/footprint"], log_time=start, publish_time=start, sequence=0, data=json.dumps(footprint_scene(robot[1], robot[0])).encode())
     for row, (i, kk, s, theta, x, y, a0, a1, omega, v, r) in enumerate(zip(*columns, strict=True)):
         t = int(round(s * dt * 1e9))
         stamp = f'{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}'
@@ -100,10 +179,10 @@ def write_steps(
             f'{{"{index_name}":{int(i)},"k":{int(kk)},"theta":{theta!r},"x":{x!r},"y":{y!r},"action":{action},'
             f'"omega":{_json_number(omega)},"v":{_json_number(v)},"reward":{_json_number(r)}}}'
         )
-        add(tf, log_time=t, publish_time=t, sequence=row, data=(
-            f'{{"timestamp":{stamp},"parent_frame_id":"world","child_frame_id":"base_link","translation":{position},"rotation":{rotation}}}'
+        add(tf, log_time=t, publish_time=t, sequence=row + 1, data=(
+            f'{{"timestamp":{stamp},"parent_frame_id":"{ODOM}","child_frame_id":"{BASE}","translation":{position},"rotation":{rotation}}}'
         ).encode())
-        add(pose, log_time=t, publish_time=t, sequence=row, data=f'{{"timestamp":{stamp},"frame_id":"world","pose":{{"position":{position},"orientation":{rotation}}}}}'.encode())
+        add(pose, log_time=t, publish_time=t, sequence=row, data=f'{{"timestamp":{stamp},"frame_id":"{ODOM}","pose":{{"position":{position},"orientation":{rotation}}}}}'.encode())
         add(step_channel, log_time=t, publish_time=t, sequence=row, data=step.encode())
     writer.finish()
     return buffer.getvalue()

@@ -72,7 +72,7 @@ def build_report(store: Store, out: Path, where_items: list[str] | None = None, 
         raise NotFoundError(f"no validation tests in store {store.root} match --where {' '.join(where_items or [])}")
     episodes = load_episodes(store, where)
     runs = [(folder, record) for folder, record in readable_records(store) if record.recipe == "paper"]
-    data = StoreTests(tests, {record.run_id: int(record.config.get("steps", 0)) for _, record in runs})
+    data = StoreTests(tests, {record.run_id: int(record.config["steps"]) for _, record in runs if "steps" in record.config})
     tables = paper_tables(data)
     claims = check_claims(data)
     n_tests = int(pc.max(tests["test"]).as_py()) + 1 if tests.num_rows else 0

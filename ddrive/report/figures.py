@@ -128,6 +128,8 @@ def fig7_orientation_error(path: Path, trajectories: list[dict[str, np.ndarray]]
 
 def fig8_learning(path: Path, episodes: pa.Table) -> Path:
     """Mean reward per episode against the episode, by input and cost, with a band across seeds."""
+    from matplotlib.ticker import MaxNLocator
+
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=False)
     data = episodes.select(["input_type", "cost", "seed", "episode", "mean_reward"])
@@ -146,6 +148,7 @@ def fig8_learning(path: Path, episodes: pa.Table) -> Path:
             ax.plot(mean, label=cost, linewidth=1)
             ax.fill_between(np.arange(n_episodes), low, high, alpha=0.15)
         ax.set(xlabel="training episode", ylabel="mean reward per step (–)", title=f"input {input_type}", yscale="symlog")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # episodes are whole
         if ax.lines:
             ax.legend(ncol=2, fontsize=8)
     fig.suptitle("Fig. 8 — mean reward per episode during learning (band: range across seeds)")

@@ -129,7 +129,7 @@ def _section_title(section: dict[str, Any]) -> str:
     group = ", ".join(f"{k.replace('_type', '')} {v}" for k, v in section["group"].items())
     steps = ", ".join(f"{s:,}" for s in section["steps"])
     return (
-        f"Suite {section['suite']} — {group}: {section['runs']} runs ({section['seeds']} seeds, {steps} transitions each), "
+        f"Suite {section['suite']} — {group}: {_count(section['runs'], 'run')} ({_count(section['seeds'], 'seed')}, {steps} transitions each), "
         f"{section['tests_per_scenario']} tests per scenario and run, beside the {section['controller']} controller on the same starts"
     )
 
@@ -141,7 +141,14 @@ def _claim_line(claim: Claim) -> str:
 def _meta_line(meta: dict[str, Any]) -> str:
     where = " filtered by " + ", ".join(meta["where"]) if meta["where"] else ""
     steps = ", ".join(f"{s:,}" for s in meta["steps"])
-    return f"Store `{meta['store']}`{where}: {meta['runs']} runs ({meta['seeds']} seeds, {steps} transitions each), {meta['tests']} validation tests."
+    return (
+        f"Store `{meta['store']}`{where}: {_count(meta['runs'], 'run')} ({_count(meta['seeds'], 'seed')}, {steps or '—'} transitions each), "
+        f"{_count(meta['tests'], 'validation test')}."
+    )
+
+
+def _count(n: int, what: str) -> str:
+    return f"{n:,} {what}{'' if n == 1 else 's'}"
 
 
 EXPLAIN = (

@@ -150,7 +150,14 @@ def episodes_mcap(config: TrainConfig, steps: np.ndarray) -> bytes:
         rewards=steps[:, 10],
         dt=config.robot.dt,
         metadata={"run_id": config.run_id, "kind": "training episodes"},
+        **_scene(config),
     )
+
+
+def _scene(config: TrainConfig) -> dict[str, Any]:
+    """What the logs draw besides the robot's path: the run's goal region, robot and world."""
+    r = config.robot
+    return {"delta": config.delta, "robot": (r.wheel_radius, r.half_track), "world": (r.x_max, r.y_max)}
 
 
 # --- validation tests ---------------------------------------------------------------------------
@@ -187,4 +194,5 @@ def tests_mcap(config: TrainConfig, validation: Validation, eval_seed: int) -> b
         rewards=rewards,
         dt=config.robot.dt,
         metadata={"run_id": config.run_id, "kind": "validation tests", "eval_seed": str(eval_seed)},
+        **_scene(config),
     )

@@ -123,6 +123,7 @@ def evaluate_controller_suite(name: str, input_type: str, delta: float, store: S
 
     from ddrive.controllers import make_controller
     from ddrive.env import RobotSpec
+    from ddrive.logs.tables import controller_factors
     from ddrive.runs.validation import controller_label
 
     chosen = scenarios(suite, names)
@@ -133,7 +134,7 @@ def evaluate_controller_suite(name: str, input_type: str, delta: float, store: S
     label = controller_label(name, spec.input_type.value, spec.delta)
     folder = store.root / "controllers" / label
     results = [(scenario, run_scenario(policy, scenario, [spec], n_tests, 1, DEFAULT_PARAMS)[1][0]) for scenario in chosen]
-    factors = {"run_id": label, "input_type": spec.input_type.value, "cost": "", "noise": "", "delta": spec.delta, "seed": 0, "profile": "bounded"}
+    factors = controller_factors(label, spec.input_type.value, spec.delta)
     data = _table_bytes(factors, results)
     relative = f"suite-{suite}.parquet"
     atomic_write_bytes(folder / relative, data)

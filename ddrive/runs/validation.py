@@ -122,7 +122,7 @@ def evaluate_controller(name: str, input_type: str, delta: float, store: Store, 
     """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
     from ddrive.controllers import make_controller
     from ddrive.env import RobotSpec
-    from ddrive.logs.tables import TESTS_SCHEMA, build_table, table_bytes
+    from ddrive.logs.tables import TESTS_SCHEMA, build_table, controller_factors, table_bytes
 
     check_tests(n_tests)
     spec = RobotSpec(InputType.parse(input_type), "c1", delta)
@@ -132,7 +132,7 @@ def evaluate_controller(name: str, input_type: str, delta: float, store: Store, 
     folder = store.root / "controllers" / label
     validation = validate_many(controller, [spec], n_tests)[0]
     rows = validation.rows()
-    factors = {"run_id": label, "input_type": spec.input_type.value, "cost": "", "noise": "", "delta": spec.delta, "seed": 0, "profile": "bounded"}
+    factors = controller_factors(label, spec.input_type.value, spec.delta)
     columns = {key: [row[key] for row in rows] for key in rows[0]}
     data = table_bytes(build_table(TESTS_SCHEMA, columns, factors))
     atomic_write_bytes(folder / TESTS_PARQUET, data)

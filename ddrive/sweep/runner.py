@@ -127,6 +127,9 @@ def run_sweep(
     if leftovers:
         work_chunk([c.to_dict() for c in leftovers], str(store.root), asdict(options), n_tests, report=tracker.event)
     runs = _write_record(record_path, identity, spec, shard_index, shard_count, configs, store, started_at, time.perf_counter() - started)
+    from ddrive.store_index import build_index
+
+    build_index(store)  # one table per kind for pandas, polars and duckdb
     counts: dict[str, int] = {}
     for run in runs:
         counts[run["status"]] = counts.get(run["status"], 0) + 1

@@ -1,0 +1,95 @@
+"""``gym.make_vec("ddrive/DiffDrive-v0", num_envs=N)``: the batched NumPy environment as a Gymnasium VectorEnv.
+
+``BatchedDiffDrive`` steps every robot in one NumPy call and resets a robot whose episode ended
+in the same call, so the vector environment uses Gymnasium's same-step autoreset
+(``AutoresetMode.SAME_STEP``): the observation returned for an ended robot is its new start,
+its last observation is in ``info["final_obs"]`` (and its info in ``info["final_info"]``), with
+the masks ``info["_final_obs"]`` and ``info["_final_info"]`` (https://farama.org/Vector-Autoreset-Mode).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ddrive.env import BatchedDiffDrive, RobotSpec
+from ddrive.errors import ConfigError
+from ddrive.gym_env import action_scale, action_space, observation_space
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Spawn, distance, effective_limits, heading_error
+from ddrive.rewards import check_cost, check_delta
+
+
+class DiffDriveVectorEnv(VectorEnv):
+    """``num_envs`` robots of one input type, cost, δ, profile and spawn, stepped as one batch."""
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        input_type: str = "U",
+        cost: str = "c8",
+        delta: float = 0.8,
+        profile: str = "bounded",
+        spawn: str = "circle",
+        params: DiffDriveParams = DEFAULT_PARAMS,
+        normalize_actions: bool = False,
+        max_episode_steps: int | None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if max_episode_steps is not None and max_episode_steps != params.max_episode_steps:
+            from dataclasses import replace
+
+            params = replace(params, max_episode_steps=int(max_episode_steps))
+        self.num_envs = num_envs
+        self.params = params
+        self.spec_of_robots = RobotSpec(InputType.parse(input_type), check_cost(cost), check_delta(delta), Profile.parse(profile), Spawn.parse(spawn))
+        limits = effective_limits(self.spec_of_robots.input_type, self.spec_of_robots.profile, params)
+        self._scale = action_scale(limits, normalize_actions)
+        self.single_action_space = action_space(limits, normalize_actions)
+        self.single_observation_space = observation_space(self.spec_of_robots.input_type, self.spec_of_robots.profile, params)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self._env: BatchedDiffDrive | None = None
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Every robot starts a new episode: robot i's episodes are those of seed ``seed + i``
+        (a fresh seed when none is given). ``options={"state": (num_envs, 3)}`` starts from given states."""
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        seeds = list(seed) if isinstance(seed, list) else [int(seed) + i for i in range(self.num_envs)]
+        if len(seeds) != self.num_envs:
+            raise ConfigError(f"reset needs one seed or {self.num_envs} seeds, got {len(seeds)}")
+        self._env = BatchedDiffDrive([self.spec_of_robots] * self.num_envs, seeds, self.params)
+        state = self._env.reset(options.get("state") if options else None)
+        return state.astype(np.float32), self._info(state, np.zeros((self.num_envs, 2)))
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if self._env is None:
+            raise ConfigError("call reset() before step()")
+        out = self._env.step(np.asarray(actions, dtype=float).reshape(self.num_envs, 2) * self._scale)
+        ended = out.terminated | out.truncated
+        # as SyncVectorEnv's same-step autoreset: a restarted robot's info is its reset's, the step's goes to final_info
+        info = self._info(out.state, np.where(ended[:, None], 0.0, out.omega_v))
+        if ended.any():
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(ended):
+                final_obs[i] = out.final_state[i].astype(np.float32)
+            final_info = self._info(out.final_state, out.omega_v)
+            for key in [k for k in final_info if k.startswith("_")]:
+                final_info[key] = ended.copy()
+            info |= {"final_obs": final_obs, "_final_obs": ended.copy(), "final_info": final_info, "_final_info": ended.copy()}
+        return out.state.astype(np.float32), out.reward.astype(np.float64), out.terminated.copy(), out.truncated.copy(), info
+
+    def _info(self, state: np.ndarray, omega_v: np.ndarray) -> dict[str, Any]:
+        from ddrive.rewards import in_goal
+
+        every = np.ones(self.num_envs, dtype=bool)
+        return {
+            "d": distance(state), "_d": every, "alpha": heading_error(state), "_alpha": every,
+            "in_goal": in_goal(state, self.spec_of_robots.delta), "_in_goal": every.copy(), "omega_v": np.asarray(omega_v, dtype=float), "_omega_v": every.copy(),
+        }

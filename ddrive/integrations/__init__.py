@@ -1,0 +1,1 @@
+"""Adapters to other libraries' interfaces (imported only when asked for)."""
