@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -29,7 +30,7 @@ from ddrive.model import (
     start_states_from_uniforms,
     wheels_to_body,
 )
-from ddrive.rewards import COSTS, c_out, check_cost, check_delta, in_goal
+from ddrive.rewards import COSTS, c_out, check_cost, check_delta, in_goal, thresholds
 
 SPAWN_STREAM = "spawn"
 
@@ -93,8 +94,24 @@ class BatchStep:
     """(P,) the step's index within that episode, from 1."""
 
 
+class HeldPeriodLoop(Protocol):
+    """The held steps of one control period of every robot, computed elsewhere (the native
+    engine's loop, ``ddrive.ddpg.native.held``) with exactly ``step_held``'s arithmetic.
+
+    Given the states (P, 3), the held ``[ω, v]`` (P, 2), the periods (P,) and the episodes'
+    step counts (P,), it returns the summed rewards, the final states, terminated, truncated
+    and the step counts at the period's end; restarting ended episodes is left to the env."""
+
+    def __call__(
+        self, state: np.ndarray, omega_v: np.ndarray, repeat: np.ndarray, episode_step: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
+
+
 class BatchedDiffDrive:
     """P robots stepped together; see the module docstring."""
+
+    held_period_loop: HeldPeriodLoop | None = None
+    """If set, ``step_held`` runs its periods there instead of NumPy step by step (same bits)."""
 
     def __init__(
         self,
@@ -183,16 +200,19 @@ class BatchedDiffDrive:
         episode_index, episode_step = self.episode_index.copy(), self.episode_step.copy()
         truncated = (self.episode_step >= self.params.max_episode_steps) & ~terminated
         goal = in_goal(q_next, self._delta_arg)
-        state = q_next
-        done = terminated | truncated
-        if done.any():
-            robots = np.flatnonzero(done)
-            self.episode_index[robots] += 1
-            self.episode_step[robots] = 0
-            state = q_next.copy()
-            state[robots] = self.start_states(robots, self.episode_index[robots])
-        self.state = state
+        state = self.state = self._restarted(q_next, terminated | truncated)
         return BatchStep(state, q_next, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
+
+    def _restarted(self, reached: np.ndarray, ended: np.ndarray) -> np.ndarray:
+        """The states to act on next: ``reached``, with the ended robots' next episodes started."""
+        if not ended.any():
+            return reached
+        robots = np.flatnonzero(ended)
+        self.episode_index[robots] += 1
+        self.episode_step[robots] = 0
+        state = reached.copy()
+        state[robots] = self.start_states(robots, self.episode_index[robots])
+        return state
 
     def step_held(self, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
         """Hold each robot's action for ``repeat[i]`` steps of ΔT (its control period) or until its
@@ -201,6 +221,8 @@ class BatchedDiffDrive:
         A robot whose period is over (or whose episode ended and restarted) waits: its state
         and episode clock stay as they are while the others take further steps.
         """
+        if self.held_period_loop is not None:
+            return self._step_held_with(self.held_period_loop, actions, repeat)
         first = self.step(actions)
         if repeat.max() == 1:
             return first
@@ -216,6 +238,28 @@ class BatchedDiffDrive:
             active &= ~(now_terminated | now_truncated) & (repeat > k + 1)
         goal = in_goal(final_state, self._delta_arg)
         return BatchStep(self.state, final_state, reward, terminated, truncated, first.applied_action, first.omega_v, goal, first.episode_index, episode_step)
+
+    def _step_held_with(self, loop: HeldPeriodLoop, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
+        """``step_held`` with the held steps run by ``loop``; the restarts as ``step`` does them."""
+        actions = check_actions(actions, self.n_robots)
+        applied = np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
+        omega_v = self.to_body(applied)
+        episode_index = self.episode_index.copy()
+        reward, final_state, terminated, truncated, episode_step = loop(self.state, omega_v, repeat, self.episode_step)
+        self.episode_step = episode_step.copy()
+        state = self.state = self._restarted(final_state, terminated | truncated)
+        goal = in_goal(final_state, self._delta_arg)
+        return BatchStep(state, final_state, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
+
+    def loop_settings(self) -> dict[str, np.ndarray | float | int]:
+        """What a ``HeldPeriodLoop`` needs of the robots: cost numbers 1…8, d_s and α_s per
+        robot, and the world limits, time step and time limit."""
+        d_s, alpha_s = thresholds(self._delta)
+        return {
+            "cost": np.array([int(s.cost[1:]) for s in self.specs], dtype=np.int32),
+            "d_s": np.array(d_s, dtype=np.float64), "alpha_s": np.array(alpha_s, dtype=np.float64),
+            "x_max": self.params.x_max, "y_max": self.params.y_max, "dt": self.params.dt, "max_episode_steps": self.params.max_episode_steps,
+        }
 
     def _held_substep(
         self, omega_v: np.ndarray, active: np.ndarray, reward: np.ndarray, final_state: np.ndarray, episode_step: np.ndarray

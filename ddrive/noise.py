@@ -75,10 +75,17 @@ class BatchedNoise:
         self._step_draws = rng.StepDraws(rng.stream_keys(seeds, STEP_STREAM), action_dim, normal=True)
         self._reset_keys = rng.stream_keys(seeds, RESET_STREAM)
         self.ou_state = np.zeros((len(params), action_dim))
+        self._settled: tuple[int, np.ndarray] | None = None
 
     def sigma_at(self, step: int) -> np.ndarray:
         """σ_n of every member and action component, (P, action_dim)."""
-        return annealed_sigma(self.sigma, self.anneal_steps, step, self.floor)
+        if self._settled is not None and step >= self._settled[0]:
+            return self._settled[1]
+        sigma = annealed_sigma(self.sigma, self.anneal_steps, step, self.floor)
+        if step >= self.anneal_steps.max():  # every member at its floor from here on: σ stays as it is
+            self._settled = (step, sigma)
+            sigma.flags.writeable = False
+        return sigma
 
     def restart(self, members: np.ndarray, episodes: np.ndarray, step: int) -> None:
         """Restart the OU state of ``members`` for their episode ``episodes`` at global step ``step``."""

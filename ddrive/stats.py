@@ -117,3 +117,53 @@ def combine(verdicts: Sequence[str]) -> str:
     if verdicts and all(v == SUPPORTED for v in verdicts):
         return SUPPORTED
     return INCONCLUSIVE
+
+
+# --- aggregates over runs, as rliable defines them (Agarwal et al., 2021) ---------------------
+#
+# A score matrix is [runs, tasks]: one score per run (seed) and task (here an input type). The
+# interquartile mean (IQM) is the mean of the middle 50 % of all scores; the probability of
+# improvement P(X > Y) is, per task, the chance that a random run of X scores above a random
+# run of Y (ties count half), averaged over tasks. Intervals come from the stratified
+# bootstrap: runs are resampled with replacement within each task.
+
+
+def iqm(scores: np.ndarray) -> float:
+    """The 25 %-trimmed mean of every score (``rliable.metrics.aggregate_iqm``)."""
+    from scipy.stats import trim_mean
+
+    return float(trim_mean(np.asarray(scores, dtype=float), proportiontocut=0.25, axis=None))
+
+
+def mean_score(scores: np.ndarray) -> float:
+    """The mean over tasks of each task's mean score (``rliable.metrics.aggregate_mean``)."""
+    return float(np.mean(np.mean(np.asarray(scores, dtype=float), axis=0)))
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """P(X > Y) averaged over tasks (``rliable.metrics.probability_of_improvement``): per task the
+    Mann–Whitney U statistic of X's runs against Y's over the number of pairs, ties counting ½."""
+    x, y = np.atleast_2d(np.asarray(x, dtype=float)), np.atleast_2d(np.asarray(y, dtype=float))
+    per_task = []
+    for task in range(x.shape[1]):
+        a, b = x[:, task][:, None], y[:, task][None, :]
+        per_task.append(float(((a > b) + 0.5 * (a == b)).mean()))
+    return float(np.mean(per_task))
+
+
+def stratified_bootstrap_interval(
+    statistic, *score_matrices: np.ndarray, resamples: int = RESAMPLES, level: float = LEVEL, rng: np.random.Generator | None = None
+) -> tuple[float, tuple[float, float]]:
+    """``statistic(*matrices)`` and its percentile interval over stratified bootstrap replicates:
+    each matrix's runs resampled with replacement within each task, independently per matrix."""
+    rng = rng if rng is not None else np.random.default_rng(BOOTSTRAP_SEED)
+    matrices = [np.asarray(m, dtype=float) for m in score_matrices]
+    point = float(statistic(*matrices))
+    replicates = np.empty(resamples)
+    for i in range(resamples):
+        drawn = []
+        for m in matrices:
+            picks = rng.integers(0, m.shape[0], size=m.shape)  # a run index per (run slot, task)
+            drawn.append(np.take_along_axis(m, picks, axis=0))
+        replicates[i] = statistic(*drawn)
+    return point, percentile_interval(replicates, level)

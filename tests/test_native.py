@@ -1,9 +1,13 @@
 """The native engine: its gradients against autograd, resume, what it refuses, and its errors."""
 
+import functools
+import shutil
+import subprocess
+
 import numpy as np
 import pytest
 import torch
-from native_support import requires_native
+from native_support import RUNNABLE_ISAS, requires_native, use_isa
 from test_ddpg_parts import _flat_of, _reference_mlp, reference_critic_loss
 from typer.testing import CliRunner
 
@@ -83,11 +87,13 @@ def test_native_and_torch_engines_learn_the_same_first_update_but_are_different_
     assert TrainConfig().run_id == "U-c8-gaussian-d0.8-s0-4c15deee"  # the id from before engines existed
 
 
-def test_the_native_engine_refuses_what_it_does_not_compute():
+def test_the_native_engine_trains_every_recipe_and_refuses_only_other_network_shapes():
+    from ddrive.ddpg.recipes import NAMED, RECOMMENDED, SWITCHES
+
     with pytest.raises(ConfigError, match="unknown engine 'cuda'; allowed: 'torch', 'native'"):
         TrainConfig(engine="cuda")
-    with pytest.raises(ConfigError, match="DDPG only"):
-        TrainConfig(engine="native", **recipe_fields("parking+relnoise+td3"))
+    for recipe in [*NAMED, RECOMMENDED, *(f"paper+{s}" for s in SWITCHES), "+".join(["parking", *SWITCHES])]:
+        assert TrainConfig(engine="native", **recipe_fields(recipe)).engine == "native", recipe
     with pytest.raises(ConfigError, match="hidden layers of 16, 32, 48, 64 units; critic_hidden is \\[32, 20\\]"):
         TrainConfig(engine="native", critic_hidden=(32, 20))
     assert TrainConfig(engine="native", actor_hidden=(64, 48), critic_hidden=(16,)).engine == "native"
@@ -98,18 +104,35 @@ def test_the_native_engine_refuses_what_it_does_not_compute():
 def test_without_a_compiler_the_native_engine_is_a_one_line_error(tmp_path, monkeypatch):
     monkeypatch.setenv("DDRIVE_NATIVE_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
-    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
-    native.library.cache_clear()
+    native.clear_caches()
     try:
         result = runner.invoke(app, ["train", "--engine", "native", "--steps", "300", "--store", str(tmp_path / "store")])
         assert result.exit_code == 2
         assert "needs a C compiler" in result.output and "Traceback" not in result.output
-        monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")
-        with pytest.raises(native.NativeEngineError, match="needs a CPU with AVX-512; this one offers AVX2"):
-            native.library()
+        assert len(result.output.strip().splitlines()) == 1
     finally:
-        native.library.cache_clear()
+        native.clear_caches()
     assert not (tmp_path / "store" / "runs").exists() or not any((tmp_path / "store" / "runs").iterdir())
+
+
+def test_a_forced_path_must_be_one_this_cpu_runs(tmp_path, monkeypatch):
+    monkeypatch.setenv("DDRIVE_NATIVE_CACHE", str(tmp_path / "cache"))
+    native.clear_caches()
+    try:
+        monkeypatch.setenv(native.ISA_VARIABLE, "sse9")
+        result = runner.invoke(app, ["train", "--engine", "native", "--steps", "300", "--store", str(tmp_path / "store")])
+        assert result.exit_code == 2 and "Traceback" not in result.output
+        assert "DDRIVE_NATIVE_ISA='sse9' is not a path of the native engine; use one of avx512, avx2, generic" in result.output
+        # A CPU without AVX2 or AVX-512 (an ARM64 one, or an old x86): only the generic path, chosen by itself.
+        monkeypatch.setattr(native, "_cpu_bits", functools.cache(lambda: 0))
+        monkeypatch.setenv(native.ISA_VARIABLE, "avx512")
+        with pytest.raises(native.NativeEngineError, match="this CPU cannot run the avx512 path; it runs generic"):
+            native.library()
+        monkeypatch.delenv(native.ISA_VARIABLE)
+        assert native.runnable_isas() == ("generic",) and native.selected_isa() == "generic"
+        assert native.isa_flags("generic") == ()  # plain C: the C library's fmaf, no FMA instructions assumed
+    finally:
+        native.clear_caches()
 
 
 def test_a_failing_build_leaves_no_partial_library(tmp_path, monkeypatch):
@@ -118,13 +141,12 @@ def test_a_failing_build_leaves_no_partial_library(tmp_path, monkeypatch):
     broken.chmod(0o755)
     monkeypatch.setenv("DDRIVE_NATIVE_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("CC", str(broken))
-    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX512")
-    native.library.cache_clear()
+    native.clear_caches()
     try:
         with pytest.raises(native.NativeEngineError, match="failed: error: no"):
             native.library()
     finally:
-        native.library.cache_clear()
+        native.clear_caches()
     assert list((tmp_path / "cache").iterdir()) == []
 
 
@@ -157,9 +179,59 @@ def test_a_damaged_cached_kernel_is_built_again(tmp_path, monkeypatch):
     monkeypatch.setenv("DDRIVE_NATIVE_CACHE", str(tmp_path))
     path = native.library_path(native._compiler())
     path.write_bytes(b"not a shared library")
-    native.library.cache_clear()
+    native._library.cache_clear()
     try:
         assert native.library().ddpg_update is not None
     finally:
-        native.library.cache_clear()
-    assert path.read_bytes()[:4] == b"\x7fELF" and [p.name for p in tmp_path.iterdir()] == [path.name]
+        native._library.cache_clear()
+    assert path.read_bytes()[:4] == b"\x7fELF" and path.name in [p.name for p in tmp_path.iterdir()]
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file left
+
+
+def _trained_nets(recipe: str, steps: int) -> dict[str, torch.Tensor]:
+    """A native population of U and Ω runs over several costs, seeds and (for DDPG) profiles."""
+    extra = {"profile": "paper"} if recipe == "paper" else {}
+    configs = [
+        TrainConfig(**recipe_fields(recipe), input_type=i, cost=c, seed=s, steps=steps, engine="native", **(extra if s == 2 else {}))
+        for i, c, s in (("U", "c8", 0), ("Omega", "c1", 1), ("U", "c5", 2), ("Omega", "c7", 3))
+    ]
+    trainer = PopulationTrainer(configs)
+    initial = trainer.nets.actor.clone()
+    trainer.run()
+    nets = trainer.nets
+    assert float((nets.actor - initial).abs().max()) > 1e-3  # the updates moved the actors
+    return {name: getattr(nets, name).clone() for name in ("actor", "critic", "actor_target", "critic_target")} | {"critic_v": nets.critic_adam.v.clone()}
+
+
+@requires_native
+@pytest.mark.parametrize("recipe", ["paper", "parking+relnoise+td3+sincos"])
+def test_every_vector_path_trains_the_same_bits(recipe, monkeypatch):
+    """AVX-512, AVX2 and plain C round alike, so a run is the same run whichever path trained it."""
+    results = {}
+    for isa in RUNNABLE_ISAS:
+        use_isa(monkeypatch, isa)
+        results[isa] = _trained_nets(recipe, 700)
+    reference = results[RUNNABLE_ISAS[0]]
+    for isa, nets in results.items():
+        for name, tensor in nets.items():
+            assert torch.equal(tensor, reference[name]), (isa, name)
+    assert "generic" in RUNNABLE_ISAS
+
+
+def _arm64_compiler() -> list[str] | None:
+    """A cross compiler for ARM64 Linux with its C library (Debian: gcc-aarch64-linux-gnu)."""
+    return ["aarch64-linux-gnu-gcc"] if shutil.which("aarch64-linux-gnu-gcc") else None
+
+
+@pytest.mark.skipif(_arm64_compiler() is None, reason="no ARM64 compiler here (apt-get install gcc-aarch64-linux-gnu); .ci/run installs one")
+def test_the_generic_path_and_the_held_loop_compile_for_arm64(tmp_path):
+    compiler = _arm64_compiler()
+    assert compiler is not None
+    for name, flags in (("ddpg_update-generic", native._kernel_flags("generic")), ("held_steps", ())):
+        source = native.HERE / ("ddpg_update.c" if name.startswith("ddpg") else "held_steps.c")
+        flags = tuple(f for f in flags if f != "-mfma")  # ARM64 has fused multiply-add in its base instruction set
+        out = tmp_path / f"{name}.so"
+        done = subprocess.run([*compiler, *native.BASE_FLAGS, *flags, "-Wall", "-Werror", "-o", str(out), str(source), "-lm"], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        header = out.read_bytes()[:20]
+        assert header[:4] == b"\x7fELF" and int.from_bytes(header[18:20], "little") == 183  # EM_AARCH64

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from native_support import ENGINES
+from native_support import isa_params, use_isa
 
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.policy import features
@@ -26,9 +26,10 @@ TOLERANCE = 2e-4
 """Largest |engine − reference| of any parameter after UPDATES updates, relative to the largest
 magnitude of its tensor. The float32 engines round every product and sum: measured against the
 float64 reference, the torch engine ends 1.9e-6 (TD3) to 3.9e-6 (DDPG) from it and the native
-engine 2.8e-5. Giving member 0's reference γ = 0.98 instead of 0.99, or a clip of 0.5 instead of
-1, puts the engine 2.8e-3 to 2.2e-2 from it. 2e-4 is 7 times the largest rounding gap and 14
-times smaller than the smallest gap one wrong setting makes."""
+engine 2.1e-5 (TD3) to 2.8e-5 (DDPG), the same on each of its vector paths. Giving member 0's
+reference γ = 0.98 instead of 0.99, or a clip of 0.5 instead of 1, puts the engine 2.8e-3 to
+2.2e-2 from it. 2e-4 is 7 times the largest rounding gap and 14 times smaller than the
+smallest gap one wrong setting makes."""
 
 MEMBERS = [
     dict(input_type="U", gamma=0.99, tau=0.001, grad_clip_norm=1.0, noise="gaussian", reward_scale=1.0, seed=0),
@@ -179,13 +180,21 @@ def _run(engine: str, td3: bool) -> tuple[PopulationTrainer, float, float]:
     return trainer, worst, moved
 
 
-CASES = [pytest.param("torch", False, id="torch-ddpg"), pytest.param("torch", True, id="torch-td3")]
-CASES += [pytest.param(e.values[0], False, marks=e.marks, id="native-ddpg") for e in ENGINES if not isinstance(e, str)]
+CASES = [pytest.param("torch", None, False, id="torch-ddpg"), pytest.param("torch", None, True, id="torch-td3")]
+CASES += [
+    pytest.param("native", isa.values[0], td3, marks=isa.marks, id=f"native-{isa.values[0]}-{'td3' if td3 else 'ddpg'}")
+    for isa in isa_params() for td3 in (False, True)
+]
 
 
-@pytest.mark.parametrize(("engine", "td3"), CASES)
-def test_the_update_matches_an_independent_float64_reference_over_many_updates(engine, td3):
+@pytest.mark.parametrize(("engine", "isa", "td3"), CASES)
+def test_the_update_matches_an_independent_float64_reference_over_many_updates(engine, isa, td3, monkeypatch):
+    """TD3 with twin critics, smoothing and policy delay 2, so half the updates move only the critics."""
+    if isa is not None:
+        use_isa(monkeypatch, isa)
     trainer, worst, moved = _run(engine, td3)
+    if isa is not None:
+        assert trainer.update.isa == isa
     assert worst <= TOLERANCE, worst
     assert moved > 1e-3  # the actors really learned over the updates
     # The test can fail: the same updates with member 0's γ or clip changed in the reference land far outside it.

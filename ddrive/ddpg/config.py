@@ -91,8 +91,8 @@ class TrainConfig:
     absolute value in the action's units (the paper: 1 rad/s or m/s for U and for Ω alike)."""
     engine: str = "torch"
     """How the gradient steps are computed: torch (batched products over the population) or
-    native (each member's whole update in C, about twice as fast; AVX-512 and a C compiler
-    needed). What each supports is declared in ``ddrive.ddpg.engines``; the two compute the
+    native (each member's whole update in C, two to three times as fast; a C compiler
+    needed, on any CPU). What each supports is declared in ``ddrive.ddpg.engines``; the two compute the
     same update but round differently, so their runs are different runs."""
 
     def __post_init__(self) -> None:

@@ -54,8 +54,8 @@ class Engine:
 ENGINES: dict[str, Engine] = {
     "torch": Engine("torch", "batched products over the population (the default)", td3=True),
     "native": Engine(
-        "native", "each run's update in C, about twice as fast; needs AVX-512 and a C compiler",
-        td3=False, hidden_multiple=16, hidden_max=64, layers_max=7,
+        "native", "each run's update in C, two to three times as fast; needs a C compiler (AVX-512, AVX2 or plain C, chosen from the CPU)",
+        td3=True, hidden_multiple=16, hidden_max=64, layers_max=7,
     ),
 }
 """Every engine by name; ``ddrive train --engine`` offers these."""

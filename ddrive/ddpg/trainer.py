@@ -13,6 +13,7 @@ The gradient step itself is the engine's ``Update`` (``ddrive.ddpg.update``), ch
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
@@ -56,6 +57,10 @@ class PopulationTrainer:
         self.actor_layout = actor_layout(first)
         self.critic_layout = critic_layout(first)
         self.env = BatchedDiffDrive([c.robot_spec for c in configs], seeds, first.robot)
+        if first.engine == "native":  # its control periods in C, with NumPy's bits
+            from ddrive.ddpg.native.held import loop_for
+
+            self.env.held_period_loop = loop_for(self.env)
         self.noise = BatchedNoise([c.noise_params for c in configs], seeds)
         self.replay = ReplayMemory(self.n_members, first.memory_size, seeds)
         self.recorder = EpisodeRecorder(self.n_members, log_every)
@@ -126,7 +131,8 @@ class PopulationTrainer:
         critic_loss, actor_loss = self.update.step(obs, batch.action, batch.reward, next_obs, batch.done, smoothing, actor_step)
         if actor_loss is None:
             actor_loss = self.last_losses[1]
-        self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
+        if not math.isfinite(float(critic_loss.sum()) + float(actor_loss.sum())):  # which members, only when some
+            self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
         self.last_losses = (critic_loss, actor_loss)
 
     def run(self, until: int | None = None, on_progress: ProgressFn | None = None, progress_every: int = 250) -> None:

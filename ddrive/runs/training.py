@@ -137,9 +137,9 @@ def train_population(
     if options.threads is not None:
         torch.set_num_threads(options.threads)
     if any(c.engine == "native" for c in configs):
-        from ddrive.ddpg.native import library
+        from ddrive.ddpg.native import prepare
 
-        library()  # fails now, before any run is opened, if it cannot run here
+        prepare()  # fails now, before any run is opened, if it cannot run here
     results: dict[str, RunResult] = {}
     with ExitStack() as locks:
         members = []

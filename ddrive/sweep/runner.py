@@ -95,9 +95,9 @@ def run_sweep(
     store.ensure_writable()
     configs = shard(spec.configs(), shard_index, shard_count)
     if any(c.engine == "native" for c in configs):
-        from ddrive.ddpg.native import library
+        from ddrive.ddpg.native import prepare
 
-        library()  # fails now, before any worker starts, if it cannot run here; builds it once
+        prepare()  # fails now, before any worker starts, if it cannot run here; builds it once
     identity = sweep_id(spec, shard_index, shard_count)
     record_path = store.root / "sweeps" / f"{identity}.json"
     started_at, started = now_iso(), time.perf_counter()

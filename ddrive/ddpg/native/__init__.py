@@ -1,4 +1,4 @@
-"""The native engine: each member's whole DDPG update in C (``ddpg_update.c``), built on first use.
+"""The native engine: each member's whole DDPG or TD3 update in C (``ddpg_update.c``), built on first use.
 
 ``TrainConfig(engine="native")`` computes the same update as the torch engine
 (``ddrive.ddpg.update``), with the same state (flat rows, Adam moments, replay, random
@@ -7,10 +7,16 @@ streams): both agree with one float64 autograd reference within the tolerance of
 so their runs are different runs. Within this engine, updates run one member at a time, out
 of the core's caches, so a member learns bit for bit what it would learn alone.
 
-The shared library is compiled with the system's C compiler into a cache folder: the
-first of ``$DDRIVE_NATIVE_CACHE``, ``$XDG_CACHE_HOME/ddrive`` and ``~/.cache/ddrive``. It is
-compiled once per source and compiler, and written atomically, so concurrent sweeps may
-build it at once. It needs an x86-64 CPU with AVX-512.
+One C source, three vector paths (``simd.h``): ``avx512``, ``avx2`` (with FMA) and
+``generic`` (plain C, for any CPU, ARM64 included). The fastest one this CPU can run is
+chosen at run time; ``DDRIVE_NATIVE_ISA=avx512|avx2|generic`` forces one. The three round
+alike, lane by lane and in the same sums, so they compute the same bits: a run of the native
+engine is the same run whichever path trained it, and its run id does not name the path.
+
+Each path is compiled with the system's C compiler into a cache folder: the first of
+``$DDRIVE_NATIVE_CACHE``, ``$XDG_CACHE_HOME/ddrive`` and ``~/.cache/ddrive``. It is compiled
+once per source, path and compiler, and written atomically, so concurrent sweeps may build
+it at once.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import ctypes
 import functools
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -29,12 +36,19 @@ import torch
 from ddrive.ddpg.optim import BETA1, BETA2
 from ddrive.errors import ConfigError
 
-SOURCE = Path(__file__).with_name("ddpg_update.c")
-CFLAGS = ("-O3", "-mavx512f", "-mfma", "-ffp-contract=off", "-fPIC", "-shared")
+HERE = Path(__file__).parent
+SOURCES = (HERE / "ddpg_update.c", HERE / "simd.h")
+PROBE = HERE / "cpu_paths.c"
+BASE_FLAGS = ("-O3", "-ffp-contract=off", "-fPIC", "-shared")
+ISAS = ("avx512", "avx2", "generic")
+"""The vector paths, fastest first."""
+ISA_VARIABLE = "DDRIVE_NATIVE_ISA"
+
+_FMA, _AVX2, _AVX512 = 1, 2, 4  # the bits of cpu_paths.c
 
 
 class NativeEngineError(ConfigError):
-    """The native engine cannot run here (no AVX-512, no C compiler, a failed build)."""
+    """The native engine cannot run here (no C compiler, a failed build, a path this CPU lacks)."""
 
 
 def cache_dir() -> Path:
@@ -43,25 +57,80 @@ def cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ddrive"
 
 
+def isa_flags(isa: str) -> tuple[str, ...]:
+    """The instruction-set flags of a path. The generic path is plain C; on x86-64 it may
+    use the CPU's FMA instructions (every x86 CPU since 2013 has them) rather than the C
+    library's slow software ``fmaf``; the result is the same either way."""
+    if isa == "avx512":
+        return ("-mavx512f", "-mfma")
+    if isa == "avx2":
+        return ("-mavx2", "-mfma")
+    return ("-mfma",) if _cpu_bits() & _FMA else ()
+
+
+def runnable_isas() -> tuple[str, ...]:
+    """The paths this CPU can run, fastest first (``generic`` always)."""
+    bits = _cpu_bits()
+    return tuple(isa for isa, bit in (("avx512", _AVX512), ("avx2", _AVX2)) if bits & bit) + ("generic",)
+
+
+def selected_isa() -> str:
+    """The path the engine uses: ``$DDRIVE_NATIVE_ISA`` if set, else the fastest this CPU runs."""
+    forced = os.environ.get(ISA_VARIABLE, "").strip().lower()
+    if not forced:
+        return runnable_isas()[0]
+    if forced not in ISAS:
+        raise NativeEngineError(f"{ISA_VARIABLE}={forced!r} is not a path of the native engine; use one of {', '.join(ISAS)}, or leave it unset")
+    if forced not in runnable_isas():
+        raise NativeEngineError(f"{ISA_VARIABLE}={forced}: this CPU cannot run the {forced} path; it runs {', '.join(runnable_isas())}")
+    return forced
+
+
 @functools.cache
-def library() -> ctypes.CDLL:
-    """The compiled update, built into the cache folder if it is not there yet."""
-    if torch.backends.cpu.get_cpu_capability() != "AVX512":
-        raise NativeEngineError(
-            f"the native engine needs a CPU with AVX-512; this one offers {torch.backends.cpu.get_cpu_capability()}. Use --engine torch"
-        )
-    compiler = _compiler()
-    path = library_path(compiler)
-    if not path.is_file():
-        _build(compiler, path)
-    try:
-        lib = ctypes.CDLL(str(path))
-    except OSError:  # a damaged cache file: build it again
-        _build(compiler, path)
-        lib = ctypes.CDLL(str(path))
+def _cpu_bits() -> int:
+    """What cpu_paths.c reports of this CPU (0 off x86)."""
+    if platform.machine().lower() not in ("x86_64", "amd64", "i386", "i686"):
+        return 0
+    probe = build_and_load(PROBE.stem, (PROBE,), ())
+    probe.ddrive_cpu_paths.restype = ctypes.c_int
+    return int(probe.ddrive_cpu_paths())
+
+
+def library(isa: str | None = None) -> ctypes.CDLL:
+    """The compiled update of one path (default: ``selected_isa()``), built into the cache
+    folder if it is not there yet."""
+    return _library(isa or selected_isa())
+
+
+@functools.cache
+def _library(isa: str) -> ctypes.CDLL:
+    if isa not in runnable_isas():
+        raise NativeEngineError(f"this CPU cannot run the {isa} path of the native engine; it runs {', '.join(runnable_isas())}")
+    lib = build_and_load(f"ddpg_update-{isa}", SOURCES, _kernel_flags(isa))
     lib.ddpg_update.argtypes = [ctypes.POINTER(UpdateArgs)]
     lib.ddpg_update.restype = ctypes.c_int
+    lib.ddpg_scratch_floats.argtypes = [ctypes.POINTER(UpdateArgs)]
+    lib.ddpg_scratch_floats.restype = ctypes.c_long
+    lib.ddrive_isa.restype = ctypes.c_char_p
+    assert lib.ddrive_isa().decode() == isa
     return lib
+
+
+def prepare() -> None:
+    """Build (or find) everything the engine runs here: the update of the selected path and the
+    held-action loop, and check the loop against NumPy; raises NativeEngineError if it cannot."""
+    from ddrive.ddpg.native.held import loop_agrees_with_numpy
+
+    library()
+    loop_agrees_with_numpy()
+
+
+def clear_caches() -> None:
+    """Forget the loaded libraries and the CPU probe (for tests that change the environment)."""
+    from ddrive.ddpg.native import held
+
+    for cached in (_library, _cpu_bits, held._library, held._mismatch):
+        cached.cache_clear()
 
 
 def unavailable_reason() -> str | None:
@@ -80,14 +149,38 @@ def _compiler() -> str:
     return compiler
 
 
-def library_path(compiler: str) -> Path:
-    """Where the kernel built from this source with this compiler and these flags is cached."""
+def library_path(compiler: str, isa: str | None = None) -> Path:
+    """Where the kernel of one path (default: ``selected_isa()``) built with this compiler is cached."""
+    isa = isa or selected_isa()
+    return _cached_path(compiler, f"ddpg_update-{isa}", SOURCES, _kernel_flags(isa))
+
+
+def _kernel_flags(isa: str) -> tuple[str, ...]:
+    # -fno-math-errno: sqrtf needs no errno check, so the generic path vectorizes it; no result changes.
+    return (*isa_flags(isa), "-fno-math-errno", f"-DDDRIVE_ISA_{isa.upper()}")
+
+
+def _cached_path(compiler: str, name: str, sources: tuple[Path, ...], flags: tuple[str, ...]) -> Path:
+    """The cache file of ``sources`` built with this compiler and these flags."""
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout.splitlines()[:1]
-    digest = hashlib.sha256(SOURCE.read_bytes() + repr((CFLAGS, version)).encode()).hexdigest()[:16]
-    return cache_dir() / f"ddpg_update-{digest}.so"
+    digest = hashlib.sha256(b"".join(s.read_bytes() for s in sources) + repr((BASE_FLAGS, flags, version)).encode()).hexdigest()[:16]
+    return cache_dir() / f"{name}-{digest}.so"
 
 
-def _build(compiler: str, path: Path) -> None:
+def build_and_load(name: str, sources: tuple[Path, ...], flags: tuple[str, ...]) -> ctypes.CDLL:
+    """The shared library built from ``sources`` (the first is compiled), from the cache or built now."""
+    compiler = _compiler()
+    path = _cached_path(compiler, name, sources, flags)
+    if not path.is_file():
+        _build(compiler, path, sources[0], flags)
+    try:
+        return ctypes.CDLL(str(path))
+    except OSError:  # a damaged cache file: build it again
+        _build(compiler, path, sources[0], flags)
+        return ctypes.CDLL(str(path))
+
+
+def _build(compiler: str, path: Path, source: Path, flags: tuple[str, ...]) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         handle, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -95,7 +188,7 @@ def _build(compiler: str, path: Path) -> None:
     except OSError as error:
         raise NativeEngineError(f"cannot write the native kernel to {path.parent}: {error.strerror}; set DDRIVE_NATIVE_CACHE") from error
     try:
-        done = subprocess.run([compiler, *CFLAGS, "-o", temp, str(SOURCE), "-lm"], capture_output=True, text=True, check=False)
+        done = subprocess.run([compiler, *BASE_FLAGS, *flags, "-o", temp, str(source), "-lm"], capture_output=True, text=True, check=False)
         if done.returncode != 0:
             raise NativeEngineError(f"building the native kernel with {compiler} failed: {done.stderr.strip()[:500]}")
         os.replace(temp, path)
@@ -103,34 +196,41 @@ def _build(compiler: str, path: Path) -> None:
         Path(temp).unlink(missing_ok=True)
 
 
-_float_p = ctypes.POINTER(ctypes.c_float)
+_ptr = ctypes.c_void_p
 
 
 class UpdateArgs(ctypes.Structure):
     """``UpdateArgs`` of ``ddpg_update.c``, field for field: the one argument of the kernel.
 
-    Pointers are to contiguous float32 arrays (the flags to uint8); rows of a network hold
-    one member each, ``*_stride`` floats apart. The gradient outputs may be NULL."""
+    Pointers (set from ``data_ptr()``) are to float32 arrays (the flags to uint8); rows of a
+    network hold one member each, ``*_stride`` floats apart (TD3's second critic of member m is
+    row P + m). The smoothing draws and the gradient outputs may be NULL (0)."""
 
     _fields_ = [
         ("members", ctypes.c_int), ("batch", ctypes.c_int), ("features", ctypes.c_int), ("actions", ctypes.c_int),
         ("actor_layers", ctypes.c_int), ("actor_sizes", ctypes.POINTER(ctypes.c_int)),
         ("critic_layers", ctypes.c_int), ("critic_sizes", ctypes.POINTER(ctypes.c_int)),
-        ("obs", _float_p), ("action", _float_p), ("reward", _float_p), ("next_obs", _float_p), ("done", _float_p),
-        ("actor", _float_p), ("actor_target", _float_p), ("actor_m", _float_p), ("actor_v", _float_p), ("actor_stride", ctypes.c_long),
-        ("critic", _float_p), ("critic_target", _float_p), ("critic_m", _float_p), ("critic_v", _float_p), ("critic_stride", ctypes.c_long),
-        ("gamma", _float_p), ("tau", _float_p), ("clip", _float_p), ("scale", _float_p), ("bounded", ctypes.POINTER(ctypes.c_ubyte)),
+        ("critics", ctypes.c_int), ("actor_update", ctypes.c_int),
+        ("obs", _ptr), ("action", _ptr), ("reward", _ptr), ("next_obs", _ptr), ("done", _ptr),
+        ("obs_stride", ctypes.c_long), ("action_stride", ctypes.c_long), ("reward_stride", ctypes.c_long),
+        ("next_obs_stride", ctypes.c_long), ("done_stride", ctypes.c_long),
+        ("smoothing", _ptr),
+        ("actor", _ptr), ("actor_target", _ptr), ("actor_m", _ptr), ("actor_v", _ptr), ("actor_stride", ctypes.c_long),
+        ("critic", _ptr), ("critic_target", _ptr), ("critic_m", _ptr), ("critic_v", _ptr), ("critic_stride", ctypes.c_long),
+        ("gamma", _ptr), ("tau", _ptr), ("clip", _ptr), ("scale", _ptr),
+        ("target_noise", _ptr), ("target_noise_clip", _ptr), ("bounded", _ptr),
         ("beta1", ctypes.c_float), ("beta2", ctypes.c_float), ("actor_step", ctypes.c_float), ("critic_step", ctypes.c_float), ("eps", ctypes.c_float),
-        ("critic_loss", _float_p), ("actor_loss", _float_p), ("critic_grad_out", _float_p), ("actor_grad_out", _float_p),
+        ("critic_loss", _ptr), ("actor_loss", _ptr), ("critic_grad_out", _ptr), ("actor_grad_out", _ptr),
+        ("scratch", _ptr), ("scratch_floats", ctypes.c_long),
     ]
 
 
-def _floats(t: torch.Tensor | None):
-    """A float32 tensor's data as the kernel's pointer (NULL for None); the tensor must stay alive."""
+def _address(t: torch.Tensor | None) -> int | None:
+    """A contiguous float32 tensor's data address for the kernel (NULL for None); the tensor must stay alive."""
     if t is None:
         return None
     assert t.dtype == torch.float32 and t.is_contiguous()
-    return ctypes.cast(t.data_ptr(), _float_p)
+    return t.data_ptr()
 
 
 def _per_member(values: torch.Tensor, n_members: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -138,46 +238,79 @@ def _per_member(values: torch.Tensor, n_members: int, dtype: torch.dtype = torch
     return values.reshape(n_members, -1).to(dtype).contiguous()
 
 
+INPUTS = ("obs", "action", "reward", "next_obs", "done")
+
+
+def _rows(t: torch.Tensor) -> tuple[torch.Tensor, int]:
+    """A [P, B, k] float32 input and the floats between its samples: the replay's rows as they
+    are (a view with a wider stride), anything else made contiguous."""
+    _, b, k = t.shape
+    stride = t.stride(1)
+    if t.dtype != torch.float32 or t.stride(2) != 1 or t.stride(0) != b * stride or stride < k:
+        t = t.to(torch.float32).contiguous()
+        stride = k
+    return t, stride
+
+
 class NativeUpdate:
     """``ddrive.ddpg.update.Update`` in C: binds a population's networks and per-member settings
-    to the compiled kernel, member by member."""
+    to the compiled kernel of the selected path, member by member. The networks are updated in
+    place, so their addresses are bound once."""
 
     def __init__(self, nets, head, settings) -> None:
         self.lib = library()
+        self.isa = self.lib.ddrive_isa().decode()
         self.nets, self.settings = nets, settings
         p = settings.n_members
         self.gamma, self.tau, self.clip, self.scale = (_per_member(x, p) for x in (settings.gamma, settings.tau, settings.clip, head.scale))
+        self.target_noise, self.target_noise_clip = (_per_member(x, p) for x in (settings.target_noise, settings.target_noise_clip))
         self.bounded = _per_member(head.bounded, p, torch.uint8)
         self.actor_sizes = (ctypes.c_int * len(nets.actor_layout.sizes))(*nets.actor_layout.sizes)
         self.critic_sizes = (ctypes.c_int * len(nets.critic_layout.sizes))(*nets.critic_layout.sizes)
         self.critic_loss = torch.zeros(p)
         self.actor_loss = torch.zeros(p)
+        self.args = UpdateArgs(
+            members=p, batch=settings.batch_size, features=settings.feature_dim, actions=self.scale.shape[1],
+            actor_layers=len(self.actor_sizes) - 1, actor_sizes=self.actor_sizes, critic_layers=len(self.critic_sizes) - 1, critic_sizes=self.critic_sizes,
+            critics=2 if settings.twin else 1,
+            actor=_address(nets.actor), actor_target=_address(nets.actor_target), actor_m=_address(nets.actor_adam.m), actor_v=_address(nets.actor_adam.v),
+            actor_stride=nets.actor.shape[1],
+            critic=_address(nets.critic), critic_target=_address(nets.critic_target), critic_m=_address(nets.critic_adam.m), critic_v=_address(nets.critic_adam.v),
+            critic_stride=nets.critic.shape[1],
+            gamma=_address(self.gamma), tau=_address(self.tau), clip=_address(self.clip), scale=_address(self.scale),
+            target_noise=_address(self.target_noise), target_noise_clip=_address(self.target_noise_clip), bounded=self.bounded.data_ptr(),
+            beta1=BETA1, beta2=BETA2, eps=settings.eps, critic_loss=_address(self.critic_loss), actor_loss=_address(self.actor_loss),
+        )
+        self._args_ref = ctypes.byref(self.args)
+        self.scratch = torch.empty(self.lib.ddpg_scratch_floats(self._args_ref))  # once, not a fresh mapping per call
+        self.args.scratch, self.args.scratch_floats = self.scratch.data_ptr(), self.scratch.numel()
 
     def step(self, obs, action, reward, next_obs, done, smoothing_noise=None, actor_step=True, grads_out=None):
-        """One critic and one actor step of every member on its minibatch (each [P, B, k]);
-        returns the critic and actor losses [P]. With ``grads_out`` (critic, actor), the
-        unclipped gradients are written there too (for tests)."""
-        if smoothing_noise is not None or not actor_step:
-            raise ConfigError("the native engine trains DDPG only: no target smoothing or policy delay")
-        nets, s = self.nets, self.settings
-        inputs = [t.contiguous() for t in (obs, action, reward, next_obs, done)]
+        """One step of every member's critics and, on actor steps, of its actor and targets, on
+        its minibatch (each [P, B, k]; smoothing draws [P, B, 2] or None); returns the critic
+        losses [P] and the actor losses [P] (None off actor steps). With ``grads_out`` (critic,
+        actor), the unclipped gradients are written there too (for tests)."""
+        nets, s, args = self.nets, self.settings, self.args
+        assert obs.shape == (s.n_members, s.batch_size, s.feature_dim)
+        keep = []  # the inputs' storage, alive until the kernel returns
+        for name, tensor in zip(INPUTS, (obs, action, reward, next_obs, done), strict=True):
+            rows, stride = _rows(tensor)
+            keep.append(rows)
+            setattr(args, name, rows.data_ptr())
+            setattr(args, f"{name}_stride", stride)
+        smoothing = None if smoothing_noise is None else smoothing_noise.to(torch.float32).contiguous()
+        args.smoothing = _address(smoothing)
         nets.critic_adam.t += 1
-        nets.actor_adam.t += 1
+        if actor_step:
+            nets.actor_adam.t += 1
+        args.actor_update = int(actor_step)
+        args.actor_step = _step_size(s.actor_lr, max(nets.actor_adam.t, 1))
+        args.critic_step = _step_size(s.critic_lr, nets.critic_adam.t)
         critic_grad, actor_grad = (None, None) if grads_out is None else grads_out
-        p, b, f = obs.shape
-        args = UpdateArgs(
-            p, b, f, action.shape[2],
-            len(self.actor_sizes) - 1, self.actor_sizes, len(self.critic_sizes) - 1, self.critic_sizes,
-            *(_floats(t) for t in inputs),
-            _floats(nets.actor), _floats(nets.actor_target), _floats(nets.actor_adam.m), _floats(nets.actor_adam.v), nets.actor.shape[1],
-            _floats(nets.critic), _floats(nets.critic_target), _floats(nets.critic_adam.m), _floats(nets.critic_adam.v), nets.critic.shape[1],
-            _floats(self.gamma), _floats(self.tau), _floats(self.clip), _floats(self.scale), ctypes.cast(self.bounded.data_ptr(), ctypes.POINTER(ctypes.c_ubyte)),
-            BETA1, BETA2, _step_size(s.actor_lr, nets.actor_adam.t), _step_size(s.critic_lr, nets.critic_adam.t), s.eps,
-            _floats(self.critic_loss), _floats(self.actor_loss), _floats(critic_grad), _floats(actor_grad),
-        )
-        if self.lib.ddpg_update(ctypes.byref(args)) != 0:
+        args.critic_grad_out, args.actor_grad_out = _address(critic_grad), _address(actor_grad)
+        if self.lib.ddpg_update(self._args_ref) != 0:
             raise MemoryError("the native update could not allocate its scratch memory")
-        return self.critic_loss.clone(), self.actor_loss.clone()
+        return self.critic_loss.clone(), (self.actor_loss.clone() if actor_step else None)
 
 
 def _step_size(lr: float, t: int) -> float:

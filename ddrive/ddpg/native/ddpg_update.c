@@ -1,9 +1,12 @@
-/* One DDPG gradient step of every member of a population, one member at a time (SPEC §3).
+/* One DDPG or TD3 gradient step of every member of a population, one member at a time (SPEC §3).
 
    The native engine of ddrive.ddpg.trainer. A member's whole update runs here:
-   - the critic target from the target networks;
-   - the critic's gradient, norm clip, Adam step and soft target update;
-   - the actor's gradient against the updated critic, its clip, Adam step and soft update.
+   - the critic target from the target networks (TD3: the smaller of two target critics, at a
+     smoothed target action);
+   - each critic's gradient, norm clip and Adam step;
+   - on actor steps (every one for DDPG, every policy_delay-th for TD3): the actor's gradient
+     against the updated first critic, its clip and Adam step, and the soft updates of the
+     actor's and every critic's target.
    A member's data stays in L1/L2 while it is updated, and its arithmetic is the same code
    on the same data in any population, so a member learns exactly what it would learn
    alone. The numbers are not bit-identical to the torch engine's: the products sum in
@@ -14,18 +17,41 @@
    multiples of 16 (at most MAXW); the input layer may have any width and the output
    layer at most 16 units.
 
-   Built with -mavx512f -mfma -ffp-contract=off: every fused multiply-add is written out,
-   so one binary gives the same numbers on every AVX-512 machine with the same C library
-   (tanhf). */
+   The vector arithmetic is V16 of simd.h, compiled as AVX-512, AVX2 or plain C; all three
+   give the same bits. Built with -ffp-contract=off: every fused multiply-add is written out,
+   so one source gives the same numbers on every machine with the same C library (tanhf)
+   and the same handling of denormal floats. */
 
-#include <immintrin.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
+#include "simd.h"
+
 #define MAXW 64    /* widest layer */
 #define MAXL 8     /* most layers per network */
 #define MAXOUT 16  /* widest output layer */
+
+/* Rows per block in the products, per 16·V outputs: as many accumulators as registers allow.
+   Blocking changes no result, only speed. */
+#if defined(DDRIVE_ISA_AVX512)
+#define ROWS_V1 8
+#define ROWS_V2 4
+#define ROWS_V3 2
+#define ROWS_V4 2
+#else /* 16 vector registers of 8 floats */
+#define ROWS_V1 6
+#define ROWS_V2 3
+#define ROWS_V3 2
+#define ROWS_V4 1
+#endif
+
+/* The generic path unrolls its register blocks, so that its accumulators stay in registers. */
+#if defined(DDRIVE_ISA_AVX512) || defined(DDRIVE_ISA_AVX2)
+#define UNROLL
+#else
+#define UNROLL _Pragma("GCC unroll 16")
+#endif
 
 typedef struct {
     int n_layers;
@@ -55,37 +81,34 @@ static void net_init(Net *net, int n_layers, const int *sizes) {
     static void dense_v##V(int B, int in, const float *h, int ldh, const float *W, const float *b, \
                            float *out, int relu) {                                                 \
         const int OUT = 16 * V;                                                                    \
-        const __m512 zero = _mm512_setzero_ps();                                                   \
-        __m512 bias[V];                                                                            \
-        for (int v = 0; v < V; v++) bias[v] = b ? _mm512_loadu_ps(b + 16 * v) : zero;             \
+        const V16 zero = v_zero();                                                                 \
+        V16 bias[V];                                                                               \
+        UNROLL for (int v = 0; v < V; v++) bias[v] = b ? v_load(b + 16 * v) : zero;                       \
         int r = 0;                                                                                 \
         for (; r + R <= B; r += R) {                                                               \
-            __m512 acc[R][V];                                                                      \
-            for (int k = 0; k < R; k++)                                                            \
-                for (int v = 0; v < V; v++) acc[k][v] = bias[v];                                   \
+            V16 acc[R][V];                                                                         \
+            UNROLL for (int k = 0; k < R; k++)                                                            \
+                UNROLL for (int v = 0; v < V; v++) acc[k][v] = bias[v];                                   \
             for (int i = 0; i < in; i++) {                                                         \
-                __m512 w[V];                                                                       \
-                for (int v = 0; v < V; v++) w[v] = _mm512_loadu_ps(W + i * OUT + 16 * v);          \
-                for (int k = 0; k < R; k++) {                                                      \
-                    __m512 x = _mm512_set1_ps(h[(r + k) * ldh + i]);                               \
-                    for (int v = 0; v < V; v++) acc[k][v] = _mm512_fmadd_ps(x, w[v], acc[k][v]);   \
+                V16 w[V];                                                                          \
+                UNROLL for (int v = 0; v < V; v++) w[v] = v_load(W + i * OUT + 16 * v);                   \
+                UNROLL for (int k = 0; k < R; k++) {                                                      \
+                    V16 x = v_set1(h[(r + k) * ldh + i]);                                          \
+                    UNROLL for (int v = 0; v < V; v++) acc[k][v] = v_fmadd(x, w[v], acc[k][v]);           \
                 }                                                                                  \
             }                                                                                      \
-            for (int k = 0; k < R; k++)                                                            \
-                for (int v = 0; v < V; v++)                                                        \
-                    _mm512_storeu_ps(out + (r + k) * OUT + 16 * v,                                 \
-                                     relu ? _mm512_max_ps(zero, acc[k][v]) : acc[k][v]);           \
+            UNROLL for (int k = 0; k < R; k++)                                                            \
+                UNROLL for (int v = 0; v < V; v++)                                                        \
+                    v_store(out + (r + k) * OUT + 16 * v, relu ? v_max(zero, acc[k][v]) : acc[k][v]); \
         }                                                                                          \
         for (; r < B; r++) {                                                                       \
-            __m512 acc[V];                                                                         \
-            for (int v = 0; v < V; v++) acc[v] = bias[v];                                          \
+            V16 acc[V];                                                                            \
+            UNROLL for (int v = 0; v < V; v++) acc[v] = bias[v];                                          \
             for (int i = 0; i < in; i++) {                                                         \
-                __m512 x = _mm512_set1_ps(h[r * ldh + i]);                                         \
-                for (int v = 0; v < V; v++)                                                        \
-                    acc[v] = _mm512_fmadd_ps(x, _mm512_loadu_ps(W + i * OUT + 16 * v), acc[v]);    \
+                V16 x = v_set1(h[r * ldh + i]);                                                    \
+                UNROLL for (int v = 0; v < V; v++) acc[v] = v_fmadd(x, v_load(W + i * OUT + 16 * v), acc[v]); \
             }                                                                                      \
-            for (int v = 0; v < V; v++)                                                            \
-                _mm512_storeu_ps(out + r * OUT + 16 * v, relu ? _mm512_max_ps(zero, acc[v]) : acc[v]); \
+            UNROLL for (int v = 0; v < V; v++) v_store(out + r * OUT + 16 * v, relu ? v_max(zero, acc[v]) : acc[v]); \
         }                                                                                          \
     }
 
@@ -94,47 +117,46 @@ static void net_init(Net *net, int n_layers, const int *sizes) {
     static void wgrad_v##V(int B, int in, const float *h, int ldh, const float *g, float *gW,      \
                            float *gb) {                                                            \
         const int OUT = 16 * V;                                                                    \
-        __m512 sum[V];                                                                             \
-        for (int v = 0; v < V; v++) sum[v] = _mm512_setzero_ps();                                  \
+        V16 sum[V];                                                                                \
+        UNROLL for (int v = 0; v < V; v++) sum[v] = v_zero();                                             \
         for (int r = 0; r < B; r++)                                                                \
-            for (int v = 0; v < V; v++) sum[v] = _mm512_add_ps(sum[v], _mm512_loadu_ps(g + r * OUT + 16 * v)); \
-        for (int v = 0; v < V; v++) _mm512_storeu_ps(gb + 16 * v, sum[v]);                         \
+            UNROLL for (int v = 0; v < V; v++) sum[v] = v_add(sum[v], v_load(g + r * OUT + 16 * v));      \
+        UNROLL for (int v = 0; v < V; v++) v_store(gb + 16 * v, sum[v]);                                  \
         int i = 0;                                                                                 \
         for (; i + R <= in; i += R) {                                                              \
-            __m512 acc[R][V];                                                                      \
-            for (int k = 0; k < R; k++)                                                            \
-                for (int v = 0; v < V; v++) acc[k][v] = _mm512_setzero_ps();                       \
+            V16 acc[R][V];                                                                         \
+            UNROLL for (int k = 0; k < R; k++)                                                            \
+                UNROLL for (int v = 0; v < V; v++) acc[k][v] = v_zero();                                  \
             for (int r = 0; r < B; r++) {                                                          \
-                __m512 gv[V];                                                                      \
-                for (int v = 0; v < V; v++) gv[v] = _mm512_loadu_ps(g + r * OUT + 16 * v);         \
-                for (int k = 0; k < R; k++) {                                                      \
-                    __m512 x = _mm512_set1_ps(h[r * ldh + i + k]);                                 \
-                    for (int v = 0; v < V; v++) acc[k][v] = _mm512_fmadd_ps(x, gv[v], acc[k][v]);  \
+                V16 gv[V];                                                                         \
+                UNROLL for (int v = 0; v < V; v++) gv[v] = v_load(g + r * OUT + 16 * v);                  \
+                UNROLL for (int k = 0; k < R; k++) {                                                      \
+                    V16 x = v_set1(h[r * ldh + i + k]);                                            \
+                    UNROLL for (int v = 0; v < V; v++) acc[k][v] = v_fmadd(x, gv[v], acc[k][v]);          \
                 }                                                                                  \
             }                                                                                      \
-            for (int k = 0; k < R; k++)                                                            \
-                for (int v = 0; v < V; v++) _mm512_storeu_ps(gW + (i + k) * OUT + 16 * v, acc[k][v]); \
+            UNROLL for (int k = 0; k < R; k++)                                                            \
+                UNROLL for (int v = 0; v < V; v++) v_store(gW + (i + k) * OUT + 16 * v, acc[k][v]);       \
         }                                                                                          \
         for (; i < in; i++) {                                                                      \
-            __m512 acc[V];                                                                         \
-            for (int v = 0; v < V; v++) acc[v] = _mm512_setzero_ps();                              \
+            V16 acc[V];                                                                            \
+            UNROLL for (int v = 0; v < V; v++) acc[v] = v_zero();                                         \
             for (int r = 0; r < B; r++) {                                                          \
-                __m512 x = _mm512_set1_ps(h[r * ldh + i]);                                         \
-                for (int v = 0; v < V; v++)                                                        \
-                    acc[v] = _mm512_fmadd_ps(x, _mm512_loadu_ps(g + r * OUT + 16 * v), acc[v]);    \
+                V16 x = v_set1(h[r * ldh + i]);                                                    \
+                UNROLL for (int v = 0; v < V; v++) acc[v] = v_fmadd(x, v_load(g + r * OUT + 16 * v), acc[v]); \
             }                                                                                      \
-            for (int v = 0; v < V; v++) _mm512_storeu_ps(gW + i * OUT + 16 * v, acc[v]);           \
+            UNROLL for (int v = 0; v < V; v++) v_store(gW + i * OUT + 16 * v, acc[v]);                    \
         }                                                                                          \
     }
 
-DEFINE_DENSE(1, 8)
-DEFINE_DENSE(2, 4)
-DEFINE_DENSE(3, 2)
-DEFINE_DENSE(4, 2)
-DEFINE_WGRAD(1, 8)
-DEFINE_WGRAD(2, 4)
-DEFINE_WGRAD(3, 2)
-DEFINE_WGRAD(4, 2)
+DEFINE_DENSE(1, ROWS_V1)
+DEFINE_DENSE(2, ROWS_V2)
+DEFINE_DENSE(3, ROWS_V3)
+DEFINE_DENSE(4, ROWS_V4)
+DEFINE_WGRAD(1, ROWS_V1)
+DEFINE_WGRAD(2, ROWS_V2)
+DEFINE_WGRAD(3, ROWS_V3)
+DEFINE_WGRAD(4, ROWS_V4)
 
 static void dense(int B, int in, int out, const float *h, int ldh, const float *W, const float *b, float *dst, int relu) {
     switch (out / 16) {
@@ -162,9 +184,9 @@ static void transpose(int in, int out, const float *W, float *Wt) {
 
 /* sum of x[0..n) with n a multiple of 16 times y, as 16 lanes then a fixed tree */
 static inline float dot16(int n, const float *x, const float *y) {
-    __m512 acc = _mm512_setzero_ps();
-    for (int i = 0; i < n; i += 16) acc = _mm512_fmadd_ps(_mm512_loadu_ps(x + i), _mm512_loadu_ps(y + i), acc);
-    return _mm512_reduce_add_ps(acc);
+    V16 acc = v_zero();
+    for (int i = 0; i < n; i += 16) acc = v_fmadd(v_load(x + i), v_load(y + i), acc);
+    return v_sum(acc);
 }
 
 /* ---- narrow output layers (out <= MAXOUT, in = 16 k) ---------------------------------------- */
@@ -181,10 +203,9 @@ static void narrow_wgrad(int B, int in, int out, const float *h, const float *g,
         for (int r = 0; r < B; r++) sum += g[r * out + j];
         gb[j] = sum;
         for (int i = 0; i < in; i += 16) {
-            __m512 acc = _mm512_setzero_ps();
-            for (int r = 0; r < B; r++)
-                acc = _mm512_fmadd_ps(_mm512_set1_ps(g[r * out + j]), _mm512_loadu_ps(h + r * in + i), acc);
-            _mm512_storeu_ps(gWt + j * in + i, acc);
+            V16 acc = v_zero();
+            for (int r = 0; r < B; r++) acc = v_fmadd(v_set1(g[r * out + j]), v_load(h + r * in + i), acc);
+            v_store(gWt + j * in + i, acc);
         }
     }
     transpose(out, in, gWt, gW);
@@ -194,21 +215,17 @@ static void narrow_wgrad(int B, int in, int out, const float *h, const float *g,
 static void narrow_ingrad(int B, int in, int out, const float *g, const float *Wt, float *gin) {
     for (int r = 0; r < B; r++)
         for (int i = 0; i < in; i += 16) {
-            __m512 acc = _mm512_setzero_ps();
-            for (int j = 0; j < out; j++)
-                acc = _mm512_fmadd_ps(_mm512_set1_ps(g[r * out + j]), _mm512_loadu_ps(Wt + j * in + i), acc);
-            _mm512_storeu_ps(gin + r * in + i, acc);
+            V16 acc = v_zero();
+            for (int j = 0; j < out; j++) acc = v_fmadd(v_set1(g[r * out + j]), v_load(Wt + j * in + i), acc);
+            v_store(gin + r * in + i, acc);
         }
 }
 
 /* g = 0 where the layer's input (a ReLU output) is not positive, as ReLU's backward */
 static void relu_mask(int n, const float *h, float *g) {
-    const __m512 zero = _mm512_setzero_ps();
-    for (int k = 0; k < n; k += 16) {
-        __mmask16 lanes = n - k >= 16 ? 0xFFFF : (__mmask16)((1u << (n - k)) - 1);
-        __m512 hv = _mm512_maskz_loadu_ps(lanes, h + k), gv = _mm512_maskz_loadu_ps(lanes, g + k);
-        _mm512_mask_storeu_ps(g + k, lanes, _mm512_maskz_mov_ps(_mm512_cmp_ps_mask(hv, zero, _CMP_GT_OQ), gv));
-    }
+    int k = 0;
+    for (; k + 16 <= n; k += 16) v_store(g + k, v_where_positive(v_load(h + k), v_load(g + k)));
+    if (k < n) v_store_n(g + k, v_where_positive(v_load_n(h + k, n - k), v_load_n(g + k, n - k)), n - k);
 }
 
 /* ---- networks --------------------------------------------------------------------------------
@@ -271,76 +288,102 @@ static void backward(const Net *net, const float *row, float *const *acts, int B
 /* ---- optimiser ---------------------------------------------------------------------------- */
 
 static float norm(int n, const float *g) {
-    __m512 acc = _mm512_setzero_ps();
-    for (int k = 0; k < n; k += 16) {
-        __mmask16 lanes = n - k >= 16 ? 0xFFFF : (__mmask16)((1u << (n - k)) - 1);
-        __m512 gv = _mm512_maskz_loadu_ps(lanes, g + k);
-        acc = _mm512_fmadd_ps(gv, gv, acc);
+    V16 acc = v_zero();
+    int k = 0;
+    for (; k + 16 <= n; k += 16) acc = v_fmadd(v_load(g + k), v_load(g + k), acc);
+    if (k < n) {
+        V16 gv = v_load_n(g + k, n - k);
+        acc = v_fmadd(gv, gv, acc);
     }
-    return sqrtf(_mm512_reduce_add_ps(acc));
+    return sqrtf(v_sum(acc));
 }
 
 /* Norm clip, Keras Adam (p -= step m / (sqrt(v) + eps), step = lr sqrt(1 - b2^t) / (1 - b1^t))
-   and the soft update target += tau (p - target), in one pass. */
-static void clip_adam_soft_update(int n, const float *g, float max_norm, float *p, float *m, float *v, float *target,
-                                  float beta1, float beta2, float step, float eps, float tau) {
+   and, unless target is NULL, the soft update target += tau (p - target), in one pass.
+   Elementwise, so written as plain loops: every path's compiler vectorizes them, and each
+   element rounds as the V16 operations would (fmaf is one fused multiply-add). */
+static void clip_adam_soft_update(int n, const float *restrict g, float max_norm, float *restrict p, float *restrict m,
+                                  float *restrict v, float *restrict target, float beta1, float beta2, float step, float eps, float tau) {
     float scale = max_norm / (norm(n, g) + 1e-6f);
     if (!(scale < 1.0f)) scale = 1.0f;
-    const __m512 s = _mm512_set1_ps(scale), b1 = _mm512_set1_ps(beta1), b2 = _mm512_set1_ps(beta2);
-    const __m512 c1 = _mm512_set1_ps(1.0f - beta1), c2 = _mm512_set1_ps(1.0f - beta2);
-    const __m512 st = _mm512_set1_ps(step), ep = _mm512_set1_ps(eps), ta = _mm512_set1_ps(tau);
-    for (int k = 0; k < n; k += 16) {
-        __mmask16 lanes = n - k >= 16 ? 0xFFFF : (__mmask16)((1u << (n - k)) - 1);
-        __m512 gv = _mm512_mul_ps(_mm512_maskz_loadu_ps(lanes, g + k), s);
-        __m512 mv = _mm512_fmadd_ps(b1, _mm512_maskz_loadu_ps(lanes, m + k), _mm512_mul_ps(c1, gv));
-        __m512 vv = _mm512_fmadd_ps(b2, _mm512_maskz_loadu_ps(lanes, v + k), _mm512_mul_ps(c2, _mm512_mul_ps(gv, gv)));
-        __m512 pv = _mm512_sub_ps(_mm512_maskz_loadu_ps(lanes, p + k),
-                                  _mm512_div_ps(_mm512_mul_ps(st, mv), _mm512_add_ps(_mm512_sqrt_ps(vv), ep)));
-        __m512 tv = _mm512_maskz_loadu_ps(lanes, target + k);
-        tv = _mm512_fmadd_ps(ta, _mm512_sub_ps(pv, tv), tv);
-        _mm512_mask_storeu_ps(m + k, lanes, mv);
-        _mm512_mask_storeu_ps(v + k, lanes, vv);
-        _mm512_mask_storeu_ps(p + k, lanes, pv);
-        _mm512_mask_storeu_ps(target + k, lanes, tv);
+    const float c1 = 1.0f - beta1, c2 = 1.0f - beta2;
+    for (int i = 0; i < n; i++) {
+        float gv = g[i] * scale;
+        float mv = fmaf(beta1, m[i], c1 * gv);
+        float vv = fmaf(beta2, v[i], c2 * (gv * gv));
+        float pv = p[i] - (step * mv) / (sqrtf(vv) + eps);
+        m[i] = mv;
+        v[i] = vv;
+        p[i] = pv;
+        if (target) target[i] = fmaf(tau, pv - target[i], target[i]);  /* loop-invariant: the compiler unswitches it */
     }
 }
 
 /* ---- the update -------------------------------------------------------------------------- */
 
 /* The kernel's one argument; ddrive.ddpg.native.UpdateArgs declares the same fields in the
-   same order. Networks hold one member per row, *_stride floats apart; per-member settings
-   are [P] (scale [P, A]); the gradient outputs may be NULL. */
+   same order. Networks hold one member per row, *_stride floats apart (TD3's second critic
+   of member p is row P + p of the critic arrays); per-member settings are [P] (scale [P, A]);
+   the gradient outputs may be NULL. */
 typedef struct {
     int P, B, F, A;                            /* members, minibatch, feature and action widths */
     int actor_layers;
     const int *actor_sizes;                    /* actor_layers + 1 widths */
     int critic_layers;
     const int *critic_sizes;
-    const float *obs, *action, *reward, *next_obs, *done;   /* [P, B, k] */
+    int critics;                               /* 1 (DDPG) or 2 (TD3's twins) */
+    int actor_update;                          /* 1: the actor and every target step too */
+    const float *obs, *action, *reward, *next_obs, *done;   /* [P, B, k], sample (p, r) at (p B + r) stride */
+    long obs_stride, action_stride, reward_stride, next_obs_stride, done_stride;
+    const float *smoothing;                    /* [P, B, A] standard normal draws, or NULL: no smoothing */
     float *actor, *actor_target, *actor_m, *actor_v;
     long actor_stride;
     float *critic, *critic_target, *critic_m, *critic_v;
     long critic_stride;
-    const float *gamma, *tau, *clip, *scale;
+    const float *gamma, *tau, *clip, *scale, *target_noise, *target_noise_clip;
     const unsigned char *bounded;
     float beta1, beta2;
     float actor_step, critic_step;             /* lr sqrt(1 - b2^t) / (1 - b1^t) of each network */
     float eps;
-    float *critic_loss, *actor_loss;           /* [P] */
+    float *critic_loss, *actor_loss;           /* [P]; actor_loss is written on actor steps only */
     float *critic_grad_out, *actor_grad_out;   /* unclipped gradients, rows as the networks, or NULL */
+    float *scratch;                            /* working memory of ddpg_scratch_floats floats, or NULL: allocated per call */
+    long scratch_floats;
 } UpdateArgs;
 
-static float head(float z, float scale, int bounded) { return bounded ? scale * tanhf(z) : z; }
-static float head_backward(float z, float grad, float scale, int bounded) {
-    if (!bounded) return grad;
-    float t = tanhf(z);
-    return grad * scale * (1.0f - t * t);
+static size_t scratch_floats(int B, int actor_weights, int critic_weights) {
+    return (size_t)(2 * MAXL + 8) * B * MAXW + 2 * B * MAXW + MAXW * MAXW + actor_weights + critic_weights + 16;
 }
+
+/* The working memory ddpg_update needs for a minibatch of B and networks of these sizes. */
+long ddpg_scratch_floats(const UpdateArgs *args) {
+    Net an, cn;
+    net_init(&an, args->actor_layers, args->actor_sizes);
+    net_init(&cn, args->critic_layers, args->critic_sizes);
+    return (long)scratch_floats(args->B, an.n_weights, cn.n_weights);
+}
+
+static float head(float z, float scale, int bounded) { return bounded ? scale * tanhf(z) : z; }
+/* d loss/dz from d loss/d action, given t = tanhf(z) from the forward pass */
+static float head_backward(float t, float grad, float scale, int bounded) { return bounded ? grad * scale * (1.0f - t * t) : grad; }
+static float clamp(float x, float low, float high) { return fmaxf(fminf(x, high), low); }
+
+/* TD3's target-policy smoothing of a target action a: noise of z·sigma·scale clipped at
+   ±clip·scale, and a bounded action kept inside ±scale. */
+static float smoothed(float a, float z, float sigma, float clip, float scale, int bounded) {
+    float bound = clip * scale;
+    float noisy = a + clamp(z * sigma * scale, -bound, bound);
+    return bounded ? clamp(noisy, -scale, scale) : noisy;
+}
+
+/* The smaller of two target values, NaN if either is NaN (as torch.minimum). */
+static float smaller(float a, float b) { return isnan(a) || isnan(b) ? a + b : (a < b ? a : b); }
 
 /* Returns 0, or -1 if a scratch buffer could not be allocated. */
 int ddpg_update(const UpdateArgs *args) {
-    const int P = args->P, B = args->B, F = args->F, A = args->A;
+    const int P = args->P, B = args->B, F = args->F, A = args->A, critics = args->critics, actor_update = args->actor_update;
     const float *obs = args->obs, *action = args->action, *reward = args->reward, *next_obs = args->next_obs, *done = args->done;
+    const float *smoothing = args->smoothing;
     float *actor = args->actor, *actor_target = args->actor_target, *actor_m = args->actor_m, *actor_v = args->actor_v;
     float *critic = args->critic, *critic_target = args->critic_target, *critic_m = args->critic_m, *critic_v = args->critic_v;
     const long actor_stride = args->actor_stride, critic_stride = args->critic_stride;
@@ -349,13 +392,14 @@ int ddpg_update(const UpdateArgs *args) {
     const float beta1 = args->beta1, beta2 = args->beta2, actor_step = args->actor_step, critic_step = args->critic_step, eps = args->eps;
     float *critic_loss = args->critic_loss, *actor_loss = args->actor_loss;
     float *critic_grad_out = args->critic_grad_out, *actor_grad_out = args->actor_grad_out;
+    if (critics < 1 || critics > 2) return -2;
     Net an, cn;
     net_init(&an, args->actor_layers, args->actor_sizes);
     net_init(&cn, args->critic_layers, args->critic_sizes);
     const int CI = F + A; /* the critic's input: state features and action */
     const int act_size = B * MAXW;
-    float *mem = malloc(sizeof(float) * ((size_t)(2 * MAXL + 8) * act_size + 2 * B * MAXW + MAXW * MAXW +
-                                         an.n_weights + cn.n_weights + 16));
+    const size_t needed = scratch_floats(B, an.n_weights, cn.n_weights);
+    float *mem = args->scratch && args->scratch_floats >= (long)needed ? args->scratch : malloc(sizeof(float) * needed);
     if (!mem) return -1;
     float *a_acts[MAXL], *c_acts[MAXL], *cursor = mem;
     for (int l = 0; l < MAXL; l++) { a_acts[l] = cursor; cursor += act_size; }
@@ -365,53 +409,75 @@ int ddpg_update(const UpdateArgs *args) {
     float *g_out = cursor; cursor += act_size;
     float *g_action = cursor; cursor += act_size;      /* [B, A] */
     float *y = cursor; cursor += act_size;             /* critic target [B] */
-    cursor += 3 * act_size;
+    float *q_first = cursor; cursor += act_size;       /* the first target critic's values [B] */
+    float *tanh_z = cursor; cursor += act_size;        /* tanh of the actor's output [B, A] */
+    cursor += act_size;
     float *scratch = cursor; cursor += 2 * B * MAXW + MAXW * MAXW;
     float *a_grad = cursor; cursor += an.n_weights;
     float *c_grad = cursor;
 
     for (int p = 0; p < P; p++) {
-        const float *o = obs + (long)p * B * F, *a = action + (long)p * B * A, *rw = reward + (long)p * B;
-        const float *no = next_obs + (long)p * B * F, *dn = done + (long)p * B;
+        const long os = args->obs_stride, as = args->action_stride, rs = args->reward_stride, ns = args->next_obs_stride, ds = args->done_stride;
+        const float *o = obs + (long)p * B * os, *a = action + (long)p * B * as, *rw = reward + (long)p * B * rs;
+        const float *no = next_obs + (long)p * B * ns, *dn = done + (long)p * B * ds;
         const float *sc = scale + p * A;
+        const float *noise = smoothing ? smoothing + (long)p * B * A : NULL;
         const int bd = bounded[p];
         float *ar = actor + p * actor_stride, *atr = actor_target + p * actor_stride;
-        float *cr = critic + p * critic_stride, *ctr = critic_target + p * critic_stride;
 
-        /* critic target: y = r + gamma (1 - done) Q'(s', mu'(s')) */
-        memcpy(a_acts[0], no, sizeof(float) * B * F);
+        /* critic target: y = r + gamma (1 - done) min_k Q'_k(s', mu'(s') + smoothing) */
+        for (int r = 0; r < B; r++) memcpy(a_acts[0] + r * F, no + r * ns, sizeof(float) * F);
         forward(&an, atr, a_acts, B, z, scratch);
         for (int r = 0; r < B; r++) {
-            memcpy(c_acts[0] + r * CI, no + r * F, sizeof(float) * F);
-            for (int j = 0; j < A; j++) c_acts[0][r * CI + F + j] = head(z[r * A + j], sc[j], bd);
+            memcpy(c_acts[0] + r * CI, no + r * ns, sizeof(float) * F);
+            for (int j = 0; j < A; j++) {
+                float next = head(z[r * A + j], sc[j], bd);
+                if (noise) next = smoothed(next, noise[r * A + j], args->target_noise[p], args->target_noise_clip[p], sc[j], bd);
+                c_acts[0][r * CI + F + j] = next;
+            }
         }
-        forward(&cn, ctr, c_acts, B, q, scratch);
-        for (int r = 0; r < B; r++) y[r] = rw[r] + gamma[p] * (1.0f - dn[r]) * q[r];
+        forward(&cn, critic_target + p * critic_stride, c_acts, B, q, scratch);
+        if (critics == 2) {
+            memcpy(q_first, q, sizeof(float) * B);
+            forward(&cn, critic_target + (long)(P + p) * critic_stride, c_acts, B, q, scratch);
+            for (int r = 0; r < B; r++) q[r] = smaller(q_first[r], q[r]);
+        }
+        for (int r = 0; r < B; r++) y[r] = rw[r * rs] + gamma[p] * (1.0f - dn[r * ds]) * q[r];
 
-        /* critic: minimise 0.5 mean((y - Q(s, a))^2) */
+        /* each critic: minimise 0.5 mean((y - Q_k(s, a))^2) */
         for (int r = 0; r < B; r++) {
-            memcpy(c_acts[0] + r * CI, o + r * F, sizeof(float) * F);
-            memcpy(c_acts[0] + r * CI + F, a + r * A, sizeof(float) * A);
+            memcpy(c_acts[0] + r * CI, o + r * os, sizeof(float) * F);
+            memcpy(c_acts[0] + r * CI + F, a + r * as, sizeof(float) * A);
         }
-        forward(&cn, cr, c_acts, B, q, scratch);
-        float loss = 0.0f;
-        for (int r = 0; r < B; r++) {
-            float e = q[r] - y[r];
-            loss += e * e;
-            g_out[r] = e / (float)B;
+        float losses = 0.0f;
+        for (int k = 0; k < critics; k++) {
+            const long row = (long)(k * P + p) * critic_stride;
+            forward(&cn, critic + row, c_acts, B, q, scratch);
+            float loss = 0.0f;
+            for (int r = 0; r < B; r++) {
+                float e = q[r] - y[r];
+                loss += e * e;
+                g_out[r] = e / (float)B;
+            }
+            losses += 0.5f * loss / (float)B;
+            memset(c_grad, 0, sizeof(float) * cn.n_weights);
+            backward(&cn, critic + row, c_acts, B, g_out, c_grad, 0, 0, NULL, scratch);
+            if (critic_grad_out) memcpy(critic_grad_out + row, c_grad, sizeof(float) * cn.n_weights);
+            clip_adam_soft_update(cn.n_weights, c_grad, clip[p], critic + row, critic_m + row, critic_v + row,
+                                  actor_update ? critic_target + row : NULL, beta1, beta2, critic_step, eps, tau[p]);
         }
-        critic_loss[p] = 0.5f * loss / (float)B;
-        memset(c_grad, 0, sizeof(float) * cn.n_weights);
-        backward(&cn, cr, c_acts, B, g_out, c_grad, 0, 0, NULL, scratch);
-        if (critic_grad_out) memcpy(critic_grad_out + p * critic_stride, c_grad, sizeof(float) * cn.n_weights);
-        clip_adam_soft_update(cn.n_weights, c_grad, clip[p], cr, critic_m + p * critic_stride, critic_v + p * critic_stride,
-                              ctr, beta1, beta2, critic_step, eps, tau[p]);
+        critic_loss[p] = critics == 2 ? losses / 2.0f : losses;
+        if (!actor_update) continue;
 
-        /* actor: maximise mean Q(s, mu(s)) under the updated critic */
-        memcpy(a_acts[0], o, sizeof(float) * B * F);
+        /* actor: maximise mean Q_1(s, mu(s)) under the updated first critic */
+        float *cr = critic + p * critic_stride;
+        for (int r = 0; r < B; r++) memcpy(a_acts[0] + r * F, o + r * os, sizeof(float) * F);
         forward(&an, ar, a_acts, B, z, scratch);
         for (int r = 0; r < B; r++)
-            for (int j = 0; j < A; j++) c_acts[0][r * CI + F + j] = head(z[r * A + j], sc[j], bd);
+            for (int j = 0; j < A; j++) {
+                tanh_z[r * A + j] = bd ? tanhf(z[r * A + j]) : 0.0f;
+                c_acts[0][r * CI + F + j] = bd ? sc[j] * tanh_z[r * A + j] : z[r * A + j];
+            }
         forward(&cn, cr, c_acts, B, q, scratch);
         float q_sum = 0.0f;
         for (int r = 0; r < B; r++) {
@@ -421,13 +487,16 @@ int ddpg_update(const UpdateArgs *args) {
         actor_loss[p] = -q_sum / (float)B;
         backward(&cn, cr, c_acts, B, g_out, NULL, F, F + A, g_action, scratch);
         for (int r = 0; r < B; r++)
-            for (int j = 0; j < A; j++) g_action[r * A + j] = head_backward(z[r * A + j], g_action[r * A + j], sc[j], bd);
+            for (int j = 0; j < A; j++) g_action[r * A + j] = head_backward(tanh_z[r * A + j], g_action[r * A + j], sc[j], bd);
         memset(a_grad, 0, sizeof(float) * an.n_weights);
         backward(&an, ar, a_acts, B, g_action, a_grad, 0, 0, NULL, scratch);
         if (actor_grad_out) memcpy(actor_grad_out + p * actor_stride, a_grad, sizeof(float) * an.n_weights);
         clip_adam_soft_update(an.n_weights, a_grad, clip[p], ar, actor_m + p * actor_stride, actor_v + p * actor_stride,
                               atr, beta1, beta2, actor_step, eps, tau[p]);
     }
-    free(mem);
+    if (mem != args->scratch) free(mem);
     return 0;
 }
+
+/* The path this build computes with: "avx512", "avx2" or "generic". */
+const char *ddrive_isa(void) { return DDRIVE_ISA_NAME; }

@@ -1,0 +1,208 @@
+"""An independent check of ddrive's paper recipe: Stable-Baselines3's DDPG with the paper's settings.
+
+    python examples/sb3_crosscheck.py --out docs/results/paper-reproduction/sb3-crosscheck
+    python examples/sb3_crosscheck.py --out /tmp/check --steps 20000 --seeds 2      # a quick look
+
+SB3 trains DDPG on ``ddrive/DiffDrive-v0`` (U, δ = 1.0, costs c3 and c8, seeds 0–3, 160,000
+steps each) with the paper's hyperparameters: actor 16×3 and critic 32×3, Adam 1e-3, batch 32,
+replay 100,000, 100 warm-up steps, τ = 0.001, γ = 0.99, one gradient step per step, and
+Gaussian exploration noise of σ = 1 in the action's units annealed linearly to 0 over 800
+steps. SB3 adds the noise in its normalised [−1, 1] action space, so σ there is 1/limit of each
+component (1/π for ω, 1 for v). ddrive trains the same 8 runs with its paper recipe (torch
+engine) in one population. Both are validated on ddrive's 10 validation start states with
+ddrive's indicators; the script writes ``results.json`` and ``README.md`` (the table with 95 %
+intervals, and the difference intervals ddrive − SB3) into ``--out``.
+
+Where SB3's DDPG differs from keras-rl's (which ddrive follows, SPEC §3), SB3 is left at its
+defaults, because the point is an independent implementation; README.md lists the differences.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import numpy as np
+
+COSTS = ("c3", "c8")
+DELTA = 1.0
+ANNEAL_STEPS = 800
+
+
+def train_sb3(cost: str, seed: int, steps: int, out: str, queue) -> None:
+    """Train one SB3 DDPG run and save its actor's weights (safetensors) in ``out``."""
+    import torch
+    from safetensors.torch import save_file
+    from stable_baselines3 import DDPG
+    from stable_baselines3.common.logger import Logger
+    from stable_baselines3.common.noise import ActionNoise
+
+    from ddrive.gym_env import DiffDriveEnv
+
+    class AnnealedGaussian(ActionNoise):
+        """σ·max(0, 1 − n/800) Gaussian noise, n the calls so far (one per environment step)."""
+
+        def __init__(self, sigma: np.ndarray, anneal_steps: int, seed: int) -> None:
+            super().__init__()
+            self.sigma, self.anneal_steps, self.calls = sigma, anneal_steps, 0
+            self.gen = np.random.default_rng(seed)
+
+        def __call__(self) -> np.ndarray:
+            scale = max(0.0, 1.0 - self.calls / self.anneal_steps)
+            self.calls += 1
+            return self.gen.normal(0.0, 1.0, self.sigma.shape) * self.sigma * scale
+
+    torch.set_num_threads(1)
+    env = DiffDriveEnv("U", cost, DELTA)
+    limits = np.asarray(env.action_space.high, dtype=np.float64)
+    model = DDPG(
+        "MlpPolicy", env, learning_rate=1e-3, buffer_size=100_000, learning_starts=100, batch_size=32, tau=0.001, gamma=0.99,
+        train_freq=1, gradient_steps=1, action_noise=AnnealedGaussian(1.0 / limits, ANNEAL_STEPS, seed),
+        policy_kwargs={"net_arch": {"pi": [16, 16, 16], "qf": [32, 32, 32]}}, seed=seed, device="cpu", verbose=0,
+    )
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    start = time.perf_counter()
+    model.learn(steps)
+    weights = {k: v.detach().contiguous() for k, v in model.policy.actor.state_dict().items()}
+    save_file(weights, str(Path(out) / f"sb3-U-{cost}-s{seed}.safetensors"))
+    queue.put((cost, seed, time.perf_counter() - start))
+
+
+class SB3Actor:
+    """A saved SB3 actor as a ddrive policy: states (n, 3) → actions (n, 2) in physical units
+    (SB3's tanh output in [−1, 1], scaled to the limits as SB3's ``unscale_action`` does)."""
+
+    def __init__(self, path: Path, limits: np.ndarray) -> None:
+        from safetensors.torch import load_file
+
+        self.weights = load_file(str(path))
+        self.limits = limits
+        self.layers = sorted({k.rsplit(".", 1)[0] for k in self.weights}, key=lambda k: int(k.split(".")[1]))
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        import torch
+
+        with torch.no_grad():
+            h = torch.from_numpy(np.asarray(states, dtype=np.float32))
+            for i, name in enumerate(self.layers):
+                h = torch.nn.functional.linear(h, self.weights[f"{name}.weight"], self.weights[f"{name}.bias"])
+                h = torch.relu(h) if i < len(self.layers) - 1 else torch.tanh(h)
+            return h.double().numpy() * self.limits
+
+
+def sb3_validations(out: Path, seeds: int) -> dict[str, list]:
+    from ddrive.env import RobotSpec
+    from ddrive.evaluate import validate
+    from ddrive.model import DEFAULT_PARAMS, InputType
+
+    limits = DEFAULT_PARAMS.action_limits(InputType.U)
+    return {cost: [validate(SB3Actor(out / f"sb3-U-{cost}-s{s}.safetensors", limits), RobotSpec("U", cost, DELTA)) for s in range(seeds)] for cost in COSTS}
+
+
+def ddrive_validations(store_path: Path, steps: int, seeds: int) -> dict[str, list]:
+    """ddrive's paper recipe on the same 8 runs, trained here in one population (resumed, or
+    skipped where the store has them already)."""
+    from ddrive.ddpg.config import TrainConfig
+    from ddrive.ddpg.policy import ActorPolicy
+    from ddrive.evaluate import validate
+    from ddrive.pipeline import train_population
+    from ddrive.runs.artifacts import trained_actor
+    from ddrive.runs.record import RunRecord
+    from ddrive.store import Store
+
+    store = Store(store_path)
+    configs = [TrainConfig(input_type="U", cost=cost, delta=DELTA, seed=s, steps=steps) for cost in COSTS for s in range(seeds)]
+    train_population(configs, store)
+    out: dict[str, list] = {cost: [] for cost in COSTS}
+    for config in configs:
+        folder = store.run_dir(config.run_id)
+        _, arrays = trained_actor(folder, RunRecord.read(folder), "validation")
+        out[config.cost].append(validate(ActorPolicy(config, arrays), config.robot_spec))
+    return out
+
+
+def compare(ours: dict[str, list], theirs: dict[str, list]) -> dict:
+    """Success and indicator means with 95 % intervals, and the intervals of ddrive − SB3."""
+    from ddrive.evaluate import INDICATORS, summary
+    from ddrive.stats import difference_interval
+
+    result: dict = {}
+    for cost in COSTS:
+        a, b = ours[cost], theirs[cost]
+        entry = {"ddrive": summary(a), "sb3": summary(b), "difference": {}}
+        for name in INDICATORS:
+            _, interval = difference_interval([v.indicators[name] for v in a], [v.indicators[name] for v in b])
+            entry["difference"][name] = list(interval)
+        _, interval = difference_interval([v.success.astype(float) for v in a], [v.success.astype(float) for v in b])
+        entry["difference"]["success"] = list(interval)
+        entry["per_seed"] = {
+            "ddrive": [v.means()["success_rate"] for v in a], "sb3": [v.means()["success_rate"] for v in b],
+            "ddrive_J_xy": [v.means()["mean_J_xy"] for v in a], "sb3_J_xy": [v.means()["mean_J_xy"] for v in b],
+        }
+        result[cost] = entry
+    return result
+
+
+def write_readme(out: Path, result: dict, command: str, seconds: dict) -> None:
+    def cell(summary: dict, name: str) -> str:
+        if name == "success":
+            low, high = summary["success_ci95"]
+            return f"{summary['success_rate']:.0%} [{low:.0%}, {high:.0%}]"
+        low, high = summary[f"mean_{name}_ci95"]
+        return f"{summary[f'mean_{name}']:.3g} [{low:.3g}, {high:.3g}]"
+
+    lines = [
+        "# SB3's DDPG beside ddrive's paper recipe (generated)", "",
+        f"Regenerate with `{command}`. U, δ = 1.0, {result['seeds']} seeds × 10 validation tests, {result['steps']:,} steps per run.", "",
+        "| cost | implementation | success | J̄_xy | J̄_q | J̄_qk | J̄_a |", "|---|---|---|---|---|---|---|",
+    ]
+    for cost in COSTS:
+        for who in ("ddrive", "sb3"):
+            s = result[cost][who]
+            lines.append(f"| {cost} | {who} | " + " | ".join(cell(s, n) for n in ("success", "J_xy", "J_q", "J_qk", "J_a")) + " |")
+    lines += ["", "95 % intervals of ddrive − SB3 (two-level bootstrap over seeds, then tests); a difference is resolved when its interval excludes 0:", "",
+              "| cost | success | J̄_xy | J̄_q | J̄_qk | J̄_a |", "|---|---|---|---|---|---|"]
+    for cost in COSTS:
+        d = result[cost]["difference"]
+        lines.append(f"| {cost} | " + " | ".join(f"[{d[n][0]:.3g}, {d[n][1]:.3g}]{' resolved' if d[n][0] > 0 or d[n][1] < 0 else ''}" for n in ("success", "J_xy", "J_q", "J_qk", "J_a")) + " |")
+    lines += ["", f"SB3 training time per run: {np.median(list(seconds.values())) / 60:.1f} min (median, one core)." if seconds else ""]
+    (out / "generated.md").write_text("\n".join(lines) + "\n")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, required=True, help="folder for the SB3 actors, results.json and generated.md")
+    parser.add_argument("--steps", type=int, default=160_000, help="training steps of every run")
+    parser.add_argument("--seeds", type=int, default=4, help="seeds 0 … N−1 of each cost")
+    parser.add_argument("--store", type=Path, default=None, help="ddrive store for its 8 runs (default: <out>/ddrive-store)")
+    parser.add_argument("--jobs", type=int, default=2, help="SB3 runs trained at once, one process each")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    todo = [(c, s) for c in COSTS for s in range(args.seeds) if not (args.out / f"sb3-U-{c}-s{s}.safetensors").exists()]
+    seconds: dict = {}
+    context = mp.get_context("spawn")
+    queue = context.Queue()
+    for i in range(0, len(todo), args.jobs):
+        batch = [context.Process(target=train_sb3, args=(c, s, args.steps, str(args.out), queue)) for c, s in todo[i : i + args.jobs]]
+        for p in batch:
+            p.start()
+        for _ in batch:
+            cost, seed, took = queue.get()
+            seconds[f"{cost}-s{seed}"] = took
+            print(f"SB3 U {cost} seed {seed}: {took / 60:.1f} min", flush=True)
+        for p in batch:
+            p.join()
+    ours = ddrive_validations(args.store or args.out / "ddrive-store", args.steps, args.seeds)
+    theirs = sb3_validations(args.out, args.seeds)
+    result = compare(ours, theirs) | {"steps": args.steps, "seeds": args.seeds, "sb3_seconds": seconds}
+    (args.out / "results.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
+    command = f"python examples/sb3_crosscheck.py --out {args.out}" + (f" --steps {args.steps}" if args.steps != 160_000 else "") + (f" --seeds {args.seeds}" if args.seeds != 4 else "")
+    write_readme(args.out, result, command, seconds)
+    print((args.out / "generated.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
