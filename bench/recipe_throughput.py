@@ -30,14 +30,16 @@ import time
 RUNS = 64
 TRANSITIONS = 160_000
 REPEAT = 10
+MEASURED_RECIPE = "parking+relnoise+td3"
+"""The recipe whose figures docs/benchmarks.md records (the recommended one until issue 17)."""
 
 
 def recipe_configs(engine: str):
     from ddrive.ddpg.config import TrainConfig
-    from ddrive.ddpg.recipes import RECOMMENDED, recipe_fields
+    from ddrive.ddpg.recipes import recipe_fields
 
     return [
-        TrainConfig(**recipe_fields(RECOMMENDED), input_type=i, cost=f"c{c}", delta=1.0, seed=s, engine=engine)
+        TrainConfig(**recipe_fields(MEASURED_RECIPE), input_type=i, cost=f"c{c}", delta=1.0, seed=s, engine=engine)
         for i in ("U", "Omega") for c in range(1, 9) for s in range(4)
     ]
 

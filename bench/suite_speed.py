@@ -20,7 +20,7 @@ import torch
 
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.policy import ActorPolicy
-from ddrive.ddpg.recipes import RECOMMENDED, recipe_fields
+from ddrive.ddpg.recipes import recipe_fields
 from ddrive.evaluate import validate_starts
 from ddrive.pipeline import RunRecord, TrainOptions, load_actor, train
 from ddrive.rollout import held_policy
@@ -29,13 +29,15 @@ from ddrive.store import Store
 from ddrive.suites import ROBUSTNESS
 
 ROUNDS = 3
+MEASURED_RECIPE = "parking+relnoise+td3"
+"""The recipe whose figures docs/evaluation.md records."""
 
 
 def main() -> None:
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as folder:
         store = Store(folder)
-        config = TrainConfig(steps=2000, cost="c8", delta=1.0, **recipe_fields(RECOMMENDED))
+        config = TrainConfig(steps=2000, cost="c8", delta=1.0, **recipe_fields(MEASURED_RECIPE))
         run = train(config, store, TrainOptions(checkpoint_every=10_000))
         actor = ActorPolicy(config, load_actor(run.path, RunRecord.read(run.path)))
         starts = np.concatenate([s.start_states(1000) for s in ROBUSTNESS])

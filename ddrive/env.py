@@ -17,6 +17,7 @@ from typing import Protocol
 import numpy as np
 
 from ddrive import rng
+from ddrive.domain import DomainSpec, EpisodeDomains
 from ddrive.errors import ConfigError
 from ddrive.model import (
     DEFAULT_PARAMS,
@@ -103,8 +104,12 @@ class HeldPeriodLoop(Protocol):
     and the step counts at the period's end; restarting ended episodes is left to the env."""
 
     def __call__(
-        self, state: np.ndarray, omega_v: np.ndarray, repeat: np.ndarray, episode_step: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
+        self, state: np.ndarray, omega_v: np.ndarray, repeat: np.ndarray, episode_step: np.ndarray,
+        first: np.ndarray | None = None, switch: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """With ``first`` and ``switch`` (a latency), robot i runs ``first[i]`` for its first
+        ``switch[i]`` steps and ``omega_v[i]`` for the rest of its period."""
+        ...
 
 
 class BatchedDiffDrive:
@@ -118,6 +123,7 @@ class BatchedDiffDrive:
         specs: Sequence[RobotSpec],
         seeds: Sequence[int],
         params: DiffDriveParams = DEFAULT_PARAMS,
+        domains: Sequence[DomainSpec] | None = None,
     ) -> None:
         if len(specs) == 0 or len(specs) != len(seeds):
             raise ConfigError(f"need one seed per robot and at least one robot; got {len(specs)} specs, {len(seeds)} seeds")
@@ -137,7 +143,13 @@ class BatchedDiffDrive:
         self._spawn_kind = [s.spawn for s in specs]
         self.episode_index = np.zeros(self.n_robots, dtype=np.int64)
         self.episode_step = np.zeros(self.n_robots, dtype=np.int64)
+        if domains is not None and len(domains) != self.n_robots:
+            raise ConfigError(f"need one domain per robot; got {len(domains)} for {self.n_robots} robots")
+        self.domain = EpisodeDomains(domains, seeds, params, self._is_omega) if domains is not None and any(d.active for d in domains) else None
+        """Training-time randomisation (``ddrive.domain``), or None: the nominal robot, the paper's."""
+        self._mismatch = self.domain is not None and any(d.wheel_radius_spread or d.half_track_spread for d in domains or ())
         self.state = self.start_states(np.arange(self.n_robots), self.episode_index)
+        self._begin(np.arange(self.n_robots))
 
     def _group_by_cost(self) -> list[tuple[str, slice | np.ndarray, float | np.ndarray]]:
         groups = []
@@ -158,7 +170,14 @@ class BatchedDiffDrive:
             mask = np.array([self._spawn_kind[r] is kind for r in robots], dtype=bool)
             if mask.any():
                 out[mask] = start_states_from_uniforms(u[mask], kind, self.params)
+        if self.domain is not None:
+            out = self.domain.start_positions(np.asarray(robots), out, u, self._spawn_kind)
         return out
+
+    def _begin(self, robots: np.ndarray) -> None:
+        """The randomised robot of each new episode (nothing for the nominal robot)."""
+        if self.domain is not None:
+            self.domain.begin(robots, self.episode_index[robots])
 
     def reset(self, states: np.ndarray | None = None) -> np.ndarray:
         """Restart every robot's episode counter; start from ``states`` (P, 3) if given."""
@@ -171,13 +190,18 @@ class BatchedDiffDrive:
             if states.shape != (self.n_robots, 3) or not np.isfinite(states).all():
                 raise ConfigError(f"start states must be finite, shape ({self.n_robots}, 3)")
             self.state = states
+        self._begin(np.arange(self.n_robots))
         return self.state.copy()
 
-    def set_state(self, state: np.ndarray, episode_index: np.ndarray, episode_step: np.ndarray) -> None:
-        """Restore a saved state (for resuming a run)."""
+    def set_state(self, state: np.ndarray, episode_index: np.ndarray, episode_step: np.ndarray, sent: np.ndarray | None = None) -> None:
+        """Restore a saved state (for resuming a run); ``sent``: the commands still on their way
+        to a randomised robot's wheels (``EpisodeDomains.sent``)."""
         self.state = np.array(state, dtype=float)
         self.episode_index = np.array(episode_index, dtype=np.int64)
         self.episode_step = np.array(episode_step, dtype=np.int64)
+        if self.domain is not None:
+            self.domain.begin(np.arange(self.n_robots), self.episode_index)  # the episodes' draws again
+            self.domain.sent = None if sent is None else np.array(sent, dtype=float)
 
     def to_body(self, applied: np.ndarray) -> np.ndarray:
         """Applied actions of every robot as [ω, v]."""
@@ -212,6 +236,7 @@ class BatchedDiffDrive:
         self.episode_step[robots] = 0
         state = reached.copy()
         state[robots] = self.start_states(robots, self.episode_index[robots])
+        self._begin(robots)
         return state
 
     def step_held(self, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
@@ -221,6 +246,8 @@ class BatchedDiffDrive:
         A robot whose period is over (or whose episode ended and restarted) waits: its state
         and episode clock stay as they are while the others take further steps.
         """
+        if self.domain is not None:
+            return self._step_held_randomised(actions, repeat)
         if self.held_period_loop is not None:
             return self._step_held_with(self.held_period_loop, actions, repeat)
         first = self.step(actions)
@@ -250,6 +277,22 @@ class BatchedDiffDrive:
         state = self.state = self._restarted(final_state, terminated | truncated)
         goal = in_goal(final_state, self._delta_arg)
         return BatchStep(state, final_state, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
+
+    def _step_held_randomised(self, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
+        """``step_held`` for a randomised robot: the true wheels execute the commands, which
+        reach them after the episode's latency (``ddrive.domain``)."""
+        assert self.domain is not None
+        actions = check_actions(actions, self.n_robots)
+        applied = np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
+        command = self.domain.body_velocity(applied) if self._mismatch else self.to_body(applied)
+        first, switch, second = self.domain.schedule(command, repeat)
+        loop = self.held_period_loop or NumpyHeldLoop(self)
+        episode_index = self.episode_index.copy()
+        reward, final_state, terminated, truncated, episode_step = loop(self.state, second, repeat, self.episode_step, first, switch)
+        self.episode_step = episode_step.copy()
+        state = self.state = self._restarted(final_state, terminated | truncated)
+        goal = in_goal(final_state, self._delta_arg)
+        return BatchStep(state, final_state, reward, terminated, truncated, applied, command, goal, episode_index, episode_step)
 
     def loop_settings(self) -> dict[str, np.ndarray | float | int]:
         """What a ``HeldPeriodLoop`` needs of the robots: cost numbers 1…8, d_s and α_s per
@@ -295,3 +338,36 @@ class BatchedDiffDrive:
         for name, where, delta in self._cost_groups:
             cost[where] = COSTS[name](q_next[where], q_prev[where], delta)
         return -cost - c_out(q_next, self.params)
+
+
+class NumpyHeldLoop:
+    """``HeldPeriodLoop`` in NumPy, all robots a step of ΔT at a time: the randomised robot's
+    loop on the torch engine (the C loop, ``ddrive.ddpg.native.held``, computes the same bits)."""
+
+    def __init__(self, env: BatchedDiffDrive) -> None:
+        self.env = env
+
+    def __call__(self, state, omega_v, repeat, episode_step, first=None, switch=None):
+        env, params = self.env, self.env.params
+        q = np.array(state, dtype=float)
+        steps = np.array(episode_step, dtype=np.int64)
+        total = np.zeros(len(q))
+        terminated, truncated = np.zeros(len(q), dtype=bool), np.zeros(len(q), dtype=bool)
+        active = np.ones(len(q), dtype=bool)
+        first = omega_v if first is None else first
+        switch = np.zeros(len(q), dtype=np.int64) if switch is None else switch
+        for k in range(int(np.max(repeat))):
+            active &= k < repeat
+            if not active.any():
+                break
+            u = np.where((k < switch)[:, None], first, omega_v)
+            q_next = euler_step(q, u, params.dt)
+            out = outside_world(q_next, params)
+            reward = env._reward(q_next, q)
+            total = np.where(active, reward if k == 0 else total + reward, total)
+            steps = np.where(active, steps + 1, steps)
+            terminated = np.where(active, out, terminated)
+            truncated = np.where(active, (steps >= params.max_episode_steps) & ~out, truncated)
+            q = np.where(active[:, None], q_next, q)
+            active &= ~(terminated | truncated)
+        return total, q, terminated, truncated, steps

@@ -100,6 +100,19 @@ class DiffDriveParams:
 
 DEFAULT_PARAMS = DiffDriveParams()
 
+TURTLEBOT3_BURGER = DiffDriveParams(
+    wheel_radius=0.033, half_track=0.160, v_max=0.22, omega_max=2.84, wheel_speed_max=0.22 / 0.033, max_episode_steps=3000,
+)
+"""ROBOTIS TurtleBot3 Burger: wheel radius 0.033 m, wheel separation 0.160 m, |v| ≤ 0.22 m/s,
+|ω| ≤ 2.84 rad/s, so each wheel turns at most 0.22/0.033 = 6.67 rad/s. ddrive's J is the paper's
+as printed, ω = r/b·(ω_R − ω_L): the yaw rate of a robot whose wheels are b apart, so b is the
+Burger's wheel separation, 0.160 m, which gives its true yaw rate (6.67 rad/s on opposite wheels:
+2.75 rad/s). At 0.22 m/s the 1 m from the start circle alone takes 4.5 s, more than the paper's
+800 steps of 5 ms; episodes last 3,000 steps (15 s) instead, and the start circle stays at 1 m."""
+
+ROBOT_PRESETS: dict[str, DiffDriveParams] = {"paper": DEFAULT_PARAMS, "turtlebot3-burger": TURTLEBOT3_BURGER}
+"""The robots ``--robot`` names: the paper's Mini Tracker (the default) and the TurtleBot3 Burger."""
+
 
 def wheels_to_body(omega_wheels: np.ndarray, params: DiffDriveParams = DEFAULT_PARAMS) -> np.ndarray:
     """U = J Ω: ``[ω_R, ω_L]`` → ``[ω, v]`` with J = [[r/b, −r/b], [r/2, r/2]] as printed."""

@@ -52,6 +52,9 @@ def rollout(
         raise ConfigError(f"steps must be between 1 and {params.max_episode_steps}, got {max_steps}")
     env = BatchedDiffDrive(specs, seeds=[0] * n, params=params)
     state = env.reset(start_states)
+    reset = getattr(policy, "reset", None)
+    if reset is not None:  # a policy with memory (the last actions) starts every test afresh
+        reset()
     states = np.full((n, max_steps + 1, 3), np.nan)
     actions = np.full((n, max_steps, 2), np.nan)
     omega_v = np.full((n, max_steps, 2), np.nan)
@@ -79,19 +82,28 @@ def rollout(
 
 def held_policy(policy: Policy, repeat: int) -> Policy:
     """``policy`` evaluated every ``repeat`` calls and its actions held in between: a control
-    period of repeat·ΔT, as a run trained with ``action_repeat`` acts. Use one per rollout."""
-    if repeat == 1:
-        return policy
-    calls, held = 0, np.zeros((0, 2))
+    period of repeat·ΔT, as a run trained with ``action_repeat`` acts."""
+    return policy if repeat == 1 else HeldPolicy(policy, repeat)
 
-    def act(states: np.ndarray) -> np.ndarray:
-        nonlocal calls, held
-        if calls % repeat == 0:
-            held = policy(states)
-        calls += 1
-        return held
 
-    return act
+class HeldPolicy:
+    """``held_policy``'s policy; ``reset()`` (a rollout's start) restarts its period and resets the policy it holds."""
+
+    def __init__(self, policy: Policy, repeat: int) -> None:
+        self.policy, self.repeat = policy, repeat
+        self.calls, self.held = 0, np.zeros((0, 2))
+
+    def reset(self) -> None:
+        self.calls = 0
+        reset = getattr(self.policy, "reset", None)
+        if reset is not None:
+            reset()
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        if self.calls % self.repeat == 0:
+            self.held = self.policy(states)
+        self.calls += 1
+        return self.held
 
 
 def constant_policy(action: Sequence[float]) -> Policy:

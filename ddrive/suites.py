@@ -31,7 +31,7 @@ import numpy as np
 from ddrive import rng
 from ddrive.env import RobotSpec
 from ddrive.errors import choice_error
-from ddrive.evaluate import Validation, summary, validate_starts
+from ddrive.evaluate import TestResults, Validation, summary, validate_starts
 from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, body_to_wheels, wheels_to_body
 from ddrive.rollout import Policy
 
@@ -154,10 +154,17 @@ class PerturbedPolicy:
         self._convert_u = scenario.wheel_radius_scale != 1.0 or scenario.half_track_scale != 1.0
         self._is_u = np.repeat([s.input_type is InputType.U for s in specs], n_tests)
         self._true = plant(scenario, params)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start the rollout afresh: nothing pending, and the policy's own memory cleared."""
         self.step = 0
         self.queries = 0
         self._pending: list[tuple[int, np.ndarray]] = []
         self._applied: np.ndarray | None = None
+        reset = getattr(self.policy, "reset", None)
+        if reset is not None:
+            reset()
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
         if self.step % self.repeat == 0:
@@ -192,7 +199,7 @@ def run_scenario(
     return starts, validate_starts(perturbed, specs, np.tile(starts, (len(specs), 1)), plant(scenario, params))
 
 
-def scenario_summary(scenario: Scenario, validations: Sequence[Validation]) -> dict[str, Any]:
+def scenario_summary(scenario: Scenario, validations: Sequence[TestResults]) -> dict[str, Any]:
     """One scenario over one or more runs: rates and means with their 95 % intervals."""
     return {"scenario": scenario.name, "parameters": scenario.parameters()} | summary(validations)
 

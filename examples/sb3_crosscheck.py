@@ -179,9 +179,13 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=4, help="seeds 0 … N−1 of each cost")
     parser.add_argument("--store", type=Path, default=None, help="ddrive store for its 8 runs (default: <out>/ddrive-store)")
     parser.add_argument("--jobs", type=int, default=2, help="SB3 runs trained at once, one process each")
+    parser.add_argument("--costs", default=",".join(COSTS), help="train only the SB3 runs of these costs (comma-separated), e.g. to share the work between two invocations; the comparison needs all of them")
     args = parser.parse_args()
+    wanted = [c for c in args.costs.split(",") if c]
+    if not set(wanted) <= set(COSTS):
+        parser.error(f"--costs must be out of {', '.join(COSTS)}")
     args.out.mkdir(parents=True, exist_ok=True)
-    todo = [(c, s) for c in COSTS for s in range(args.seeds) if not (args.out / f"sb3-U-{c}-s{s}.safetensors").exists()]
+    todo = [(c, s) for c in wanted for s in range(args.seeds) if not (args.out / f"sb3-U-{c}-s{s}.safetensors").exists()]
     seconds: dict = {}
     context = mp.get_context("spawn")
     queue = context.Queue()
@@ -195,11 +199,15 @@ def main() -> None:
             print(f"SB3 U {cost} seed {seed}: {took / 60:.1f} min", flush=True)
         for p in batch:
             p.join()
+    if any(not (args.out / f"sb3-U-{c}-s{s}.safetensors").exists() for c in COSTS for s in range(args.seeds)):
+        print("some SB3 runs are still missing; run the script again without --costs to compare", flush=True)
+        return
     ours = ddrive_validations(args.store or args.out / "ddrive-store", args.steps, args.seeds)
     theirs = sb3_validations(args.out, args.seeds)
     result = compare(ours, theirs) | {"steps": args.steps, "seeds": args.seeds, "sb3_seconds": seconds}
     (args.out / "results.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
-    command = f"python examples/sb3_crosscheck.py --out {args.out}" + (f" --steps {args.steps}" if args.steps != 160_000 else "") + (f" --seeds {args.seeds}" if args.seeds != 4 else "")
+    command = (f"python examples/sb3_crosscheck.py --out {args.out}" + (f" --store {args.store}" if args.store else "")
+               + (f" --steps {args.steps}" if args.steps != 160_000 else "") + (f" --seeds {args.seeds}" if args.seeds != 4 else ""))
     write_readme(args.out, result, command, seconds)
     print((args.out / "generated.md").read_text())
 

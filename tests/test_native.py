@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from native_support import RUNNABLE_ISAS, requires_native, use_isa
+from population_support import whole_and_resumed
 from test_ddpg_parts import _flat_of, _reference_mlp, reference_critic_loss
 from typer.testing import CliRunner
 
@@ -60,13 +61,7 @@ def test_native_gradients_equal_autograd_before_clipping(observation):
 @requires_native
 def test_a_native_population_resumes_from_member_states_to_the_same_bits():
     configs = [TrainConfig(input_type=i, cost=c, seed=s, steps=900, engine="native") for i, c, s in (("U", "c1", 0), ("Omega", "c8", 1))]
-    whole = PopulationTrainer(configs)
-    whole.run()
-    first = PopulationTrainer(configs)
-    first.run(400)
-    resumed = PopulationTrainer(configs)
-    resumed.load_member_states(list(first.member_states()))
-    resumed.run()
+    whole, resumed = whole_and_resumed(configs, 400)
     for name in ("actor", "critic", "actor_target", "critic_target"):
         assert torch.equal(getattr(whole.nets, name), getattr(resumed.nets, name)), name
     assert torch.equal(whole.nets.critic_adam.v, resumed.nets.critic_adam.v)

@@ -100,6 +100,21 @@ def test_claims_flip_when_the_data_flips(tmp_path):
     assert claim(unsure).verdict == "inconclusive"  # the means differ, the interval of the difference spans 0
 
 
+def test_a_highest_claim_shows_the_rival_nearest_to_beating_it(tmp_path):
+    """'c7 has the highest J̄_a': the evidence is c7 against the runner-up, not the lowest cost,
+    and a rival within the noise makes the claim inconclusive."""
+    from ddrive.report.dataset import load_tests
+
+    store = Store(tmp_path / "highest")
+    make_run(store, "Omega", "c7", "gaussian", 0.8, 0, [10.0, 10.0, 10.0, 10.0])
+    make_run(store, "Omega", "c1", "gaussian", 0.8, 0, [1.0, 1.0, 1.0, 1.0])
+    make_run(store, "Omega", "c6", "gaussian", 0.8, 0, [8.0, 12.0, 8.0, 12.0])
+    claims = {c.text: c for c in check_claims(StoreTests(load_tests(store)))}
+    claim = claims["With Ω, c7 has the highest J̄_a (Table 5)"]
+    assert claim.verdict == "inconclusive"
+    assert claim.evidence.startswith("J_a: Omega/c7 − Omega/c6 = 0 [") and claim.evidence.endswith("(inconclusive)")
+
+
 def test_a_claim_without_its_groups_says_so(store):
     from ddrive.report.dataset import load_tests
 

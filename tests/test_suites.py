@@ -218,3 +218,31 @@ def test_the_recipe_report_shows_the_suite_beside_the_controller(held_run, tmp_p
     assert nominal["learned"]["tests"] == 15 and len(nominal["seed_success"]) == 1
     text = (tmp_path / "r" / "recipes.md").read_text()
     assert "## Robustness" in text and "| latency-100ms |" in text and "controller success" in text
+
+
+def test_a_large_suite_goes_through_in_chunks_of_runs_with_the_same_numbers(held_run, monkeypatch):
+    """Runs beyond one batch's memory are stepped a few at a time; every draw is keyed per test,
+    so each run's tests do not depend on which runs shared its batch."""
+    import ddrive.runs.suites as run_suites
+
+    store, result, config = held_run
+    other = train(TrainConfig(steps=300, delta=1.0, seed=1, **recipe_fields("paper+repeat")), store, TrainOptions(checkpoint_every=300))
+    folders = [result.path, other.path]
+    names = ["obs-noise-1cm-1deg", "latency-50ms"]
+    together = run_suites.evaluate_suite(folders, store, "robustness", 12, names)
+    batches = []
+    monkeypatch.setattr(run_suites, "MAX_BATCH_TESTS", 12)
+    import ddrive.ddpg.policy as policy_module
+
+    original = policy_module.ActorPolicy
+
+    class CountingPolicy(original):  # type: ignore[misc, valid-type]
+        def __init__(self, configs, arrays):
+            batches.append(len(arrays))
+            super().__init__(configs, arrays)
+
+    monkeypatch.setattr(policy_module, "ActorPolicy", CountingPolicy)
+    apart = run_suites.evaluate_suite(folders, store, "robustness", 12, names)
+    assert batches == [1, 1]
+    assert [s["per_run"] for s in apart.scenarios] == [s["per_run"] for s in together.scenarios]
+    assert together.scenarios[0]["per_run"][0] != together.scenarios[0]["per_run"][1]  # two different runs

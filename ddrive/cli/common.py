@@ -121,6 +121,26 @@ class training_progress:
         self._bar.stop()
 
 
+class suite_progress:
+    """Suite progress on stderr: run-scenarios done out of the total."""
+
+    def __init__(self) -> None:
+        self._bar = _Bar("{task.completed}/{task.total} run-scenarios")
+        self._plain = _PlainLines()
+
+    def __enter__(self) -> Callable[[int, int], None]:
+        return self.update
+
+    def update(self, done: int, total: int) -> None:
+        if not stderr_console.is_terminal:
+            self._plain.maybe_print(f"suite: {done}/{total} run-scenarios", force=done >= total)
+            return
+        self._bar.show("suite", done, total)
+
+    def __exit__(self, *exc: object) -> None:
+        self._bar.stop()
+
+
 class sweep_progress:
     """Sweep progress on stderr: runs done, run-steps/s and the ETA."""
 

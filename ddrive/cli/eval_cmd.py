@@ -8,6 +8,7 @@ from typing import Annotated, Any
 import typer
 
 from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
+from ddrive.cli.switches import Robot
 from ddrive.controllers import CONTROLLERS
 from ddrive.model import InputType
 
@@ -24,6 +25,7 @@ def evaluate(
     controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of runs: aicardi (Aicardi et al., 1995).", rich_help_panel=CONTROLLER_PANEL, show_default=False)] = None,
     input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.", rich_help_panel=CONTROLLER_PANEL)] = InputType.U,
     delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success.", rich_help_panel=CONTROLLER_PANEL)] = 0.8,
+    robot: Annotated[Robot, typer.Option(help="With --controller: the robot it drives (runs use their own).", rich_help_panel=CONTROLLER_PANEL)] = Robot["paper"],
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:
@@ -45,9 +47,12 @@ def evaluate(
         scenarios(suite, scenario)  # an unknown suite or scenario fails before anything is read
         n = DEFAULT_SUITE_TESTS if tests is None else tests
         if controller is not None:
-            suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario)
+            suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario, robot.value)
         else:
-            suite_result = evaluate_suite([root.resolve(r) for r in runs or ["latest"]], root, suite, n, scenario)
+            from ddrive.cli.common import suite_progress
+
+            with suite_progress() as on_progress:
+                suite_result = evaluate_suite([root.resolve(r) for r in runs or ["latest"]], root, suite, n, scenario, on_progress)
         if json_output:
             print_json(suite_result.to_dict())
         else:
@@ -57,7 +62,7 @@ def evaluate(
 
     n = 10 if tests is None else tests
     if controller is not None:
-        results = [evaluate_controller(controller.value, input_type.value, delta, root, n)]
+        results = [evaluate_controller(controller.value, input_type.value, delta, root, n, robot.value)]
     else:
         results = [r for r in evaluate_runs([root.resolve(r) for r in runs or ["latest"]], root, n) if r is not None]
     if json_output:

@@ -17,6 +17,7 @@ def report(
     focus: Annotated[str, typer.Option(help="The configuration of Fig. 5–7, as input,cost,noise,delta.")] = "U,c8,gaussian,0.8",
     controller: Annotated[str, typer.Option(help="The classical reference controller shown beside the learned policies.")] = "aicardi",
     recipes: Annotated[bool, typer.Option("--recipes", help="Compare recipes instead: recipes.md with success, indicators and training cost per recipe beside the reference controller, learning curves and the best trajectories.")] = False,
+    rewards: Annotated[bool, typer.Option("--rewards", help="A reward study instead: rewards.md ranks the costs of each recipe by the IQM of their runs' success (held-out nominal starts where every run has a robustness suite, else validation), with bootstrap intervals and P(A beats B) for every pair of costs.")] = False,
     json_output: JsonOption = False,
 ) -> None:
     """Rebuild the paper's Tables 4–7, claims and Figures 2–8 from every validated run of a store."""
@@ -25,6 +26,19 @@ def report(
     from ddrive.report.build import build_report
     from ddrive.store import Store
 
+    if recipes and rewards:
+        raise ConfigError("--recipes and --rewards are two different reports; choose one")
+    if rewards:
+        from ddrive.report.rewards import build_reward_report
+
+        root = Store(store)
+        target = out or root.root / "report"
+        study = build_reward_report(root, target)
+        if json_output:
+            print_json(study)
+        else:
+            stderr_console.print(f"Reward study of {len(study['sections'])} recipe(s) → {target / 'rewards.md'}")
+        return
     if recipes:
         from ddrive.report.recipes import build_recipe_report
 

@@ -25,7 +25,7 @@ DeltaOption = Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 
 @with_switches
 def train(
     input_type: InputOption = InputType.U,
-    cost: Annotated[str, typer.Option(help="Goal cost: c1 … c8 (definitions: docs/decisions.md).", rich_help_panel=RUN_PANEL)] = "c8",
+    cost: Annotated[str | None, typer.Option(help="Goal cost: c1 … c8 (definitions: docs/decisions.md); default c8, or the cost --recipe recommended names.", rich_help_panel=RUN_PANEL, show_default=False)] = None,
     noise: Annotated[NoiseKind, typer.Option(help="Exploration noise: gaussian (σ = 1) or ou (Ornstein–Uhlenbeck, θ = 3, σ = 0.5).", rich_help_panel=RUN_PANEL)] = NoiseKind.GAUSSIAN,
     delta: DeltaOption = 0.8,
     seed: Annotated[int, typer.Option(help="Seed of every random stream of the run (>= 0).", rich_help_panel=RUN_PANEL)] = 0,
@@ -45,11 +45,12 @@ def train(
     """Train one DDPG run into the store, resuming it if it was interrupted."""
     from ddrive.cli.common import training_progress
     from ddrive.ddpg.config import TrainConfig
-    from ddrive.ddpg.recipes import recipe_fields
+    from ddrive.ddpg.recipes import recipe_cost, recipe_fields
     from ddrive.pipeline import TrainOptions
     from ddrive.pipeline import train as train_run
     from ddrive.store import Store
 
+    cost = cost or recipe_cost(recipe) or "c8"
     config = TrainConfig(
         input_type=input_type, cost=cost, noise=noise, delta=delta, seed=seed, steps=steps,
         profile=profile, spawn=spawn, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),

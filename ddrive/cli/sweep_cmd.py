@@ -30,7 +30,7 @@ def _split(text: str) -> list[str]:
 @with_switches
 def sweep(
     inputs: Annotated[str, typer.Option(help="Comma-separated input types: U, Omega.", rich_help_panel=GRID_PANEL)] = "U,Omega",
-    costs: Annotated[str, typer.Option(help="Comma-separated costs out of c1 … c8.", rich_help_panel=GRID_PANEL)] = "c1,c2,c3,c4,c5,c6,c7,c8",
+    costs: Annotated[str | None, typer.Option(help="Comma-separated costs out of c1 … c8; default all eight, or the cost --recipes recommended names.", rich_help_panel=GRID_PANEL, show_default=False)] = None,
     noises: Annotated[str, typer.Option(help="Comma-separated noises: gaussian, ou.", rich_help_panel=GRID_PANEL)] = "gaussian,ou",
     deltas: Annotated[str, typer.Option(help="Comma-separated δ values out of 0.8, 1.0, 1.2.", rich_help_panel=GRID_PANEL)] = "0.8,1.0,1.2",
     seeds: Annotated[int, typer.Option(help="Seeds 0 … N−1 of every configuration.", rich_help_panel=GRID_PANEL)] = 4,
@@ -52,11 +52,16 @@ def sweep(
 ) -> None:
     """Train and validate every run of a grid; rerun the same command to resume it."""
     from ddrive.cli.common import print_json, stderr_console, sweep_progress
+    from ddrive.ddpg.recipes import recipe_cost
     from ddrive.pipeline import TrainOptions
     from ddrive.store import Store
     from ddrive.sweep.grid import SweepSpec, parse_shard
     from ddrive.sweep.runner import run_sweep
 
+    if costs is None:  # every recipe names the same cost (--recipes recommended): that one; else all eight
+        named = {recipe_cost(r) for r in _split(recipes)}
+        only = named.pop() if len(named) == 1 else None
+        costs = only or "c1,c2,c3,c4,c5,c6,c7,c8"
     if paper:
         spec = SweepSpec(profile=profile, recipes=tuple(_split(recipes)), overrides=switches)
     else:

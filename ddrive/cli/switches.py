@@ -20,11 +20,16 @@ import typer
 
 from ddrive.ddpg.config import ENGINES, OBSERVATIONS, TrainConfig
 from ddrive.ddpg.engines import ENGINES as ENGINE_DECLARATIONS
-from ddrive.ddpg.recipes import NAMED, RECOMMENDED, SWITCHES
+from ddrive.ddpg.recipes import NAMED, RECOMMENDED, RECOMMENDED_COST, SWITCHES
+from ddrive.model import ROBOT_PRESETS
 
 PANEL = "Recipe switches"
+RANDOM_PANEL = "Training-time randomisation"
+ROBOT_PANEL = "The robot"
 
 
+Robot = Enum("Robot", {name: name for name in ROBOT_PRESETS}, type=str)  # type: ignore[misc]
+"""The choices of ``--robot``: the robot presets."""
 Observation = Enum("Observation", {name: name for name in OBSERVATIONS}, type=str)  # type: ignore[misc]
 """The choices of ``--observation``: ``TrainConfig``'s observations."""
 Engine = Enum("Engine", {name: name for name in ENGINES}, type=str)  # type: ignore[misc]
@@ -42,6 +47,7 @@ class Switch:
     """The option's type: None takes the field's (float, int, bool); an Enum for choices; str for sizes."""
     flags: str | None = None
     """Option declarations when not ``--field-name`` (a bool gets an on/off pair)."""
+    panel: str = PANEL
 
     @property
     def option(self) -> str:
@@ -50,7 +56,7 @@ class Switch:
     def annotation(self) -> Any:
         kind = self.kind or type(_PAPER[self.field])
         declarations = self.flags or (f"{self.option}/--no-{self.option[2:]}" if kind is bool else self.option)
-        return Annotated[kind | None, typer.Option(declarations, help=self.full_help(), rich_help_panel=PANEL, show_default=False)]
+        return Annotated[kind | None, typer.Option(declarations, help=self.full_help(), rich_help_panel=self.panel, show_default=False)]
 
     def full_help(self) -> str:
         setters = [f"switch {name}: {_shown(values[self.field])}" for name, values in SWITCHES.items() if self.field in values]
@@ -70,6 +76,10 @@ class Switch:
 def _shown(value: Any) -> str:
     if isinstance(value, bool):
         return "on" if value else "off"
+    if value is None:
+        return "off"
+    if isinstance(value, float):
+        return f"{value:g}"
     return ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
 
 
@@ -93,13 +103,23 @@ SWITCH_OPTIONS: tuple[Switch, ...] = (
     Switch("target_noise", "TD3 target smoothing: σ as a fraction of each action's scale"),
     Switch("target_noise_clip", "TD3 target smoothing: the noise's clip, in the same units"),
     Switch("engine", " ".join(f"{name}: {e.summary}." for name, e in ENGINE_DECLARATIONS.items()) + " Runs of two engines round differently: they are different runs", Engine),
+    Switch("obs_noise_xy", "Randomise: σ of noise on the observed x and y in training (m)", panel=RANDOM_PANEL),
+    Switch("obs_noise_theta", "Randomise: σ of noise on the observed θ in training (rad)", panel=RANDOM_PANEL),
+    Switch("latency_min", "Randomise: each episode's latency from observation to wheels is uniform from this (s) …", panel=RANDOM_PANEL),
+    Switch("latency_max", "… to this (s)", panel=RANDOM_PANEL),
+    Switch("last_actions", "The networks also see the last N actions they commanded; exports then take them too", panel=RANDOM_PANEL),
+    Switch("wheel_radius_spread", "Randomise: each episode's true wheel radius is nominal × (1 ± up to this)", panel=RANDOM_PANEL),
+    Switch("half_track_spread", "Randomise: the same for the half-track", panel=RANDOM_PANEL),
+    Switch("spawn_radius_min", "Randomise: each episode starts at a radius uniform from this (m) …", float, panel=RANDOM_PANEL),
+    Switch("spawn_radius_max", "… to this (m; with --spawn disk, over the disc of this radius)", float, panel=RANDOM_PANEL),
+    Switch("robot_preset", f"The robot: {', '.join(ROBOT_PRESETS)} (wheel radius 0.033 m, wheel separation 0.160 m, |v| <= 0.22 m/s, |ω| <= 2.84 rad/s, episodes of 15 s); part of the run id", Robot, "--robot", panel=ROBOT_PANEL),
 )
 """Every switch, in the order --help lists them."""
 
 RECIPE_HELP = (
-    f"paper (the faithful reproduction, the default), {RECOMMENDED} (recommended: parks U and Omega), "
+    f"paper (the faithful reproduction, the default), recommended (= {RECOMMENDED} with cost {RECOMMENDED_COST} unless a cost is given), "
     + ", ".join(f"{name} ({'+'.join(('paper', *switches))})" for name, switches in NAMED.items() if name != "paper")
-    + f", or paper+SWITCH+… with the switches {', '.join(SWITCHES)} (docs/results/recipes/). The options below override it"
+    + f", or paper+SWITCH+… with the switches {', '.join(SWITCHES)} (docs/results/recipes/, docs/results/robust-recipe/). The options below override it"
 )
 
 RecipeOption = Annotated[str, typer.Option(help=f"The recipe: {RECIPE_HELP}.", rich_help_panel=PANEL)]

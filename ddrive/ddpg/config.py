@@ -11,7 +11,7 @@ from typing import Any
 from ddrive.ddpg.engines import ENGINES as ENGINE_DECLARATIONS
 from ddrive.env import RobotSpec
 from ddrive.errors import ConfigError, choice_error
-from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Spawn
+from ddrive.model import DEFAULT_PARAMS, ROBOT_PRESETS, DiffDriveParams, InputType, Profile, Spawn
 from ddrive.noise import DEFAULT_SIGMA, NoiseKind, NoiseParams
 from ddrive.rewards import check_cost, check_delta
 
@@ -94,6 +94,31 @@ class TrainConfig:
     native (each member's whole update in C, two to three times as fast; a C compiler
     needed, on any CPU). What each supports is declared in ``ddrive.ddpg.engines``; the two compute the
     same update but round differently, so their runs are different runs."""
+    robot_preset: str = "paper"
+    """The robot (``ddrive.model.ROBOT_PRESETS``): paper (the Mini Tracker of SPEC §1, or any
+    custom ``robot``) or turtlebot3-burger, which sets ``robot`` to its parameters."""
+    # Training-time randomisation (docs/results/robust-recipe/): each robot draws its own per
+    # episode, from its own stream; validation and suites still test the nominal robot.
+    obs_noise_xy: float = 0.0
+    """σ of Gaussian noise on the observed x and y the networks see in training (m)."""
+    obs_noise_theta: float = 0.0
+    """σ of Gaussian noise on the observed θ (rad)."""
+    latency_min: float = 0.0
+    """Each episode's latency (s) from an observation to the wheels acting on the action
+    computed from it is uniform in [latency_min, latency_max], in whole steps of ΔT; the
+    robot stands still until the first action arrives."""
+    latency_max: float = 0.0
+    last_actions: int = 0
+    """The networks also see the last N actions they commanded (each over its limit), newest
+    first: what is still on its way to the wheels under latency. Exports then take them too."""
+    wheel_radius_spread: float = 0.0
+    """Each episode's true wheel radius is the nominal one × (1 + u·spread), u uniform in [−1, 1]."""
+    half_track_spread: float = 0.0
+    """The same for the half-track b."""
+    spawn_radius_min: float | None = None
+    """Each episode starts at a radius uniform in [spawn_radius_min, spawn_radius_max] (m) on
+    the start circle, or over the disc of radius spawn_radius_max; None: the robot's spawn radius."""
+    spawn_radius_max: float | None = None
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -107,6 +132,14 @@ class TrainConfig:
         set_("critic_hidden", tuple(int(h) for h in self.critic_hidden))
         if isinstance(self.robot, dict):
             set_("robot", DiffDriveParams(**self.robot))
+        if self.robot_preset not in ROBOT_PRESETS:
+            raise choice_error("robot", self.robot_preset, ROBOT_PRESETS)
+        preset = ROBOT_PRESETS[self.robot_preset]
+        if self.robot_preset != "paper":  # a named robot: its parameters (the paper's preset also takes custom ones)
+            if self.robot == DEFAULT_PARAMS:
+                set_("robot", preset)
+            elif self.robot != preset:
+                raise ConfigError(f"robot parameters differ from the {self.robot_preset} preset's; give the preset or the parameters, not both")
         self._validate()
 
     def _validate(self) -> None:
@@ -148,9 +181,44 @@ class TrainConfig:
         for name in ("actor_hidden", "critic_hidden"):
             if not getattr(self, name) or min(getattr(self, name)) < 1:
                 raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {getattr(self, name)!r}")
+        self._validate_randomisation()
         refusal = ENGINE_DECLARATIONS[self.engine].refusal(self)
         if refusal:
             raise ConfigError(refusal)
+
+    def _validate_randomisation(self) -> None:
+        for name in ("obs_noise_xy", "obs_noise_theta", "latency_min", "latency_max", "wheel_radius_spread", "half_track_spread"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.latency_min > self.latency_max:
+            raise ConfigError(f"latency_min ({self.latency_min}) must not exceed latency_max ({self.latency_max})")
+        for name in ("wheel_radius_spread", "half_track_spread"):
+            if getattr(self, name) >= 1:
+                raise ConfigError(f"{name} must be below 1 (a fraction of the nominal size), got {getattr(self, name)!r}")
+        _int_at_least("last_actions", self.last_actions, 0)
+        low, high = self.spawn_radius_min, self.spawn_radius_max
+        if (low is None) != (high is None):
+            raise ConfigError("give spawn_radius_min and spawn_radius_max together")
+        if low is not None and high is not None:
+            for name, value in (("spawn_radius_min", low), ("spawn_radius_max", high)):
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                    raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
+            if low > high or high >= min(self.robot.x_max, self.robot.y_max):
+                raise ConfigError(f"the spawn radii must satisfy 0 < min <= max < {min(self.robot.x_max, self.robot.y_max)} (inside the world), got {low}, {high}")
+
+    @property
+    def randomised(self) -> bool:
+        """Whether training randomises the robot, its sensing or its starts (the paper's does not)."""
+        return bool(
+            self.obs_noise_xy or self.obs_noise_theta or self.latency_max or self.last_actions or self.wheel_radius_spread
+            or self.half_track_spread or self.spawn_radius_max is not None
+        )
+
+    @property
+    def latency_steps(self) -> tuple[int, int]:
+        """The latency range in whole steps of ΔT."""
+        return round(self.latency_min / self.robot.dt), round(self.latency_max / self.robot.dt)
 
     @property
     def robot_spec(self) -> RobotSpec:
@@ -196,7 +264,8 @@ class TrainConfig:
         """Readable and unique: the factors, the seed and a short hash of the full config."""
         recipe = "" if self.recipe == "paper" else self.recipe.replace("+", "_") + "-"
         engine = "" if self.engine == "torch" else f"{self.engine}-"
-        return f"{engine}{recipe}{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
+        robot = "" if self.robot_preset == "paper" else self.robot_preset.replace("-", "_") + "-"
+        return f"{engine}{robot}{recipe}{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
 
     def population_key(self) -> tuple:
         """Runs that share this key can train in one population: same shapes, schedule,
@@ -205,13 +274,15 @@ class TrainConfig:
         return (
             self.steps, self.warmup_steps, self.batch_size, self.memory_size, self.actor_hidden, self.critic_hidden,
             self.actor_lr, self.critic_lr, self.adam_epsilon, self.robot, self.action_repeat, self.observation,
-            self.twin_critics, self.policy_delay, self.engine,
+            self.twin_critics, self.policy_delay, self.engine, self.last_actions,
         )
 
 
 PAPER_DEFAULTS = {
     "recipe": "paper", "noise_floor": 0.0, "action_repeat": 1, "reward_scale": 1.0, "noise_relative": False, "observation": "raw",
     "twin_critics": False, "policy_delay": 1, "target_noise": 0.0, "target_noise_clip": 0.5, "engine": "torch",
+    "robot_preset": "paper", "obs_noise_xy": 0.0, "obs_noise_theta": 0.0, "latency_min": 0.0, "latency_max": 0.0, "last_actions": 0,
+    "wheel_radius_spread": 0.0, "half_track_spread": 0.0, "spawn_radius_min": None, "spawn_radius_max": None,
 }
 """Fields added after the first runs (for recipes, and the engine), at the values that make a run the paper's."""
 

@@ -24,21 +24,43 @@ SWITCHES: dict[str, dict[str, Any]] = {
     "scale": {"reward_scale": 0.1},
     "wide": {"actor_hidden": (64, 64), "critic_hidden": (64, 64)},
     "batch": {"batch_size": 128},
+    "obsnoise": {"obs_noise_xy": 0.01, "obs_noise_theta": 0.017453292519943295},
+    "delay": {"latency_max": 0.1},
+    "lastact": {"last_actions": 2},
+    "mismatch": {"wheel_radius_spread": 0.05, "half_track_spread": 0.05},
+    "farstart": {"spawn_radius_min": 0.5, "spawn_radius_max": 2.0},
 }
-"""Each switch and the fields it sets (see docs/results/recipes/ for what each one does)."""
+"""Each switch and the fields it sets (docs/results/recipes/ and docs/results/robust-recipe/ for what
+each one does). The last five randomise training per episode: observation noise of 1 cm and 1°,
+a latency of 0–100 ms, the last 2 commanded actions as inputs, ±5 % wheel radius and half-track,
+and starts at 0.5–2 m."""
 
 NAMED: dict[str, tuple[str, ...]] = {
     "paper": (),
     "parking": ("floor", "anneal", "repeat", "scale"),
 }
 """Named recipes and their switches. ``parking`` is the first combination of the ablation in
-docs/results/recipes/ that parks U; the recommended recipe is ``parking+relnoise+td3``,
-which parks U and Ω (Ω needs ``relnoise``: the paper's σ = 1 rad/s is 2.6 % of a wheel's
-speed range)."""
+docs/results/recipes/ that parks U; ``parking+relnoise+td3`` parks U and Ω (Ω needs
+``relnoise``: the paper's σ = 1 rad/s is 2.6 % of a wheel's speed range)."""
 
 
-RECOMMENDED = "parking+relnoise+td3"
-"""The recipe the README recommends (with cost c8): it parks U and Ω (docs/results/recipes/)."""
+RECOMMENDED = "parking+relnoise+td3+delay+lastact"
+"""The recipe the README recommends (with cost c8): ``parking+relnoise+td3``, trained under a
+latency of 0–100 ms and seeing its last 2 actions, which keeps parking under the latency of a real
+drive (docs/results/robust-recipe/)."""
+RECOMMENDED_COST = "c8"
+
+ALIASES: dict[str, tuple[str, str]] = {"recommended": (RECOMMENDED, RECOMMENDED_COST)}
+"""Names that stand for a recipe together with the cost it is meant for: ``--recipe recommended``
+trains ``RECOMMENDED`` with ``RECOMMENDED_COST`` unless a cost is given. A run records what the
+name expanded to (its config's ``recipe`` and ``cost``), so its id does not change when the
+recommendation does."""
+
+
+def recipe_cost(recipe: str) -> str | None:
+    """The cost an alias in ``recipe`` is meant for (``recommended``: c8), or None."""
+    costs = {ALIASES[p.strip()][1] for p in str(recipe).split("+") if p.strip() in ALIASES}
+    return costs.pop() if len(costs) == 1 else None
 
 
 def recipe_fields(recipe: str) -> dict[str, Any]:
@@ -57,12 +79,14 @@ def recipe_switches(recipe: str) -> tuple[str, ...]:
     parts = [p.strip() for p in recipe.split("+")]
     switches: list[str] = []
     for part in parts:
-        if part in NAMED:
+        if part in ALIASES:
+            switches += recipe_switches(ALIASES[part][0])
+        elif part in NAMED:
             switches += NAMED[part]
         elif part in SWITCHES:
             switches.append(part)
         else:
-            raise choice_error("recipe part", part, [*NAMED, *SWITCHES])
+            raise choice_error("recipe part", part, [*ALIASES, *NAMED, *SWITCHES])
     return tuple(s for s in SWITCHES if s in switches)
 
 

@@ -11,7 +11,7 @@ from ddrive import rng
 
 OBS_DIM = 3
 ACTION_DIM = 2
-WIDTH = 2 * OBS_DIM + ACTION_DIM + 2  # obs, action, reward, next obs, done
+WIDTH = 2 * OBS_DIM + ACTION_DIM + 2  # obs, action, reward, next obs, done (observations of the state alone)
 REPLAY_STREAM = "replay"
 
 
@@ -26,11 +26,14 @@ class Batch(NamedTuple):
 
 
 class ReplayMemory:
-    """Uniform replay of the last ``capacity`` transitions of each member, filled in lockstep."""
+    """Uniform replay of the last ``capacity`` transitions of each member, filled in lockstep.
+    An observation is the state [θ, x, y], or wider with inputs such as the last actions."""
 
-    def __init__(self, n_members: int, capacity: int, seeds: list[int]) -> None:
+    def __init__(self, n_members: int, capacity: int, seeds: list[int], obs_dim: int = OBS_DIM) -> None:
         self.capacity = capacity
-        self.data = torch.zeros(n_members, capacity, WIDTH)
+        self.obs_dim = obs_dim
+        self.width = 2 * obs_dim + ACTION_DIM + 2
+        self.data = torch.zeros(n_members, capacity, self.width)
         self.position = 0
         self.size = 0
         self._keys = rng.stream_keys(seeds, REPLAY_STREAM)
@@ -54,9 +57,10 @@ class ReplayMemory:
 
     def sample(self, batch_size: int, step: int) -> Batch:
         flat = (self.sample_indices(batch_size, step).numpy() + self._row_offsets).reshape(-1)
-        rows = self.data.view(-1, WIDTH).index_select(0, torch.from_numpy(flat)).view(-1, batch_size, WIDTH)
-        a, b, c = OBS_DIM, OBS_DIM + ACTION_DIM, OBS_DIM + ACTION_DIM + 1
-        return Batch(rows[..., :a], rows[..., a:b], rows[..., b:c], rows[..., c : c + OBS_DIM], rows[..., c + OBS_DIM :])
+        rows = self.data.view(-1, self.width).index_select(0, torch.from_numpy(flat)).view(-1, batch_size, self.width)
+        o = self.obs_dim
+        a, b, c = o, o + ACTION_DIM, o + ACTION_DIM + 1
+        return Batch(rows[..., :a], rows[..., a:b], rows[..., b:c], rows[..., c : c + o], rows[..., c + o :])
 
     def member_rows(self, member: int) -> torch.Tensor:
         """The stored rows of one member, oldest first is not guaranteed: raw ring order [size, WIDTH]."""

@@ -22,11 +22,13 @@ import torch
 from ddrive import rng
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.networks import forward
+from ddrive.ddpg.observer import Observer
 from ddrive.ddpg.optim import AdamState
-from ddrive.ddpg.policy import FEATURE_DIM, ActorHead, actor_layout, critic_layout, features
+from ddrive.ddpg.policy import ActorHead, actor_layout, critic_layout, feature_dim, features, observation_dim
 from ddrive.ddpg.recorder import EpisodeRecorder
 from ddrive.ddpg.replay import ACTION_DIM, ReplayMemory
 from ddrive.ddpg.update import Networks, UpdateSettings, make_update
+from ddrive.domain import DomainSpec
 from ddrive.env import BatchedDiffDrive
 from ddrive.errors import ConfigError
 from ddrive.noise import BatchedNoise
@@ -56,17 +58,21 @@ class PopulationTrainer:
         seeds = [c.seed for c in configs]
         self.actor_layout = actor_layout(first)
         self.critic_layout = critic_layout(first)
-        self.env = BatchedDiffDrive([c.robot_spec for c in configs], seeds, first.robot)
+        domains = [domain_spec(c) for c in configs] if any(c.randomised for c in configs) else None
+        self.env = BatchedDiffDrive([c.robot_spec for c in configs], seeds, first.robot, domains)
         if first.engine == "native":  # its control periods in C, with NumPy's bits
             from ddrive.ddpg.native.held import loop_for
 
             self.env.held_period_loop = loop_for(self.env)
         self.noise = BatchedNoise([c.noise_params for c in configs], seeds)
-        self.replay = ReplayMemory(self.n_members, first.memory_size, seeds)
+        self.replay = ReplayMemory(self.n_members, first.memory_size, seeds, observation_dim(first))
         self.recorder = EpisodeRecorder(self.n_members, log_every)
         self.head = ActorHead(configs)
         self.observation = first.observation
-        self.feature_dim = FEATURE_DIM[first.observation]
+        self.feature_dim = feature_dim(first)
+        sees_more = any(c.obs_noise_xy or c.obs_noise_theta for c in configs) or first.last_actions > 0
+        self.observer = Observer(configs, self.head.scale[:, 0, :].double().numpy()) if sees_more else None
+        """What the networks see when it is more than the exact state (``ddrive.ddpg.observer``)."""
         actor = self.actor_layout.glorot_uniform(seeds, "actor-init")
         critic = self.critic_layout.glorot_uniform(seeds, "critic-init")
         self.twin = first.twin_critics
@@ -94,7 +100,8 @@ class PopulationTrainer:
     # --- acting and learning -------------------------------------------------------------
 
     def act(self, states: np.ndarray) -> np.ndarray:
-        """The actor's action for each member's state (P, 3) → (P, 2), without noise."""
+        """The actor's action for each member's observation (P, 3 + 2·last_actions; the state
+        itself by default) → (P, 2), without noise."""
         with torch.no_grad():
             x = torch.from_numpy(states.astype(np.float32))[:, None, :]
             z, _ = forward(self.nets.actor_layers, features(x, self.observation))
@@ -103,14 +110,20 @@ class PopulationTrainer:
     def train_step(self) -> None:
         """One environment step of every member, then one gradient step once past the warm-up."""
         state = self.env.state
-        action = self.act(state) + self.noise.sample(self.step)
+        seen = state if self.observer is None else self.observer.observe(state, self.step)
+        action = self.act(seen) + self.noise.sample(self.step)
         self._guard_actions(action)
         episode_index = self.env.episode_index.copy()
         out = self.env.step_held(action, self.action_repeat)
         done = out.terminated | (out.truncated & ~self.not_timeout_terminal)
-        self.replay.add(state, out.applied_action, out.reward * self.reward_scale, out.final_state, done.astype(float))
-        self.recorder.record(self.step, state, out, episode_index)
         ended = np.flatnonzero(out.terminated | out.truncated)
+        if self.observer is None:
+            self.replay.add(state, out.applied_action, out.reward * self.reward_scale, out.final_state, done.astype(float))
+        else:
+            seen_next = self.observer.observe(out.final_state, self.step + 1, self.observer.after(out.applied_action))
+            self.replay.add(seen, out.applied_action, out.reward * self.reward_scale, seen_next, done.astype(float))
+            self.observer.commit(out.applied_action, ended)
+        self.recorder.record(self.step, state, out, episode_index)
         if self.step > self.warmup:
             self._learn()
         self.step += 1
@@ -218,9 +231,20 @@ class PopulationTrainer:
             "episode_step": int(self.env.episode_step[member]),
             "ou_state": torch.from_numpy(self.noise.ou_state[member].copy()),
             "nonfinite": bool(self._nonfinite[member]),
+            **self._randomised_state(member),
             "failed": self.failed[member] or "",
             "recorder": {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in record.items()},
         }
+
+    def _randomised_state(self, member: int) -> dict:
+        """A randomised member's last actions and the commands on their way to its wheels."""
+        out = {}
+        if self.observer is not None and self.observer.n_last:
+            out["last_actions"] = torch.from_numpy(self.observer.last[member].copy())
+        domain = self.env.domain
+        if domain is not None and domain.sent is not None:
+            out["sent"] = torch.from_numpy(domain.sent[member].copy())
+        return out
 
     def load_member_states(self, states: Sequence[dict]) -> None:
         """Restore every member from ``member_state`` dicts; all must be at the same step."""
@@ -244,9 +268,19 @@ class PopulationTrainer:
         self.recorder.load_member_states([{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in s["recorder"].items()} for s in states])
         nets.actor_adam.t = states[0]["adam_t"]
         nets.critic_adam.t = states[0].get("critic_adam_t", nets.actor_adam.t)  # they differ under TD3's delay
+        sent = np.stack([s["sent"].numpy() for s in states]) if all("sent" in s for s in states) else None
         self.env.set_state(
             np.stack([s["env_state"].numpy() for s in states]),
             np.array([s["episode_index"] for s in states]),
             np.array([s["episode_step"] for s in states]),
+            sent,
         )
+        if self.observer is not None and self.observer.n_last:
+            self.observer.last = np.stack([s["last_actions"].numpy() for s in states])
         self.step = states[0]["step"]
+
+
+def domain_spec(config: TrainConfig) -> DomainSpec:
+    """How a config's training episodes randomise its robot (``ddrive.domain``)."""
+    radii = None if config.spawn_radius_max is None else (float(config.spawn_radius_min or 0.0), float(config.spawn_radius_max))
+    return DomainSpec(config.latency_steps, config.wheel_radius_spread, config.half_track_spread, radii)

@@ -74,6 +74,27 @@ class DeployableActor:
         return self.config.observation == "sincos"
 
     @property
+    def last_actions(self) -> int:
+        """The actions of the last calls the model also takes (0: the state alone)."""
+        return self.config.last_actions
+
+    @property
+    def input_dim(self) -> int:
+        """3 for [θ, x, y]; with last actions, 3 + 2·last_actions."""
+        return 3 + 2 * self.last_actions
+
+    @property
+    def last_action_scale(self) -> np.ndarray:
+        """[2] float32: what a last action is divided by before the network sees it, as in training."""
+        return (self.limits if self.bounded else np.ones(2)).astype(np.float32)
+
+    def input_layout(self) -> list[str]:
+        """The model's input, column by column."""
+        names = [f"{n} ({u})" for n, u in zip(self.config.input_type.action_names, self.config.input_type.action_units, strict=True)]
+        last = [f"last action {k + 1}: {name}" for k in range(self.last_actions) for name in names]
+        return ["theta (rad)", "x (m)", "y (m)", *last]
+
+    @property
     def control_period(self) -> float:
         """Seconds between two calls of the model; its action is held in between (as in training)."""
         return self.config.robot.dt * self.config.action_repeat
@@ -104,7 +125,19 @@ class DeployableActor:
             "recipe": c.recipe,
             "observation": c.observation,
             "robot": json.dumps({"wheel_radius_m": c.robot.wheel_radius, "half_track_m": c.robot.half_track, "dt_s": c.robot.dt}),
-        }
+        } | self._extra_metadata()
+
+    def _extra_metadata(self) -> dict[str, str]:
+        """What only some actors have, so that the others' exports stay as they were: a named
+        robot and the last-action inputs."""
+        c, extra = self.config, {}
+        if c.robot_preset != "paper":
+            extra["robot_preset"] = c.robot_preset
+            extra["robot_limits"] = json.dumps({"v_max_m_s": c.robot.v_max, "omega_max_rad_s": c.robot.omega_max, "wheel_speed_max_rad_s": float(c.robot.action_limits(c.input_type)[0]) if c.input_type.value == "Omega" else None})
+        if self.last_actions:
+            extra["last_actions"] = str(self.last_actions)
+            extra["input_layout"] = json.dumps(self.input_layout())
+        return extra
 
     def contract(self) -> str:
         """The model's input and output contract in words: units, wrapping, limits, timing."""
@@ -114,21 +147,42 @@ class DeployableActor:
             limits = f"bounded: |{c.input_type.action_names[0]}| <= {self.limits[0]:.6g}, |{c.input_type.action_names[1]}| <= {self.limits[1]:.6g}, scaled and clipped inside"
         else:
             limits = "unbounded (profile paper): the linear actor's output as in training"
+        if self.last_actions:
+            inputs = (
+                f"Input 'observation': float32 [batch, {self.input_dim}] = [theta (rad), x (m), y (m)], the robot's pose in the goal frame "
+                "(the goal is theta = x = y = 0; theta may be any real angle, it is wrapped to [-pi, pi) inside), "
+                f"then the actions this model returned at its last {self.last_actions} calls, newest first, each as [{names}] "
+                "(zeros at the start of a run). "
+            )
+        else:
+            inputs = (
+                "Input 'state': float32 [batch, 3] = [theta (rad), x (m), y (m)], the robot's pose in the goal frame "
+                "(the goal is theta = x = y = 0); theta may be any real angle, it is wrapped to [-pi, pi) inside. "
+            )
+        robot = "" if c.robot_preset == "paper" else f"Trained for the {c.robot_preset} robot. "
         return (
-            f"ddrive actor of run {self.run_id} (recipe {c.recipe}, input type {c.input_type.value}). "
-            "Input 'state': float32 [batch, 3] = [theta (rad), x (m), y (m)], the robot's pose in the goal frame "
-            "(the goal is theta = x = y = 0); theta may be any real angle, it is wrapped to [-pi, pi) inside. "
+            f"ddrive actor of run {self.run_id} (recipe {c.recipe}, input type {c.input_type.value}). {robot}"
+            + inputs +
             f"Output 'action': float32 [batch, 2] = [{names}], the physical command; {limits}. "
             f"Call it every {self.control_period:g} s and hold its action until the next call "
             f"(it was trained with a control period of {c.action_repeat} x {c.robot.dt:g} s)."
         )
 
 
-def reference_float64(actor: DeployableActor, states: np.ndarray) -> np.ndarray:
-    """The actor's weights evaluated in float64 on the wrapped states: the reference of the C export, which sums in double."""
-    h = wrap_heading(states).astype(np.float64)
+def _network_input(actor: DeployableActor, inputs: np.ndarray) -> np.ndarray:
+    """The first layer's input in float64: the wrapped state's features, then the last actions over their scale."""
+    h = wrap_heading(inputs).astype(np.float64)
+    if actor.last_actions:
+        h = np.column_stack([h[:, :3], h[:, 3:] / np.tile(actor.last_action_scale.astype(np.float64), actor.last_actions)])
     if actor.sincos:
         h = np.column_stack([np.sin(h[:, 0]), np.cos(h[:, 0]), h[:, 1:]])
+    return h
+
+
+def reference_float64(actor: DeployableActor, states: np.ndarray) -> np.ndarray:
+    """The actor's weights evaluated in float64 on the wrapped states (with last actions: the
+    model's whole input): the reference of the C export, which sums in double."""
+    h = _network_input(actor, states)
     for i, (w, b) in enumerate(actor.weights):
         h = h @ w.astype(np.float64) + b.astype(np.float64)
         if i < len(actor.weights) - 1:
@@ -158,12 +212,12 @@ def rounding_bound(actor: DeployableActor, states: np.ndarray) -> np.ndarray:
     differs by more.
     """
     ulp = 2 * UNIT_ROUNDOFF  # one ulp, relative to the value, at most
-    h = wrap_heading(states).astype(np.float64)
+    h = _network_input(actor, states)
     feature_error = np.zeros_like(h)
     if actor.sincos:
-        sin, cos = np.sin(h[:, 0]), np.cos(h[:, 0])
-        h = np.column_stack([sin, cos, h[:, 1:]])
-        feature_error = np.column_stack([ELEMENTARY_ULPS * ulp * np.abs(sin), ELEMENTARY_ULPS * ulp * np.abs(cos), np.zeros((len(h), 2))])
+        feature_error[:, :2] = ELEMENTARY_ULPS * ulp * np.abs(h[:, :2])
+    if actor.last_actions:  # one correctly rounded division each
+        feature_error[:, -2 * actor.last_actions :] = UNIT_ROUNDOFF * np.abs(h[:, -2 * actor.last_actions :])
     worst = feature_error  # the |W|-propagated worst case, for the kinks
     local, opened = [], []
     for i, (w, b) in enumerate(actor.weights):
@@ -198,14 +252,19 @@ def allowed_error(actor: DeployableActor, states: np.ndarray, exact: np.ndarray)
     return np.maximum(PARITY_TOLERANCE * np.maximum(1.0, np.abs(exact)), rounding_bound(actor, states))
 
 
-def parity_states(n: int = 12_000, seed: int = 0) -> np.ndarray:
+def parity_states(n: int = 12_000, seed: int = 0, actor: DeployableActor | None = None) -> np.ndarray:
     """States inside and outside the training range: θ in [−π, π], half with x, y in [−1.2, 1.2],
-    half in [−4, 4] (beyond the 2.5 m world edge), and the corners."""
+    half in [−4, 4] (beyond the 2.5 m world edge), and the corners. For an actor with last
+    actions, each state also gets last actions up to 1.2 times each limit (3 where unbounded)."""
     gen = np.random.default_rng(seed)
     inside = np.column_stack([gen.uniform(-np.pi, np.pi, n // 2), gen.uniform(-1.2, 1.2, n // 2), gen.uniform(-1.2, 1.2, n // 2)])
     outside = np.column_stack([gen.uniform(-np.pi, np.pi, n // 2), gen.uniform(-4, 4, n // 2), gen.uniform(-4, 4, n // 2)])
     extremes = np.array([[0, 0, 0], [np.pi, 2.5, 2.5], [-np.pi, -2.5, -2.5], [np.pi, 4, -4], [-np.pi, -4, 4]])
-    return np.concatenate([inside, outside, extremes]).astype(np.float32)
+    states = np.concatenate([inside, outside, extremes])
+    if actor is not None and actor.last_actions:
+        reach = np.tile(np.where(np.isfinite(actor.limits), 1.2 * actor.limits, 3.0), actor.last_actions)
+        states = np.column_stack([states, gen.uniform(-1, 1, (len(states), len(reach))) * reach])
+    return states.astype(np.float32)
 
 
 HEADING_TURNS = (-2, -1, 1, 2, 16)

@@ -49,12 +49,39 @@ def header(actor: DeployableActor) -> str:
 #define DDRIVE_DT {actor.config.robot.dt!r} /* integration step of the model (s) */
 #define DDRIVE_CONTROL_PERIOD {actor.control_period!r} /* call ddrive_actor every this many seconds and hold its action */
 #define DDRIVE_CONTROL_STEPS {actor.config.action_repeat} /* = DDRIVE_CONTROL_PERIOD / DDRIVE_DT: model steps per call */
+{_robot_lines(actor)}
+{_declaration(actor)}
+#endif /* DDRIVE_ACTOR_H */
+"""
 
-/* Map the state [theta, x, y] to the action. theta may be any real angle (rad): it is wrapped
+
+def _robot_lines(actor: DeployableActor) -> str:
+    """A named robot's preset and episode length (nothing for the paper's robot, whose header stays as it was)."""
+    c = actor.config
+    if c.robot_preset == "paper":
+        return ""
+    return (
+        f'#define DDRIVE_ROBOT "{c.robot_preset}" /* the robot it was trained for */\n'
+        f"#define DDRIVE_MAX_EPISODE_STEPS {c.robot.max_episode_steps} /* steps of DDRIVE_DT an episode lasted in training */\n"
+    )
+
+
+def _declaration(actor: DeployableActor) -> str:
+    if not actor.last_actions:
+        return """/* Map the state [theta, x, y] to the action. theta may be any real angle (rad): it is wrapped
  * to [-pi, pi) inside. Re-entrant: no allocation, no mutable state. */
 void ddrive_actor(const float state[3], float action[2]);
+"""
+    layout = "; ".join(actor.input_layout())
+    return f"""#define DDRIVE_LAST_ACTIONS {actor.last_actions} /* the actions of the last calls it also takes */
+#define DDRIVE_INPUT_DIM {actor.input_dim} /* = DDRIVE_STATE_DIM + DDRIVE_ACTION_DIM * DDRIVE_LAST_ACTIONS */
 
-#endif /* DDRIVE_ACTOR_H */
+/* Map the input [theta, x, y, then the actions this function returned at its last
+ * DDRIVE_LAST_ACTIONS calls, newest first; zeros at the start of a run] to the action.
+ * Input layout: {layout}.
+ * theta may be any real angle (rad): it is wrapped to [-pi, pi) inside. The caller keeps the
+ * last actions (see examples/c_controller); the function itself has no mutable state. */
+void ddrive_actor(const float input[DDRIVE_INPUT_DIM], float action[2]);
 """
 
 
@@ -74,6 +101,9 @@ def source(actor: DeployableActor) -> str:
         parts.append(f"static const float B{i}[{w.shape[1]}] = {{\n    {_floats(b)}\n}};\n")
     if actor.bounded:
         parts.append(f"static const float LIMIT[2] = {{{_c_float(actor.limits[0])}, {_c_float(actor.limits[1])}}};\n")
+    if actor.last_actions:
+        scale = actor.last_action_scale
+        parts.append(f"static const float LAST_SCALE[2] = {{{_c_float(scale[0])}, {_c_float(scale[1])}}}; /* what a last action is divided by */\n")
     parts.append(
         f"""
 static void dense(const DDRIVE_ACCUM *in, int n_in, const float *w, const float *b, int n_out, int relu, DDRIVE_ACCUM *out)
@@ -99,13 +129,15 @@ static float wrap_heading(float theta)
     return (float)t;
 }}
 
-void ddrive_actor(const float state[3], float action[2])
+void ddrive_actor(const float {"input[DDRIVE_INPUT_DIM]" if actor.last_actions else "state[3]"}, float action[2])
 {{
-    DDRIVE_ACCUM s[4], a[{widest}], h[{widest}];
-    const float theta = wrap_heading(state[0]);
+    DDRIVE_ACCUM s[{4 + 2 * actor.last_actions}], a[{widest}], h[{widest}];
+    const float theta = wrap_heading({"input" if actor.last_actions else "state"}[0]);
     int k;
 """
     )
+    if actor.last_actions:
+        parts.append("    const float *state = input;\n")
     if actor.sincos:
         parts.append(
             "    s[0] = (DDRIVE_ACCUM)sin((double)theta); /* the observation [sin theta, cos theta, x, y] */\n"
@@ -114,6 +146,12 @@ void ddrive_actor(const float state[3], float action[2])
         )
     else:
         parts.append("    s[0] = (DDRIVE_ACCUM)theta;\n    s[1] = (DDRIVE_ACCUM)state[1];\n    s[2] = (DDRIVE_ACCUM)state[2];\n")
+    if actor.last_actions:
+        first = 4 if actor.sincos else 3
+        parts.append(
+            f"    for (k = 0; k < 2 * DDRIVE_LAST_ACTIONS; ++k) {{ /* the last actions, over their scale (in float, as in training) */\n"
+            f"        s[{first} + k] = (DDRIVE_ACCUM)(input[3 + k] / LAST_SCALE[k % 2]);\n    }}\n"
+        )
     buffers = ["s", "a", "h"]
     last = len(actor.weights) - 1
     for i, (w, _) in enumerate(actor.weights):
@@ -133,25 +171,37 @@ void ddrive_actor(const float state[3], float action[2])
 
 HARNESS = r"""#include <stdio.h>
 #include "ddrive_actor.h"
+#ifndef DDRIVE_INPUT_DIM
+#define DDRIVE_INPUT_DIM DDRIVE_STATE_DIM
+#endif
 int main(void)
 {
-    float s[3], a[2];
-    while (scanf("%f %f %f", &s[0], &s[1], &s[2]) == 3) {
+    float s[DDRIVE_INPUT_DIM], a[2];
+    int i;
+    for (;;) {
+        for (i = 0; i < DDRIVE_INPUT_DIM; ++i) {
+            if (scanf("%f", &s[i]) != 1) {
+                return 0;
+            }
+        }
         ddrive_actor(s, a);
         printf("%.9g %.9g\n", a[0], a[1]);
     }
-    return 0;
 }
 """
-"""A stdin/stdout program around the export: one state per line in, one action per line out."""
+"""A stdin/stdout program around the export: one input per line in (the state, then the last
+actions if the model takes them), one action per line out."""
 
 
 BATCH_SOURCE = r"""#include "ddrive_actor.h"
+#ifndef DDRIVE_INPUT_DIM
+#define DDRIVE_INPUT_DIM DDRIVE_STATE_DIM
+#endif
 void ddrive_actor_batch(int n, const float *states, float *actions)
 {
     int i;
     for (i = 0; i < n; ++i) {
-        ddrive_actor(states + 3 * i, actions + 2 * i);
+        ddrive_actor(states + DDRIVE_INPUT_DIM * i, actions + 2 * i);
     }
 }
 """
@@ -187,6 +237,7 @@ class CPolicy:
         self._lib.ddrive_actor_batch.restype = None
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
+        """Actions (n, 2) for inputs (n, DDRIVE_INPUT_DIM): states, with the last actions if the model takes them."""
         states = np.ascontiguousarray(states, dtype=np.float32)
         actions = np.zeros((len(states), 2), dtype=np.float32)
         pointer = ctypes.POINTER(ctypes.c_float)

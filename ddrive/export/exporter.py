@@ -98,7 +98,7 @@ def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None 
     stored_eval = record.eval or {}
     result = ExportResult(record.run_id, target)
     with _staged(target) as staging:
-        verifier = Verifier(actor, ActorPolicy(config, arrays), int(stored_eval.get("tests", 10)))
+        verifier = Verifier(actor, ActorPolicy(config, arrays).observe_physical, int(stored_eval.get("tests", 10)))
         result.summary = verifier.summary() | {"matches_ddrive_eval": verifier.matches_means(stored_eval)}
         for fmt in formats:
             check, written = _WRITERS[fmt](actor, verifier, staging)

@@ -36,11 +36,15 @@ def build_module(actor: DeployableActor):
             limit = actor.limits if actor.bounded else np.ones(2, dtype=np.float32)
             self.limit = torch.from_numpy(limit.astype(np.float32))  # a constant once frozen
 
-        def forward(self, state: torch.Tensor) -> torch.Tensor:
-            theta = state[:, :1].double()  # wrapped in float64, as ddrive.export.actor.wrap_heading does
+        def wrapped_heading(self, state: torch.Tensor) -> torch.Tensor:
+            """θ wrapped in float64, as ddrive.export.actor.wrap_heading does."""
+            theta = state[:, :1].double()
             folded = theta - self.two_pi * torch.floor((theta + self.pi) / self.two_pi)
-            theta = torch.where(torch.abs(theta) > self.pi_float32, folded, theta).float()
-            h = torch.cat([torch.sin(theta), torch.cos(theta), state[:, 1:]], dim=1) if self.sincos else torch.cat([theta, state[:, 1:]], dim=1)
+            return torch.where(torch.abs(theta) > self.pi_float32, folded, theta).float()
+
+        def network(self, theta: torch.Tensor, rest: torch.Tensor) -> torch.Tensor:
+            """The layers from the heading and the other inputs, then the bound."""
+            h = torch.cat([torch.sin(theta), torch.cos(theta), rest], dim=1) if self.sincos else torch.cat([theta, rest], dim=1)
             n = len(self.layers)
             for i, layer in enumerate(self.layers):
                 h = layer(h)
@@ -50,7 +54,24 @@ def build_module(actor: DeployableActor):
                 h = torch.minimum(torch.maximum(self.limit * torch.tanh(h), -self.limit), self.limit)
             return h
 
-    return Actor().eval()
+        def forward(self, state: torch.Tensor) -> torch.Tensor:
+            return self.network(self.wrapped_heading(state), state[:, 1:])
+
+    if not actor.last_actions:
+        return Actor().eval()
+
+    class ActorWithLastActions(Actor):
+        """The same network taking [θ, x, y, last actions …]: the last actions divided by their scale."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.last_scale = torch.from_numpy(np.tile(actor.last_action_scale, actor.last_actions).astype(np.float32))
+
+        def forward(self, state: torch.Tensor) -> torch.Tensor:
+            rest = torch.cat([state[:, 1:3], state[:, 3:] / self.last_scale], dim=1)
+            return self.network(self.wrapped_heading(state), rest)
+
+    return ActorWithLastActions().eval()
 
 
 def to_bytes(actor: DeployableActor, extra_metadata: dict[str, str] | None = None) -> bytes:

@@ -43,7 +43,7 @@ from ddrive.model import wrap_angle
 from ddrive.rollout import held_policy
 
 Policy = Callable[[np.ndarray], np.ndarray]
-"""float32-castable states (n, 3) → actions (n, 2)."""
+"""float32-castable model inputs (n, 3), or (n, 3 + 2·last_actions) → actions (n, 2)."""
 
 STATE_SETS = ("grid", "headings", "validation", "own_closed_loop")
 """The states every format is checked on (see the module docstring)."""
@@ -107,6 +107,25 @@ class _Recorded:
         return np.concatenate(self.states), np.concatenate(self.actions)
 
 
+class WithLastActions:
+    """A model that also takes its last actions, driven as a deployment drives it: called with
+    states (n, 3), it adds the actions it returned at its last calls (zeros after ``reset``)."""
+
+    def __init__(self, policy: Policy, last_actions: int) -> None:
+        self.policy, self.last_actions = policy, last_actions
+        self.memory: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.memory = None
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        if self.memory is None or len(self.memory) != len(states):
+            self.memory = np.zeros((len(states), 2 * self.last_actions))
+        actions = np.asarray(self.policy(np.column_stack([states, self.memory])), dtype=np.float64)
+        self.memory = np.column_stack([actions, self.memory[:, :-2]])
+        return actions
+
+
 def one_ulp_up(policy: Policy) -> Policy:
     """``policy`` with every action moved by one float32 ulp towards +∞: the smallest change a
     float32 model can make, to measure how much the closed loop amplifies it."""
@@ -145,9 +164,11 @@ class Verifier:
         self.actor = actor
         self.torch_policy = lambda states: torch_policy(wrap_heading(states))
         self.n_tests = n_tests
-        self.validation = self._closed_loop(self.torch_policy)
-        grid = parity_states()
-        self.states = {"grid": grid, "headings": unwrapped_heading_states(grid), "validation": visited_states(self.validation)}
+        recorded = _Recorded(self.torch_policy)
+        self.validation = self._closed_loop(recorded)
+        visited = visited_states(self.validation) if not actor.last_actions else recorded.calls()[0]  # with last actions: every input it was given
+        grid = parity_states(actor=actor)
+        self.states = {"grid": grid, "headings": unwrapped_heading_states(grid), "validation": visited}
         self._references = {name: self.references(states) for name, states in self.states.items()}
         self.torch_one_ulp = trajectory_agreement(self.validation, self._closed_loop(one_ulp_up(self.torch_policy)))
         self.torch_parity = {name: self._parity(ref[1], ref) for name, ref in self._references.items()}
@@ -155,7 +176,8 @@ class Verifier:
 
     def _closed_loop(self, policy: Policy) -> Validation:
         config = self.actor.config
-        return validate_many(held_policy(policy, config.action_repeat), [config.robot_spec], self.n_tests, config.robot)[0]
+        driven = WithLastActions(policy, self.actor.last_actions) if self.actor.last_actions else policy
+        return validate_many(held_policy(driven, config.action_repeat), [config.robot_spec], self.n_tests, config.robot)[0]
 
     def references(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(exact actions in float64, the torch actor's, the allowed error) on ``states``."""

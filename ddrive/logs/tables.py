@@ -105,11 +105,11 @@ def factor_values(config_dict: dict[str, Any], run_id: str) -> dict[str, Any]:
     }
 
 
-def controller_factors(label: str, input_type: str, delta: float) -> dict[str, Any]:
+def controller_factors(label: str, input_type: str, delta: float, robot: str = "paper") -> dict[str, Any]:
     """The config columns of a reference controller's rows: no training, a 5 ms control period."""
     return {
         "run_id": label, "input_type": input_type, "cost": "", "noise": "", "delta": float(delta), "seed": 0, "profile": "bounded",
-        "steps": 0, "recipe": "", "engine": "", "spawn": "", "observation": "", "robot": "paper", "action_repeat": 1,
+        "steps": 0, "recipe": "", "engine": "", "spawn": "", "observation": "", "robot": robot, "action_repeat": 1,
     }
 
 

@@ -48,9 +48,13 @@ def _key(run: _Run) -> tuple:
     """Recipes by their canonical name (runs labeled before a name existed join it) and engine
     (a native run is labeled ``recipe@native``), and budget."""
     c = run.config
-    engine = c.get("engine", "torch")
-    recipe = canonical_name(c.get("recipe", "paper")) + ("" if engine == "torch" else f"@{engine}")
-    return (recipe, c["input_type"], c["cost"], c["noise"], c["delta"], c["steps"])
+    return (_label(c), c["input_type"], c["cost"], c["noise"], c["delta"], c["steps"])
+
+
+def _label(c: dict[str, Any]) -> str:
+    """A recipe's label in the report: its canonical name, ``@engine`` for a native run, ``[robot]`` for a named robot."""
+    engine, robot = c.get("engine", "torch"), c.get("robot_preset", "paper")
+    return canonical_name(c.get("recipe", "paper")) + ("" if engine == "torch" else f"@{engine}") + ("" if robot == "paper" else f" [{robot}]")
 
 
 def recipe_rows(store: Store) -> list[dict[str, Any]]:
@@ -66,7 +70,7 @@ def recipe_rows(store: Store) -> list[dict[str, Any]]:
     rows = []
     for key, runs in sorted(groups.items()):
         c = runs[0].config
-        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5], strict=True))
+        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5], strict=True)) | {"robot": runs[0].config.get("robot_preset", "paper")}
         row |= {"seeds": len(runs), "tests": sum(r.eval["tests"] for r in runs)}
         tests = [t for r in runs if (t := _tests(r)) is not None]
         if tests:  # every figure from the tests themselves, with 95 % intervals over seeds, then tests
@@ -103,13 +107,16 @@ def _tests(run: _Run) -> _RunTests | None:
     return _RunTests({name: column(name).astype(float) for name in INDICATORS}, column("success").astype(bool), column("escaped").astype(bool))
 
 
-def controller_rows(combos: set[tuple[str, float]], n_tests: int, controller: str = "aicardi") -> list[dict[str, Any]]:
-    """The reference controller on the same start states, per (input, δ)."""
+def controller_rows(combos: set[tuple], n_tests: int, controller: str = "aicardi") -> list[dict[str, Any]]:
+    """The reference controller on the same start states, per (input, δ[, robot])."""
+    from ddrive.model import ROBOT_PRESETS
+
     rows = []
-    for input_type, delta in sorted(combos):
-        kind = InputType.parse(input_type)
-        means = validate(make_controller(controller, kind), RobotSpec(kind, "c1", delta), n_tests).means()
-        rows.append({"controller": controller, "input_type": input_type, "delta": delta} | means)
+    for input_type, delta, *rest in sorted(combos):
+        kind, robot = InputType.parse(input_type), (rest[0] if rest else "paper")
+        params = ROBOT_PRESETS[robot]
+        means = validate(make_controller(controller, kind, params), RobotSpec(kind, "c1", delta), n_tests, params).means()
+        rows.append({"controller": controller, "input_type": input_type, "delta": delta} | ({"robot": robot} if robot != "paper" else {}) | means)
     return rows
 
 
@@ -200,7 +207,7 @@ def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") ->
 
     rows = recipe_rows(store)
     n_tests = max(r["tests"] // r["seeds"] for r in rows)
-    references = controller_rows({(r["input_type"], r["delta"]) for r in rows}, n_tests, controller)
+    references = controller_rows({(r["input_type"], r["delta"], *([r["robot"]] if r["robot"] != "paper" else [])) for r in rows}, n_tests, controller)
     out.mkdir(parents=True, exist_ok=True)
     figures = {"learning": learning_curves(store, rows, out / "recipes-learning.png")}
     for input_type in ("U", "Omega"):
@@ -225,8 +232,8 @@ def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") ->
 
 def _section_group(record: RunRecord) -> dict[str, Any]:
     c = record.config
-    engine = c.get("engine", "torch")
-    return {"recipe": canonical_name(c.get("recipe", "paper")) + ("" if engine == "torch" else f"@{engine}"), "input_type": c["input_type"], "cost": c["cost"], "delta": c["delta"]}
+    robot = c.get("robot_preset", "paper")
+    return {"recipe": _label(c), "input_type": c["input_type"], "cost": c["cost"], "delta": c["delta"]} | ({"robot": robot} if robot != "paper" else {})
 
 
 def _markdown(rows: list[dict], references: list[dict], sections: list[dict], figures: dict[str, Path], out: Path) -> str:
@@ -247,7 +254,7 @@ def _markdown(rows: list[dict], references: list[dict], sections: list[dict], fi
     lines += ["", "Reference controller on the same start states:", "", "| controller | input | δ | tests | success | J̄_xy | J̄_q | J̄_qk | J̄_a |", "|" + "---|" * 9]
     for r in references:
         cells = [plus_minus(r[f"mean_{n}"], r.get(f"mean_{n}_ci95")) for n in INDICATORS]
-        lines.append(f"| {r['controller']} | {r['input_type']} | {r['delta']} | {r['tests']} | {rate(r['success_rate'], r.get('success_ci95'))} | {' | '.join(cells)} |")
+        lines.append(f"| {r['controller']}{' [' + r['robot'] + ']' if 'robot' in r else ''} | {r['input_type']} | {r['delta']} | {r['tests']} | {rate(r['success_rate'], r.get('success_ci95'))} | {' | '.join(cells)} |")
     if sections:
         lines += ["", "## Robustness", ""]
         for section in sections:

@@ -78,9 +78,11 @@ def suite_sections(
 def _section(suite: str, key: dict[str, Any], read: list[tuple[RunRecord, dict[str, _Tests]]], controller: str, out: Path | None) -> dict[str, Any]:
     from ddrive.controllers import make_controller
     from ddrive.env import RobotSpec
+    from ddrive.model import ROBOT_PRESETS
 
     input_type, delta = InputType.parse(key["input_type"]), float(key["delta"])
-    reference = make_controller(controller, input_type)
+    robot = ROBOT_PRESETS[key.get("robot", "paper")]
+    reference = make_controller(controller, input_type, robot)
     spec = RobotSpec(input_type, "c1", delta)
     rows: list[dict[str, Any]] = []
     for scenario in SUITES[suite]:
@@ -89,7 +91,7 @@ def _section(suite: str, key: dict[str, Any], read: list[tuple[RunRecord, dict[s
             continue
         n = len(parts[0].success)
         ours = summary(parts)
-        done = run_scenario(reference, scenario, [spec], n)[1][0]
+        done = run_scenario(reference, scenario, [spec], n, 1, robot)[1][0]
         theirs = _Tests(done.indicators, done.success, done.escaped, done.start_states)
         rows.append({
             "scenario": scenario.name, "parameters": scenario.parameters(), "learned": ours, "controller": summary([theirs]),

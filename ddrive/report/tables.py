@@ -176,7 +176,7 @@ def _compare(tests: StoreTests, indicator: str, better: dict[str, Any], worse: d
     difference, interval = difference_interval(a, b)
     return {
         "indicator": indicator, "group": better, "other": worse, "difference": difference, "ci95": list(interval),
-        "verdict": verdict(interval, expect_negative=expect_lower),
+        "verdict": verdict(interval, expect_negative=expect_lower), "expect_lower": expect_lower,
     }
 
 
@@ -189,7 +189,7 @@ def _claim(text: str, comparisons: Sequence[dict[str, Any] | None], needs: str) 
     shown: dict[str, tuple[tuple[int, float], dict[str, Any]]] = {}
     for c in found:
         sign = 1 if c["verdict"] != CONTRADICTED else 2
-        score = (sign, c["ci95"][1])
+        score = (sign, c["ci95"][1] if c["expect_lower"] else -c["ci95"][0])  # the interval's end nearest the wrong side
         if c["indicator"] not in shown or score > shown[c["indicator"]][0]:
             shown[c["indicator"]] = (score, c)
     parts = [f"{i}: {_label(c['group'])} − {_label(c['other'])} = {c['difference']:.3g} [{c['ci95'][0]:.3g}, {c['ci95'][1]:.3g}] ({c['verdict']})" for i, (_, c) in shown.items()]

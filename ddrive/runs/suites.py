@@ -12,7 +12,7 @@ in the run record) and a summary in its record under ``suites``. The paper's val
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,13 +20,16 @@ from typing import Any
 
 from ddrive.errors import ConfigError
 from ddrive.evaluate import Validation
-from ddrive.model import DEFAULT_PARAMS, InputType
+from ddrive.model import InputType
 from ddrive.runs.artifacts import trained_actor, warn_about_damage, write_artifact
 from ddrive.runs.record import RunRecord
 from ddrive.store import Store, atomic_write_bytes, atomic_write_json, run_lock
 from ddrive.suites import DEFAULT_SUITE_TESTS, SUITE_SEED, Scenario, run_scenario, scenario_rows, scenario_summary, scenarios
 
 MAX_SUITE_TESTS = 100_000
+MAX_BATCH_TESTS = 32_000
+"""Tests stepped in one batched rollout (runs × tests); about 3 GB of trajectories. Larger
+commands go through in chunks of runs, with the same numbers (every draw is keyed per test)."""
 
 
 def suite_file(suite: str) -> str:
@@ -56,7 +59,7 @@ def check_suite_tests(n_tests: int) -> int:
     return n_tests
 
 
-def _summaries(chosen: Sequence[Scenario], labels: list[str], results: dict[str, list[tuple[Scenario, Validation]]]) -> list[dict[str, Any]]:
+def _summaries(chosen: Sequence[Scenario], labels: list[str], results: dict[str, list[tuple[Scenario, Any]]]) -> list[dict[str, Any]]:
     """Per scenario: every run pooled (intervals resample runs, then tests), and each run alone."""
     out = []
     for scenario in chosen:
@@ -73,12 +76,33 @@ def _table_bytes(factors: dict[str, Any], results: list[tuple[Scenario, Validati
     return tables_bytes([build_table(SUITE_SCHEMA, scenario_rows(s, v), factors) for s, v in results])
 
 
-def _record_summary(n_tests: int, results: list[tuple[Scenario, Validation]]) -> dict[str, Any]:
+def _record_summary(n_tests: int, results: Sequence[tuple[Scenario, Any]]) -> dict[str, Any]:
     return {"tests_per_scenario": n_tests, "seed": SUITE_SEED, "scenarios": [scenario_summary(s, [v]) for s, v in results]}
 
 
-def evaluate_suite(folders: Sequence[Path], store: Store, suite: str, n_tests: int = DEFAULT_SUITE_TESTS, names: Sequence[str] | None = None) -> SuiteResult:
-    """Run ``suite`` (or the named scenarios of it) for trained runs; write each run's suite table."""
+def _chunks(groups: Any, size: int) -> list[list]:
+    """Each group of runs split into pieces of at most ``size`` runs."""
+    return [group[i : i + size] for group in groups for i in range(0, len(group), size)]
+
+
+@dataclass(frozen=True)
+class _Tests:
+    """What summaries need of a run's tests of a scenario, without its trajectories."""
+
+    indicators: dict[str, Any]
+    success: Any
+    escaped: Any
+
+
+def evaluate_suite(
+    folders: Sequence[Path], store: Store, suite: str, n_tests: int = DEFAULT_SUITE_TESTS, names: Sequence[str] | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> SuiteResult:
+    """Run ``suite`` (or the named scenarios of it) for trained runs; write each run's suite table.
+
+    Runs go through in batches of at most ``MAX_BATCH_TESTS`` tests; each batch's tables are
+    written before the next starts, and only the indicators are kept. ``on_progress(done,
+    total)`` counts run-scenarios."""
     from ddrive.ddpg.policy import ActorPolicy
     from ddrive.logs.tables import factor_values
 
@@ -98,43 +122,52 @@ def evaluate_suite(folders: Sequence[Path], store: Store, suite: str, n_tests: i
         groups: dict[tuple, list] = {}
         for run in runs:
             c = run[2]
-            groups.setdefault((c.robot, c.actor_hidden, c.action_repeat, c.observation), []).append(run)
-        results: dict[str, list[tuple[Scenario, Validation]]] = {}
-        for group in groups.values():
-            configs = [c for _, _, c, _ in group]
-            policy = ActorPolicy(configs, [a for *_, a in group])
+            groups.setdefault((c.robot, c.actor_hidden, c.action_repeat, c.observation, c.last_actions), []).append(run)
+        results: dict[str, list[tuple[Scenario, Any]]] = {}
+        paths: dict[str, Path] = {}
+        done, total = 0, len(runs) * len(chosen)
+        for batch in _chunks(groups.values(), max(1, MAX_BATCH_TESTS // n_tests)):
+            configs = [c for _, _, c, _ in batch]
+            policy = ActorPolicy(configs, [a for *_, a in batch])
+            tests: dict[str, list[tuple[Scenario, Validation]]] = {}
             for scenario in chosen:
                 _, validations = run_scenario(policy, scenario, [c.robot_spec for c in configs], n_tests, configs[0].action_repeat, configs[0].robot)
-                for (_, record, _, _), validation in zip(group, validations, strict=True):
-                    results.setdefault(record.run_id, []).append((scenario, validation))
+                for (_, record, _, _), validation in zip(batch, validations, strict=True):
+                    tests.setdefault(record.run_id, []).append((scenario, validation))
+                done += len(batch)
+                if on_progress is not None:
+                    on_progress(done, total)
+            for folder, record, config, _ in batch:
+                write_artifact(folder, record, suite_file(suite), _table_bytes(factor_values(config.to_dict(), record.run_id), tests[record.run_id]))
+                record.suites[suite] = _record_summary(n_tests, tests[record.run_id])
+                record.write(folder)
+                paths[record.run_id] = folder / suite_file(suite)
+                results[record.run_id] = [(s, _Tests(v.indicators, v.success, v.escaped)) for s, v in tests[record.run_id]]
         labels = [record.run_id for _, record, _, _ in runs]
-        result = SuiteResult(suite, labels, n_tests, _summaries(chosen, labels, results))
-        for folder, record, config, _ in runs:
-            write_artifact(folder, record, suite_file(suite), _table_bytes(factor_values(config.to_dict(), record.run_id), results[record.run_id]))
-            record.suites[suite] = _record_summary(n_tests, results[record.run_id])
-            record.write(folder)
-            result.paths.append(folder / suite_file(suite))
-    return result
+        return SuiteResult(suite, labels, n_tests, _summaries(chosen, labels, results), [paths[label] for label in labels])
 
 
-def evaluate_controller_suite(name: str, input_type: str, delta: float, store: Store, suite: str, n_tests: int = DEFAULT_SUITE_TESTS, names: Sequence[str] | None = None) -> SuiteResult:
+def evaluate_controller_suite(
+    name: str, input_type: str, delta: float, store: Store, suite: str, n_tests: int = DEFAULT_SUITE_TESTS, names: Sequence[str] | None = None, robot: str = "paper",
+) -> SuiteResult:
     """Run a suite for a classical reference controller, on the same start states and noise as runs get."""
     import hashlib
 
     from ddrive.controllers import make_controller
     from ddrive.env import RobotSpec
     from ddrive.logs.tables import controller_factors
-    from ddrive.runs.validation import controller_label
+    from ddrive.runs.validation import controller_label, robot_params
 
     chosen = scenarios(suite, names)
     check_suite_tests(n_tests)
     spec = RobotSpec(InputType.parse(input_type), "c1", delta)
-    policy = make_controller(name, spec.input_type)
+    params = robot_params(robot)
+    policy = make_controller(name, spec.input_type, params)
     store.ensure_writable()
-    label = controller_label(name, spec.input_type.value, spec.delta)
+    label = controller_label(name, spec.input_type.value, spec.delta, robot)
     folder = store.root / "controllers" / label
-    results = [(scenario, run_scenario(policy, scenario, [spec], n_tests, 1, DEFAULT_PARAMS)[1][0]) for scenario in chosen]
-    factors = controller_factors(label, spec.input_type.value, spec.delta)
+    results = [(scenario, run_scenario(policy, scenario, [spec], n_tests, 1, params)[1][0]) for scenario in chosen]
+    factors = controller_factors(label, spec.input_type.value, spec.delta, robot)
     data = _table_bytes(factors, results)
     relative = f"suite-{suite}.parquet"
     atomic_write_bytes(folder / relative, data)

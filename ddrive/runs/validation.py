@@ -88,7 +88,7 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
             runs.append(_Run(i, folder, record, config, arrays))
         groups: dict[tuple, list[_Run]] = {}
         for run in runs:
-            groups.setdefault((run.config.robot, run.config.actor_hidden, run.config.action_repeat, run.config.observation), []).append(run)
+            groups.setdefault((run.config.robot, run.config.actor_hidden, run.config.action_repeat, run.config.observation, run.config.last_actions), []).append(run)
         for group in groups.values():
             started = time.perf_counter()
             configs = [run.config for run in group]
@@ -118,7 +118,7 @@ def is_evaluated(folder: Path, record: RunRecord, n_tests: int = DEFAULT_TESTS) 
     return True
 
 
-def evaluate_controller(name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS) -> EvalResult:
+def evaluate_controller(name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS, robot: str = "paper") -> EvalResult:
     """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
     from ddrive.controllers import make_controller
     from ddrive.env import RobotSpec
@@ -126,24 +126,38 @@ def evaluate_controller(name: str, input_type: str, delta: float, store: Store, 
 
     check_tests(n_tests)
     spec = RobotSpec(InputType.parse(input_type), "c1", delta)
-    controller = make_controller(name, spec.input_type)
+    params = robot_params(robot)
+    controller = make_controller(name, spec.input_type, params)
     store.ensure_writable()
-    label = controller_label(name, spec.input_type.value, spec.delta)
+    label = controller_label(name, spec.input_type.value, spec.delta, robot)
     folder = store.root / "controllers" / label
-    validation = validate_many(controller, [spec], n_tests)[0]
+    validation = validate_many(controller, [spec], n_tests, params)[0]
     rows = validation.rows()
-    factors = controller_factors(label, spec.input_type.value, spec.delta)
+    factors = controller_factors(label, spec.input_type.value, spec.delta, robot)
     columns = {key: [row[key] for row in rows] for key in rows[0]}
     data = table_bytes(build_table(TESTS_SCHEMA, columns, factors))
     atomic_write_bytes(folder / TESTS_PARQUET, data)
     record_path = folder / "controller.json"
     record = json.loads(record_path.read_text()) if record_path.is_file() else {}  # keeps its suites
     record |= {"controller": name, "input_type": spec.input_type.value, "delta": spec.delta, "eval": validation.means() | {"eval_seed": EVAL_SEED}}
+    if robot != "paper":
+        record["robot"] = robot
     record.setdefault("artifacts", {})[TESTS_PARQUET] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
     atomic_write_json(record_path, record)
     return EvalResult(label, folder, rows, validation.means(), validation)
 
 
-def controller_label(name: str, input_type: str, delta: float) -> str:
-    """The folder name of a controller's validation: ``aicardi-U-d1.0``."""
-    return f"{name}-{input_type}-d{delta}"
+def controller_label(name: str, input_type: str, delta: float, robot: str = "paper") -> str:
+    """The folder name of a controller's validation: ``aicardi-U-d1.0``, ``aicardi-turtlebot3_burger-U-d1.0``."""
+    prefix = "" if robot == "paper" else robot.replace("-", "_") + "-"
+    return f"{name}-{prefix}{input_type}-d{delta}"
+
+
+def robot_params(robot: str):
+    """A robot preset's parameters (``ddrive.model.ROBOT_PRESETS``); an unknown name is a ConfigError."""
+    from ddrive.errors import choice_error
+    from ddrive.model import ROBOT_PRESETS
+
+    if robot not in ROBOT_PRESETS:
+        raise choice_error("robot", robot, ROBOT_PRESETS)
+    return ROBOT_PRESETS[robot]

@@ -22,7 +22,7 @@ import logging
 import numpy as np
 
 from ddrive.ddpg.native import HERE, build_and_load
-from ddrive.env import BatchedDiffDrive, RobotSpec
+from ddrive.env import BatchedDiffDrive, NumpyHeldLoop, RobotSpec
 from ddrive.model import InputType, Profile
 
 log = logging.getLogger("ddrive")
@@ -34,7 +34,8 @@ class HeldArgs(ctypes.Structure):
     """``HeldArgs`` of ``held_steps.c``, field for field."""
 
     _fields_ = [
-        ("P", ctypes.c_int), ("state", ctypes.c_void_p), ("omega_v", ctypes.c_void_p), ("repeat", ctypes.c_void_p),
+        ("P", ctypes.c_int), ("state", ctypes.c_void_p), ("omega_v", ctypes.c_void_p), ("first", ctypes.c_void_p), ("switch_step", ctypes.c_void_p),
+        ("repeat", ctypes.c_void_p),
         ("episode_step", ctypes.c_void_p), ("max_episode_steps", ctypes.c_long), ("cost", ctypes.c_void_p),
         ("d_s", ctypes.c_void_p), ("alpha_s", ctypes.c_void_p), ("x_max", ctypes.c_double), ("y_max", ctypes.c_double), ("dt", ctypes.c_double),
         ("reward", ctypes.c_void_p), ("final_state", ctypes.c_void_p), ("terminated", ctypes.c_void_p), ("truncated", ctypes.c_void_p),
@@ -65,19 +66,26 @@ class NativeHeldLoop:
         self.terminated, self.truncated = np.empty(p, dtype=np.bool_), np.empty(p, dtype=np.bool_)
         self.step_out = np.empty(p, dtype=np.int64)
         cost, d_s, alpha_s = self._keep
+        self.first, self.switch = np.empty((p, 2)), np.empty(p, dtype=np.int64)
         self.args = HeldArgs(
-            p, self.state.ctypes.data, self.omega_v.ctypes.data, self.repeat.ctypes.data, self.episode_step.ctypes.data,
+            p, self.state.ctypes.data, self.omega_v.ctypes.data, None, None, self.repeat.ctypes.data, self.episode_step.ctypes.data,
             int(settings["max_episode_steps"]), cost.ctypes.data, d_s.ctypes.data, alpha_s.ctypes.data,
             float(settings["x_max"]), float(settings["y_max"]), float(settings["dt"]),
             self.reward.ctypes.data, self.final_state.ctypes.data, self.terminated.ctypes.data, self.truncated.ctypes.data, self.step_out.ctypes.data,
         )
         self._args_ref = ctypes.byref(self.args)
 
-    def __call__(self, state, omega_v, repeat, episode_step):
+    def __call__(self, state, omega_v, repeat, episode_step, first=None, switch=None):
         np.copyto(self.state, state)
         np.copyto(self.omega_v, omega_v)
         np.copyto(self.repeat, repeat)
         np.copyto(self.episode_step, episode_step)
+        if switch is None:
+            self.args.first, self.args.switch_step = None, None
+        else:
+            np.copyto(self.first, omega_v if first is None else first)
+            np.copyto(self.switch, switch)
+            self.args.first, self.args.switch_step = self.first.ctypes.data, self.switch.ctypes.data
         self.lib.held_steps(self._args_ref)
         return self.reward.copy(), self.final_state.copy(), self.terminated.copy(), self.truncated.copy(), self.step_out.copy()
 
@@ -120,6 +128,15 @@ def _mismatch() -> str | None:
         for field in ("state", "final_state", "reward", "terminated", "truncated", "in_goal", "episode_index", "episode_step"):
             if not same_bits(getattr(expected, field), getattr(got, field)):
                 return _warn(f"gave another {field} than NumPy's in period {period} of the probe")
+    # Periods that switch velocity part-way, as under a training latency (ddrive.domain).
+    in_c, in_numpy = NativeHeldLoop(numpy_env), NumpyHeldLoop(numpy_env)
+    for period in range(PROBE_PERIODS // 2):
+        scale = np.where(np.isfinite(limits), limits, 3.0)
+        args = (states + gen.normal(0, 0.3, states.shape), gen.normal(0, 1, (n, 2)) * scale, gen.integers(1, 13, n), gen.integers(0, 800, n))
+        first, switch = gen.normal(0, 1, (n, 2)) * scale, gen.integers(0, 13, n)
+        for name, a, b in zip(("reward", "final_state", "terminated", "truncated", "episode_step"), in_numpy(*args, first, switch), in_c(*args, first, switch), strict=True):
+            if not same_bits(a, b):
+                return _warn(f"gave another {name} than NumPy's in latency period {period} of the probe")
     return None
 
 

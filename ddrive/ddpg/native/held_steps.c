@@ -9,7 +9,9 @@
    states before it is used, and the tests compare whole trajectories.
 
    Robots are independent, so each runs its period to the end in turn. Restarting an ended
-   episode (its new start state) stays in Python. Built with -ffp-contract=off. */
+   episode (its new start state) stays in Python. Under a training latency (ddrive.domain) a
+   period runs two velocities: first[p] for its first switch_step[p] steps, then omega_v[p].
+   Built with -ffp-contract=off. */
 
 #include <math.h>
 
@@ -17,6 +19,8 @@ typedef struct {
     int P;
     const double *state;           /* [P, 3] θ, x, y at the period's start */
     const double *omega_v;         /* [P, 2] the held body velocities ω, v */
+    const double *first;           /* [P, 2] under a latency, the velocities of the period's first switch[p] steps, or NULL */
+    const long *switch_step;       /* [P] the steps that run first (0: omega_v throughout), or NULL */
     const long *repeat;            /* [P] steps of the period */
     const long *episode_step;      /* [P] steps of the episode so far */
     long max_episode_steps;
@@ -81,11 +85,14 @@ static double cost_of(int cost, const double *q, const double *q_prev, double d_
 void held_steps(const HeldArgs *args) {
     for (int p = 0; p < args->P; p++) {
         double q[3] = {args->state[3 * p], args->state[3 * p + 1], args->state[3 * p + 2]}, next[3];
-        const double omega = args->omega_v[2 * p], v = args->omega_v[2 * p + 1], dt = args->dt;
+        const double dt = args->dt;
+        const long switch_at = args->switch_step ? args->switch_step[p] : 0;
+        const double *later = args->omega_v + 2 * p, *early = args->first ? args->first + 2 * p : later;
         long step = args->episode_step[p];
         double total = 0.0;
         int terminated = 0, truncated = 0;
         for (long k = 0; k < args->repeat[p]; k++) {  /* repeat >= 1 */
+            const double omega = k < switch_at ? early[0] : later[0], v = k < switch_at ? early[1] : later[1];
             next[0] = wrap_angle(q[0] + dt * omega);
             next[1] = q[1] + dt * cos(q[0]) * v;
             next[2] = q[2] + dt * sin(q[0]) * v;
