@@ -11,7 +11,6 @@ in the run record) and a summary in its record under ``suites``. The paper's val
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
@@ -20,7 +19,6 @@ from typing import Any
 
 from ddrive.errors import ConfigError
 from ddrive.evaluate import Validation
-from ddrive.model import InputType
 from ddrive.runs.artifacts import trained_actor, warn_about_damage, write_artifact
 from ddrive.runs.record import RunRecord
 from ddrive.store import Store, atomic_write_bytes, atomic_write_json, run_lock
@@ -153,27 +151,18 @@ def evaluate_controller_suite(
     """Run a suite for a classical reference controller, on the same start states and noise as runs get."""
     import hashlib
 
-    from ddrive.controllers import make_controller
-    from ddrive.env import RobotSpec
-    from ddrive.logs.tables import controller_factors
-    from ddrive.runs.validation import controller_label, robot_params
+    from ddrive.runs.validation import controller_setup
 
     chosen = scenarios(suite, names)
     check_suite_tests(n_tests)
-    spec = RobotSpec(InputType.parse(input_type), "c1", delta)
-    params = robot_params(robot)
-    policy = make_controller(name, spec.input_type, params)
-    store.ensure_writable()
-    label = controller_label(name, spec.input_type.value, spec.delta, robot)
-    folder = store.root / "controllers" / label
-    results = [(scenario, run_scenario(policy, scenario, [spec], n_tests, 1, params)[1][0]) for scenario in chosen]
-    factors = controller_factors(label, spec.input_type.value, spec.delta, robot)
-    data = _table_bytes(factors, results)
+    setup = controller_setup(name, input_type, delta, store, robot)
+    label, folder = setup.label, setup.folder
+    results = [(scenario, run_scenario(setup.policy, scenario, [setup.spec], n_tests, 1, setup.params)[1][0]) for scenario in chosen]
+    data = _table_bytes(setup.factors, results)
     relative = f"suite-{suite}.parquet"
     atomic_write_bytes(folder / relative, data)
-    record_path = folder / "controller.json"
-    record: dict[str, Any] = json.loads(record_path.read_text()) if record_path.is_file() else {"controller": name, "input_type": spec.input_type.value, "delta": spec.delta}
+    record = setup.record()
     record.setdefault("suites", {})[suite] = _record_summary(n_tests, results)
     record.setdefault("artifacts", {})[relative] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
-    atomic_write_json(record_path, record)
+    atomic_write_json(folder / "controller.json", record)
     return SuiteResult(suite, [label], n_tests, _summaries(chosen, [label], {label: results}), [folder / relative])

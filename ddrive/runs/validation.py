@@ -118,33 +118,62 @@ def is_evaluated(folder: Path, record: RunRecord, n_tests: int = DEFAULT_TESTS) 
     return True
 
 
-def evaluate_controller(name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS, robot: str = "paper") -> EvalResult:
-    """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
+@dataclass(frozen=True)
+class ControllerSetup:
+    """A classical controller made ready to test: its robot, policy and folder in the store."""
+
+    name: str
+    robot: str
+    spec: Any
+    """The ``RobotSpec`` it is tested as (its cost is irrelevant)."""
+    params: Any
+    """The robot's ``DiffDriveParams``."""
+    policy: Any
+    label: str
+    folder: Path
+    factors: dict[str, Any]
+    """The config columns of its tables."""
+
+    def record(self) -> dict[str, Any]:
+        """``controller.json`` as it is (its validation and suites), with what the controller is."""
+        path = self.folder / "controller.json"
+        record: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+        record |= {"controller": self.name, "input_type": self.spec.input_type.value, "delta": self.spec.delta}
+        if self.robot != "paper":
+            record["robot"] = self.robot
+        return record
+
+
+def controller_setup(name: str, input_type: str, delta: float, store: Store, robot: str = "paper") -> ControllerSetup:
+    """The controller ``name`` for ``input_type`` and δ on the robot preset ``robot``, in ``store``."""
     from ddrive.controllers import make_controller
     from ddrive.env import RobotSpec
-    from ddrive.logs.tables import TESTS_SCHEMA, build_table, controller_factors, table_bytes
+    from ddrive.logs.tables import controller_factors
 
-    check_tests(n_tests)
     spec = RobotSpec(InputType.parse(input_type), "c1", delta)
     params = robot_params(robot)
-    controller = make_controller(name, spec.input_type, params)
+    policy = make_controller(name, spec.input_type, params)
     store.ensure_writable()
     label = controller_label(name, spec.input_type.value, spec.delta, robot)
-    folder = store.root / "controllers" / label
-    validation = validate_many(controller, [spec], n_tests, params)[0]
-    rows = validation.rows()
     factors = controller_factors(label, spec.input_type.value, spec.delta, robot)
+    return ControllerSetup(name, robot, spec, params, policy, label, store.root / "controllers" / label, factors)
+
+
+def evaluate_controller(name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS, robot: str = "paper") -> EvalResult:
+    """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
+    from ddrive.logs.tables import TESTS_SCHEMA, build_table, table_bytes
+
+    check_tests(n_tests)
+    setup = controller_setup(name, input_type, delta, store, robot)
+    validation = validate_many(setup.policy, [setup.spec], n_tests, setup.params)[0]
+    rows = validation.rows()
     columns = {key: [row[key] for row in rows] for key in rows[0]}
-    data = table_bytes(build_table(TESTS_SCHEMA, columns, factors))
-    atomic_write_bytes(folder / TESTS_PARQUET, data)
-    record_path = folder / "controller.json"
-    record = json.loads(record_path.read_text()) if record_path.is_file() else {}  # keeps its suites
-    record |= {"controller": name, "input_type": spec.input_type.value, "delta": spec.delta, "eval": validation.means() | {"eval_seed": EVAL_SEED}}
-    if robot != "paper":
-        record["robot"] = robot
+    data = table_bytes(build_table(TESTS_SCHEMA, columns, setup.factors))
+    atomic_write_bytes(setup.folder / TESTS_PARQUET, data)
+    record = setup.record() | {"eval": validation.means() | {"eval_seed": EVAL_SEED}}
     record.setdefault("artifacts", {})[TESTS_PARQUET] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
-    atomic_write_json(record_path, record)
-    return EvalResult(label, folder, rows, validation.means(), validation)
+    atomic_write_json(setup.folder / "controller.json", record)
+    return EvalResult(setup.label, setup.folder, rows, validation.means(), validation)
 
 
 def controller_label(name: str, input_type: str, delta: float, robot: str = "paper") -> str:
