@@ -109,5 +109,7 @@ def test_report_rewards_writes_a_ranking(tmp_path):
     assert {r["cost"] for r in section["rows"]} == {"c1", "c8"} and all(r["seeds"] == 2 for r in section["rows"])
     text = (tmp_path / "study" / "rewards.md").read_text()
     assert "P(row beats column)" in text and (tmp_path / "study" / "rewards-paper.png").is_file()
+    plain = runner.invoke(app, ["report", "--rewards", "--store", str(tmp_path), "--out", str(tmp_path / "study")])
+    assert plain.exit_code == 0 and "Reward study of 1 recipe(s)" in plain.stderr
     both = runner.invoke(app, ["report", "--rewards", "--recipes", "--store", str(tmp_path)])
     assert both.exit_code == 2 and "choose one" in both.output

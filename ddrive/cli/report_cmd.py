@@ -37,7 +37,8 @@ def report(
         if json_output:
             print_json(study)
         else:
-            stderr_console.print(f"Reward study of {len(study['sections'])} recipe(s) → {target / 'rewards.md'}")
+            recipes_found = len({s["recipe"] for s in study["sections"]})
+            stderr_console.print(f"Reward study of {recipes_found} recipe(s), each over all input types and each alone → {target / 'rewards.md'}")
         return
     if recipes:
         from ddrive.report.recipes import build_recipe_report
