@@ -150,7 +150,7 @@ def build_reward_report(store: Store, out: Path) -> dict[str, Any]:
     figures = {s["title"]: _figure(s, out) for s in sections}
     result = {"sections": sections}
     atomic_write_bytes(out / "rewards.json", (json.dumps(result, indent=1) + "\n").encode())
-    atomic_write_bytes(out / "rewards.md", _markdown(sections, figures, store).encode())
+    atomic_write_bytes(out / "rewards.md", _markdown(sections, figures, store, out).encode())
     return result
 
 
@@ -183,8 +183,8 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f} %"
 
 
-def _markdown(sections: list[dict[str, Any]], figures: dict[str, Path], store: Store) -> str:
-    lines = ["# Reward study", "", f"From the store `{store.root}`; regenerate with `ddrive report --rewards --store {store.root}`.", ""]
+def _markdown(sections: list[dict[str, Any]], figures: dict[str, Path], store: Store, out: Path) -> str:
+    lines = ["# Reward study", "", f"From the store `{store.root}`; regenerate with `ddrive report --rewards --store {store.root} --out {out}`.", ""]
     for s in sections:
         source = "the held-out nominal scenario of `ddrive eval --suite robustness`" if s["score_source"] == ["suite"] else "the validation tests"
         lines += [f"## {s['title']}", "", f"Each run's score is its success rate on {source}; tasks: {', '.join(s['tasks'])}.", ""]
