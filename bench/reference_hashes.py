@@ -41,6 +41,8 @@ def populations() -> dict[str, list[TrainConfig]]:
 
     if unavailable_reason() is None:
         out["native paper mix of 4"] = [TrainConfig(**c, steps=3000, engine="native") for c in PAPER_MIX]
+        out["native parking+relnoise+td3 of 3"] = recipe("parking+relnoise+td3", steps=1500, engine="native")
+        out["native recommended of 3"] = recipe("recommended", steps=1500, engine="native")
     return out
 
 

@@ -112,6 +112,17 @@ class HeldPeriodLoop(Protocol):
         ...
 
 
+class WholePeriodLoop(HeldPeriodLoop, Protocol):
+    """A ``HeldPeriodLoop`` that also runs a whole period from the actions: the clip to the
+    limits, the wheel speeds' body velocities and the goal test of the final state as well."""
+
+    def period(
+        self, state: np.ndarray, actions: np.ndarray, repeat: np.ndarray, episode_step: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The applied actions, their [ω, v], then ``__call__``'s five results, then in_goal (P,)."""
+        ...
+
+
 class BatchedDiffDrive:
     """P robots stepped together; see the module docstring."""
 
@@ -269,13 +280,17 @@ class BatchedDiffDrive:
     def _step_held_with(self, loop: HeldPeriodLoop, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
         """``step_held`` with the held steps run by ``loop``; the restarts as ``step`` does them."""
         actions = check_actions(actions, self.n_robots)
-        applied = np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
-        omega_v = self.to_body(applied)
         episode_index = self.episode_index.copy()
-        reward, final_state, terminated, truncated, episode_step = loop(self.state, omega_v, repeat, self.episode_step)
+        whole_period = getattr(loop, "period", None)  # a WholePeriodLoop
+        if whole_period is not None:
+            applied, omega_v, reward, final_state, terminated, truncated, episode_step, goal = whole_period(self.state, actions, repeat, self.episode_step)
+        else:
+            applied = np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
+            omega_v = self.to_body(applied)
+            reward, final_state, terminated, truncated, episode_step = loop(self.state, omega_v, repeat, self.episode_step)
+            goal = in_goal(final_state, self._delta_arg)
         self.episode_step = episode_step.copy()
         state = self.state = self._restarted(final_state, terminated | truncated)
-        goal = in_goal(final_state, self._delta_arg)
         return BatchStep(state, final_state, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
 
     def _step_held_randomised(self, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
@@ -299,6 +314,8 @@ class BatchedDiffDrive:
         robot, and the world limits, time step and time limit."""
         d_s, alpha_s = thresholds(self._delta)
         return {
+            "limits": self._limits, "clip": self._any_bounded, "is_omega": self._is_omega,
+            "r_over_b": self.params.wheel_radius / self.params.half_track, "r_half": self.params.wheel_radius / 2,
             "cost": np.array([int(s.cost[1:]) for s in self.specs], dtype=np.int32),
             "d_s": np.array(d_s, dtype=np.float64), "alpha_s": np.array(alpha_s, dtype=np.float64),
             "x_max": self.params.x_max, "y_max": self.params.y_max, "dt": self.params.dt, "max_episode_steps": self.params.max_episode_steps,

@@ -54,8 +54,13 @@ class NoiseParams:
     """σ of each action component is σ·scale[i] (the relative-noise switch scales by the action limits)."""
 
 
-def annealed_sigma(sigma: np.ndarray, anneal_steps: np.ndarray, step: int, floor: np.ndarray | float = 0.0) -> np.ndarray:
-    """σ_n = σ·max(floor, 1 − n/n_anneal); with n_anneal = 0 the noise is at its floor from the start."""
+SIGMA_BLOCK = 64
+"""Annealed σ are computed this many steps at a time (elementwise, so with the same bits)."""
+
+
+def annealed_sigma(sigma: np.ndarray, anneal_steps: np.ndarray, step: int | np.ndarray, floor: np.ndarray | float = 0.0) -> np.ndarray:
+    """σ_n = σ·max(floor, 1 − n/n_anneal); with n_anneal = 0 the noise is at its floor from the start.
+    ``step`` may be an array of steps, broadcast against the members' arrays."""
     fraction = np.where(anneal_steps > 0, 1.0 - step / np.maximum(anneal_steps, 1), 0.0)
     return sigma * np.maximum(floor, fraction)
 
@@ -76,16 +81,25 @@ class BatchedNoise:
         self._reset_keys = rng.stream_keys(seeds, RESET_STREAM)
         self.ou_state = np.zeros((len(params), action_dim))
         self._settled: tuple[int, np.ndarray] | None = None
+        self._annealing: tuple[int, np.ndarray] = (0, np.zeros((0, len(params), action_dim)))
+        """σ_n of consecutive steps while annealing (first step, [steps, P, action_dim]): a pure cache."""
 
     def sigma_at(self, step: int) -> np.ndarray:
         """σ_n of every member and action component, (P, action_dim)."""
         if self._settled is not None and step >= self._settled[0]:
             return self._settled[1]
-        sigma = annealed_sigma(self.sigma, self.anneal_steps, step, self.floor)
         if step >= self.anneal_steps.max():  # every member at its floor from here on: σ stays as it is
+            sigma = annealed_sigma(self.sigma, self.anneal_steps, step, self.floor)
             self._settled = (step, sigma)
             sigma.flags.writeable = False
-        return sigma
+            return sigma
+        first, block = self._annealing
+        if not 0 <= step - first < len(block):  # the next SIGMA_BLOCK steps at once, each element as alone
+            steps = np.arange(step, step + SIGMA_BLOCK, dtype=np.float64)[:, None, None]
+            block = annealed_sigma(self.sigma, self.anneal_steps, steps, self.floor)
+            block.flags.writeable = False
+            first, self._annealing = step, (step, block)
+        return block[step - first]
 
     def restart(self, members: np.ndarray, episodes: np.ndarray, step: int) -> None:
         """Restart the OU state of ``members`` for their episode ``episodes`` at global step ``step``."""

@@ -10,7 +10,7 @@ draw alone, and lets a resumed run continue a stream without saving generator st
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -68,8 +68,26 @@ def _box_muller(u: np.ndarray, n: int) -> np.ndarray:
     return np.concatenate([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)[..., :n]
 
 
+BlockFn = Callable[[np.ndarray, int, int, int], np.ndarray]
+_uniform_blocks_fn: BlockFn | None = None
+
+
+def use_uniform_blocks(fn: BlockFn | None) -> None:
+    """Compute ``uniform_blocks`` with ``fn`` (None: NumPy), which must give the same bits: the
+    native engine installs its C version this way, after checking it (``ddrive.ddpg.native.uniforms``)."""
+    global _uniform_blocks_fn
+    _uniform_blocks_fn = fn
+
+
 def uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarray:
     """``uniforms(keys, c, n)`` for the counters c = first … first + count − 1 at once, shape (count, len(keys), n)."""
+    if _uniform_blocks_fn is not None:
+        return _uniform_blocks_fn(keys, first, count, n)
+    return numpy_uniform_blocks(keys, first, count, n)
+
+
+def numpy_uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarray:
+    """``uniform_blocks`` in NumPy."""
     keys = np.asarray(keys, dtype=np.uint64)
     position = (np.uint64(int(first) * n) + np.arange(1, count * n + 1, dtype=np.uint64)).reshape(count, 1, n)
     with np.errstate(over="ignore"):

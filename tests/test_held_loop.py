@@ -101,13 +101,18 @@ def test_a_native_run_is_the_same_whichever_loop_steps_its_held_actions():
 def test_where_the_c_loop_would_differ_from_numpy_the_engine_keeps_numpy(monkeypatch, caplog):
     from ddrive.ddpg.native import held
 
-    exact = held.NativeHeldLoop.__call__
+    exact, exact_period = held.NativeHeldLoop.__call__, held.NativeHeldLoop.period
 
     def one_ulp_off(self, *args):
         reward, *rest = exact(self, *args)
         return (np.nextafter(reward, np.inf), *rest)
 
+    def period_one_ulp_off(self, *args):
+        applied, omega_v, reward, *rest = exact_period(self, *args)
+        return (applied, omega_v, np.nextafter(reward, np.inf), *rest)
+
     monkeypatch.setattr(held.NativeHeldLoop, "__call__", one_ulp_off)
+    monkeypatch.setattr(held.NativeHeldLoop, "period", period_one_ulp_off)
     held._mismatch.cache_clear()
     try:
         with caplog.at_level(logging.WARNING, logger="ddrive"):

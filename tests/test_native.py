@@ -219,11 +219,11 @@ def _arm64_compiler() -> list[str] | None:
 
 
 @pytest.mark.skipif(_arm64_compiler() is None, reason="no ARM64 compiler here (apt-get install gcc-aarch64-linux-gnu); .ci/run installs one")
-def test_the_generic_path_and_the_held_loop_compile_for_arm64(tmp_path):
+def test_the_generic_path_and_the_step_helpers_compile_for_arm64(tmp_path):
     compiler = _arm64_compiler()
     assert compiler is not None
-    for name, flags in (("ddpg_update-generic", native._kernel_flags("generic")), ("held_steps", ())):
-        source = native.HERE / ("ddpg_update.c" if name.startswith("ddpg") else "held_steps.c")
+    for name, flags in (("ddpg_update-generic", native._kernel_flags("generic")), ("held_steps", ()), ("act", ()), ("uniforms", ())):
+        source = native.HERE / ("ddpg_update.c" if name.startswith("ddpg") else f"{name}.c")
         flags = tuple(f for f in flags if f != "-mfma")  # ARM64 has fused multiply-add in its base instruction set
         out = tmp_path / f"{name}.so"
         done = subprocess.run([*compiler, *native.BASE_FLAGS, *flags, "-Wall", "-Werror", "-o", str(out), str(source), "-lm"], capture_output=True, text=True)

@@ -34,6 +34,7 @@ class ReplayMemory:
         self.obs_dim = obs_dim
         self.width = 2 * obs_dim + ACTION_DIM + 2
         self.data = torch.zeros(n_members, capacity, self.width)
+        self._rows = self.data.numpy()  # the same memory, written by add
         self.position = 0
         self.size = 0
         self._keys = rng.stream_keys(seeds, REPLAY_STREAM)
@@ -42,25 +43,39 @@ class ReplayMemory:
 
     def add(self, obs: np.ndarray, action: np.ndarray, reward: np.ndarray, next_obs: np.ndarray, done: np.ndarray) -> None:
         """Store one transition per member (arrays with a leading axis P)."""
-        row = np.concatenate([obs, action, reward[:, None], next_obs, done[:, None]], axis=1)
-        with np.errstate(over="ignore"):  # a diverging run overflows float32; the trainer flags it
-            self.data[:, self.position] = torch.from_numpy(row.astype(np.float32))
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging run overflows float32; the trainer flags it
+            # straight into the slot, rounded float64 → float32 as astype rounds
+            np.concatenate([obs, action, reward[:, None], next_obs, done[:, None]], axis=1, out=self._rows[:, self.position], casting="same_kind")
         self.position = (self.position + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
     def sample_indices(self, batch_size: int, step: int) -> torch.Tensor:
         """Uniform indices [P, B] into the stored transitions, from each member's stream at ``step``."""
+        return torch.from_numpy(self._indices(batch_size, step))
+
+    def _indices(self, batch_size: int, step: int) -> np.ndarray:
         if self._draws is None or self._draws.n != batch_size:
             self._draws = rng.StepDraws(self._keys, batch_size)
-        u = self._draws.at(step)
-        return torch.from_numpy((u * self.size).astype(np.int64))
+        return (self._draws.at(step) * self.size).astype(np.int64)
 
     def sample(self, batch_size: int, step: int) -> Batch:
-        flat = (self.sample_indices(batch_size, step).numpy() + self._row_offsets).reshape(-1)
-        rows = self.data.view(-1, self.width).index_select(0, torch.from_numpy(flat)).view(-1, batch_size, self.width)
+        return self.batch(self.sample_rows(batch_size, step), batch_size)
+
+    def sample_rows(self, batch_size: int, step: int) -> np.ndarray:
+        """The minibatch of ``sample_indices`` as row numbers of ``data`` viewed as [P·capacity,
+        width]: [P·B] int64, member by member."""
+        return (self._indices(batch_size, step) + self._row_offsets).reshape(-1)
+
+    def batch(self, rows: np.ndarray, batch_size: int) -> Batch:
+        """The transitions at ``rows`` (from ``sample_rows``), copied out as a Batch."""
+        picked = self.data.view(-1, self.width).index_select(0, torch.from_numpy(rows)).view(-1, batch_size, self.width)
+        return Batch(*(picked[..., start:stop] for start, stop in self.columns()))
+
+    def columns(self) -> list[tuple[int, int]]:
+        """Where each field of a Batch lies in a row: obs, action, reward, next obs, done."""
         o = self.obs_dim
         a, b, c = o, o + ACTION_DIM, o + ACTION_DIM + 1
-        return Batch(rows[..., :a], rows[..., a:b], rows[..., b:c], rows[..., c : c + o], rows[..., c + o :])
+        return [(0, a), (a, b), (b, c), (c, c + o), (c + o, self.width)]
 
     def member_rows(self, member: int) -> torch.Tensor:
         """The stored rows of one member, oldest first is not guaranteed: raw ring order [size, WIDTH]."""

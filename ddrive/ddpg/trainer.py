@@ -13,7 +13,6 @@ The gradient step itself is the engine's ``Update`` (``ddrive.ddpg.update``), ch
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
@@ -60,10 +59,6 @@ class PopulationTrainer:
         self.critic_layout = critic_layout(first)
         domains = [domain_spec(c) for c in configs] if any(c.randomised for c in configs) else None
         self.env = BatchedDiffDrive([c.robot_spec for c in configs], seeds, first.robot, domains)
-        if first.engine == "native":  # its control periods in C, with NumPy's bits
-            from ddrive.ddpg.native.held import loop_for
-
-            self.env.held_period_loop = loop_for(self.env)
         self.noise = BatchedNoise([c.noise_params for c in configs], seeds)
         self.replay = ReplayMemory(self.n_members, first.memory_size, seeds, observation_dim(first))
         self.recorder = EpisodeRecorder(self.n_members, log_every)
@@ -95,6 +90,15 @@ class PopulationTrainer:
         self.last_losses = (torch.zeros(self.n_members), torch.zeros(self.n_members))
         self.update = make_update(first.engine, self.nets, self.head, self.settings)
         """The engine's gradient step, chosen once (``ddrive.ddpg.update``)."""
+        self._native_actor = None
+        if first.engine == "native":  # its control periods and actions in C, with NumPy's and torch's bits
+            from ddrive.ddpg.native import uniforms
+            from ddrive.ddpg.native.act import actor_for
+            from ddrive.ddpg.native.held import loop_for
+
+            uniforms.install()
+            self.env.held_period_loop = loop_for(self.env)
+            self._native_actor = actor_for(self.nets.actor, self.nets.actor_layers, self.actor_layout.sizes, self.head, self.observation)
         self._restart_noise(np.arange(self.n_members))
 
     # --- acting and learning -------------------------------------------------------------
@@ -102,6 +106,8 @@ class PopulationTrainer:
     def act(self, states: np.ndarray) -> np.ndarray:
         """The actor's action for each member's observation (P, 3 + 2·last_actions; the state
         itself by default) → (P, 2), without noise."""
+        if self._native_actor is not None:
+            return self._native_actor.action(states)
         with torch.no_grad():
             x = torch.from_numpy(states.astype(np.float32))[:, None, :]
             z, _ = forward(self.nets.actor_layers, features(x, self.observation))
@@ -135,16 +141,13 @@ class PopulationTrainer:
     def _learn(self) -> None:
         """One update of every member on its minibatch: the critics and, every
         ``policy_delay``-th time, the actor and the soft target updates."""
-        batch = self.replay.sample(self.batch_size, self.step)
-        obs, next_obs = features(batch.obs, self.observation), features(batch.next_obs, self.observation)
-        smoothing = None
-        if self.settings.smoothing:
-            smoothing = torch.from_numpy(self._smoothing_draws.at(self.step).astype(np.float32)).view(self.n_members, self.batch_size, ACTION_DIM)
+        rows = self.replay.sample_rows(self.batch_size, self.step)
+        smoothing = self._smoothing_draws.at(self.step) if self.settings.smoothing else None
         actor_step = (self.step - self.warmup) % self.policy_delay == 0
-        critic_loss, actor_loss = self.update.step(obs, batch.action, batch.reward, next_obs, batch.done, smoothing, actor_step)
+        critic_loss, actor_loss = self.update.step_on_replay(self.replay, rows, self.observation, smoothing, actor_step)
         if actor_loss is None:
             actor_loss = self.last_losses[1]
-        if not math.isfinite(float(critic_loss.sum()) + float(actor_loss.sum())):  # which members, only when some
+        if not (np.isfinite(critic_loss.numpy()).all() and np.isfinite(actor_loss.numpy()).all()):  # which members, only when some
             self._nonfinite |= ~(torch.isfinite(critic_loss) & torch.isfinite(actor_loss))
         self.last_losses = (critic_loss, actor_loss)
 
@@ -182,6 +185,8 @@ class PopulationTrainer:
         nets = self.nets
         bad = self._nonfinite.clone()
         for flat in (nets.actor, nets.critic, nets.actor_target, nets.critic_target):
+            if torch.isfinite(flat.sum(dim=1)).all():  # a NaN or an infinity in a row makes its sum NaN or infinite
+                continue
             bad |= ~torch.isfinite(flat).all(dim=1).view(-1, self.n_members).all(dim=0)
         for m in torch.nonzero(bad).flatten().tolist():
             self._fail(m, f"a loss or weight became NaN or infinite by step {self.step}")

@@ -24,7 +24,8 @@ import torch
 
 from ddrive.ddpg.networks import Layers, MLPLayout, backward, forward
 from ddrive.ddpg.optim import AdamState, adam_step_, clip_grad_norm_
-from ddrive.ddpg.policy import ActorHead
+from ddrive.ddpg.policy import ActorHead, features
+from ddrive.ddpg.replay import ACTION_DIM, ReplayMemory
 
 if TYPE_CHECKING:
     from ddrive.ddpg.config import TrainConfig
@@ -104,6 +105,27 @@ class Update(Protocol):
         twins) and, on actor steps, the actor losses [P] (−mean Q), else None."""
         ...
 
+    def step_on_replay(
+        self, replay: ReplayMemory, rows: np.ndarray, observation: str, smoothing_draws: np.ndarray | None, actor_step: bool
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``step`` on the transitions at ``rows`` of ``replay`` (``ReplayMemory.sample_rows``),
+        with the networks' features of ``observation`` and the smoothing draws as float64
+        [P, B·2]: what the trainer calls. An engine may read the rows where they lie."""
+        ...
+
+
+def step_on_copied_rows(
+    update: Update, replay: ReplayMemory, rows: np.ndarray, observation: str, smoothing_draws: np.ndarray | None, actor_step: bool
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``Update.step_on_replay`` by copying the minibatch out of the replay first."""
+    n_members = replay.data.shape[0]
+    batch = replay.batch(rows, len(rows) // n_members)
+    smoothing = None
+    if smoothing_draws is not None:
+        smoothing = torch.from_numpy(smoothing_draws.astype(np.float32)).view(n_members, -1, ACTION_DIM)
+    obs, next_obs = features(batch.obs, observation), features(batch.next_obs, observation)
+    return update.step(obs, batch.action, batch.reward, next_obs, batch.done, smoothing, actor_step)
+
 
 class TorchUpdate:
     """The update as batched torch products over the member axis."""
@@ -139,6 +161,11 @@ class TorchUpdate:
             if s.twin:
                 critic_loss = critic_loss.view(2, s.n_members).mean(dim=0)
             return critic_loss, (self._actor_step(obs) if actor_step else None)
+
+    def step_on_replay(
+        self, replay: ReplayMemory, rows: np.ndarray, observation: str, smoothing_draws: np.ndarray | None, actor_step: bool
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        return step_on_copied_rows(self, replay, rows, observation, smoothing_draws, actor_step)
 
     def _actor_step(self, obs: torch.Tensor) -> torch.Tensor:
         """Maximise mean Q(s, π(s)) under the updated (first) critic, then move the targets."""

@@ -31,9 +31,11 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ddrive.ddpg.optim import BETA1, BETA2
+from ddrive.ddpg.update import step_on_copied_rows
 from ddrive.errors import ConfigError
 
 HERE = Path(__file__).parent
@@ -117,19 +119,23 @@ def _library(isa: str) -> ctypes.CDLL:
 
 
 def prepare() -> None:
-    """Build (or find) everything the engine runs here: the update of the selected path and the
-    held-action loop, and check the loop against NumPy; raises NativeEngineError if it cannot."""
+    """Build (or find) everything the engine runs here: the update of the selected path, the
+    held-action loop, the actor's action and the uniform draws, and check the loop and the
+    draws against NumPy; raises NativeEngineError if it cannot."""
+    from ddrive.ddpg.native import act, uniforms
     from ddrive.ddpg.native.held import loop_agrees_with_numpy
 
     library()
     loop_agrees_with_numpy()
+    act._library()
+    uniforms.install()
 
 
 def clear_caches() -> None:
     """Forget the loaded libraries and the CPU probe (for tests that change the environment)."""
-    from ddrive.ddpg.native import held
+    from ddrive.ddpg.native import act, held, uniforms
 
-    for cached in (_library, _cpu_bits, held._library, held._mismatch):
+    for cached in (_library, _cpu_bits, held._library, held._mismatch, act._library, uniforms._library, uniforms._agrees_with_numpy):
         cached.cache_clear()
 
 
@@ -222,6 +228,7 @@ class UpdateArgs(ctypes.Structure):
         ("beta1", ctypes.c_float), ("beta2", ctypes.c_float), ("actor_step", ctypes.c_float), ("critic_step", ctypes.c_float), ("eps", ctypes.c_float),
         ("critic_loss", _ptr), ("actor_loss", _ptr), ("critic_grad_out", _ptr), ("actor_grad_out", _ptr),
         ("scratch", _ptr), ("scratch_floats", ctypes.c_long),
+        ("index", _ptr), ("smoothing64", _ptr),
     ]
 
 
@@ -269,6 +276,9 @@ class NativeUpdate:
         self.critic_sizes = (ctypes.c_int * len(nets.critic_layout.sizes))(*nets.critic_layout.sizes)
         self.critic_loss = torch.zeros(p)
         self.actor_loss = torch.zeros(p)
+        self._critic_loss, self._actor_loss = self.critic_loss.numpy(), self.actor_loss.numpy()
+        self._index, self._smoothing64 = np.zeros(p * settings.batch_size, dtype=np.int64), np.zeros((p, settings.batch_size * self.scale.shape[1]))
+        self._index_address, self._smoothing64_address = self._index.ctypes.data, self._smoothing64.ctypes.data
         self.args = UpdateArgs(
             members=p, batch=settings.batch_size, features=settings.feature_dim, actions=self.scale.shape[1],
             actor_layers=len(self.actor_sizes) - 1, actor_sizes=self.actor_sizes, critic_layers=len(self.critic_sizes) - 1, critic_sizes=self.critic_sizes,
@@ -290,7 +300,7 @@ class NativeUpdate:
         its minibatch (each [P, B, k]; smoothing draws [P, B, 2] or None); returns the critic
         losses [P] and the actor losses [P] (None off actor steps). With ``grads_out`` (critic,
         actor), the unclipped gradients are written there too (for tests)."""
-        nets, s, args = self.nets, self.settings, self.args
+        s, args = self.settings, self.args
         assert obs.shape == (s.n_members, s.batch_size, s.feature_dim)
         keep = []  # the inputs' storage, alive until the kernel returns
         for name, tensor in zip(INPUTS, (obs, action, reward, next_obs, done), strict=True):
@@ -299,7 +309,31 @@ class NativeUpdate:
             setattr(args, name, rows.data_ptr())
             setattr(args, f"{name}_stride", stride)
         smoothing = None if smoothing_noise is None else smoothing_noise.to(torch.float32).contiguous()
-        args.smoothing = _address(smoothing)
+        args.smoothing, args.index, args.smoothing64 = _address(smoothing), None, None
+        return self._run(actor_step, grads_out)
+
+    def step_on_replay(self, replay, rows, observation, smoothing_draws, actor_step):
+        """``step`` reading each sample where it lies in the replay (``Update.step_on_replay``);
+        the raw observations only (other features are computed in torch first)."""
+        if observation != "raw":
+            return step_on_copied_rows(self, replay, rows, observation, smoothing_draws, actor_step)
+        args, width = self.args, replay.width
+        assert replay.obs_dim == self.settings.feature_dim and replay.data.is_contiguous()
+        base = replay.data.data_ptr()
+        for name, (start, _) in zip(INPUTS, replay.columns(), strict=True):
+            setattr(args, name, base + 4 * start)
+            setattr(args, f"{name}_stride", width)
+        np.copyto(self._index, rows)  # into buffers whose addresses are taken once
+        args.index, args.smoothing = self._index_address, None
+        args.smoothing64 = None
+        if smoothing_draws is not None:
+            np.copyto(self._smoothing64, smoothing_draws.reshape(self._smoothing64.shape))
+            args.smoothing64 = self._smoothing64_address
+        return self._run(actor_step, None)
+
+    def _run(self, actor_step, grads_out):
+        """The kernel on the inputs bound in ``self.args``, advancing the Adam clocks."""
+        nets, s, args = self.nets, self.settings, self.args
         nets.critic_adam.t += 1
         if actor_step:
             nets.actor_adam.t += 1
@@ -308,9 +342,10 @@ class NativeUpdate:
         args.critic_step = _step_size(s.critic_lr, nets.critic_adam.t)
         critic_grad, actor_grad = (None, None) if grads_out is None else grads_out
         args.critic_grad_out, args.actor_grad_out = _address(critic_grad), _address(actor_grad)
-        if self.lib.ddpg_update(self._args_ref) != 0:
+        if self.lib.ddpg_update(self._args_ref) != 0:  # the inputs stay alive in the callers' frames
             raise MemoryError("the native update could not allocate its scratch memory")
-        return self.critic_loss.clone(), (self.actor_loss.clone() if actor_step else None)
+        # copies in NumPy: a torch call costs more here, where the kernel has just left the caches cold
+        return torch.from_numpy(self._critic_loss.copy()), (torch.from_numpy(self._actor_loss.copy()) if actor_step else None)
 
 
 def _step_size(lr: float, t: int) -> float:

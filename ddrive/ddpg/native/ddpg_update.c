@@ -176,8 +176,37 @@ static void wgrad(int B, int in, int out, const float *h, int ldh, const float *
     }
 }
 
-/* Wt [out, in] = W [in, out]ᵀ */
+/* Wt [out, in] = W [in, out]ᵀ. It only moves floats, so every way of doing it gives the same
+   bits; the x86 paths move 8×8 blocks in AVX registers (a tenth of the kernel's time otherwise). */
+#if defined(DDRIVE_ISA_AVX512) || defined(DDRIVE_ISA_AVX2)
+static inline void transpose8x8(const float *src, int lds, float *dst, int ldd) {
+    __m256 r[8], t[8], s[8];
+    for (int k = 0; k < 8; k++) r[k] = _mm256_loadu_ps(src + k * lds);
+    for (int k = 0; k < 4; k++) {
+        t[2 * k] = _mm256_unpacklo_ps(r[2 * k], r[2 * k + 1]);
+        t[2 * k + 1] = _mm256_unpackhi_ps(r[2 * k], r[2 * k + 1]);
+    }
+    for (int k = 0; k < 2; k++) {  /* rows 4k … 4k + 3, as pairs of columns */
+        s[4 * k] = _mm256_shuffle_ps(t[4 * k], t[4 * k + 2], _MM_SHUFFLE(1, 0, 1, 0));
+        s[4 * k + 1] = _mm256_shuffle_ps(t[4 * k], t[4 * k + 2], _MM_SHUFFLE(3, 2, 3, 2));
+        s[4 * k + 2] = _mm256_shuffle_ps(t[4 * k + 1], t[4 * k + 3], _MM_SHUFFLE(1, 0, 1, 0));
+        s[4 * k + 3] = _mm256_shuffle_ps(t[4 * k + 1], t[4 * k + 3], _MM_SHUFFLE(3, 2, 3, 2));
+    }
+    for (int k = 0; k < 4; k++) {
+        _mm256_storeu_ps(dst + k * ldd, _mm256_permute2f128_ps(s[k], s[k + 4], 0x20));
+        _mm256_storeu_ps(dst + (k + 4) * ldd, _mm256_permute2f128_ps(s[k], s[k + 4], 0x31));
+    }
+}
+#endif
+
 static void transpose(int in, int out, const float *W, float *Wt) {
+#if defined(DDRIVE_ISA_AVX512) || defined(DDRIVE_ISA_AVX2)
+    if (in % 8 == 0 && out % 8 == 0) {
+        for (int i = 0; i < in; i += 8)
+            for (int j = 0; j < out; j += 8) transpose8x8(W + i * out + j, out, Wt + j * in + i, in);
+        return;
+    }
+#endif
     for (int i = 0; i < in; i++)
         for (int j = 0; j < out; j++) Wt[j * in + i] = W[i * out + j];
 }
@@ -245,7 +274,8 @@ static void forward(const Net *net, const float *row, float *const *acts, int B,
 }
 
 /* Gradients of a loss whose gradient w.r.t. the output is g_out [B, out]: of the row into
-   grad (if not NULL), and of the input columns [c0, c1) into gin0 [B, c1 - c0] (if not NULL). */
+   grad (if not NULL; every entry is written, so grad needs no zeroing), and of the input
+   columns [c0, c1) into gin0 [B, c1 - c0] (if not NULL). */
 static void backward(const Net *net, const float *row, float *const *acts, int B, const float *g_out,
                      float *grad, int c0, int c1, float *gin0, float *scratch) {
     const int L = net->n_layers;
@@ -333,7 +363,7 @@ typedef struct {
     const int *critic_sizes;
     int critics;                               /* 1 (DDPG) or 2 (TD3's twins) */
     int actor_update;                          /* 1: the actor and every target step too */
-    const float *obs, *action, *reward, *next_obs, *done;   /* [P, B, k], sample (p, r) at (p B + r) stride */
+    const float *obs, *action, *reward, *next_obs, *done;   /* sample (p, r) at (p B + r) stride, or see index */
     long obs_stride, action_stride, reward_stride, next_obs_stride, done_stride;
     const float *smoothing;                    /* [P, B, A] standard normal draws, or NULL: no smoothing */
     float *actor, *actor_target, *actor_m, *actor_v;
@@ -349,6 +379,9 @@ typedef struct {
     float *critic_grad_out, *actor_grad_out;   /* unclipped gradients, rows as the networks, or NULL */
     float *scratch;                            /* working memory of ddpg_scratch_floats floats, or NULL: allocated per call */
     long scratch_floats;
+    const long *index;                         /* [P, B] row numbers: sample (p, r) at index[p B + r] stride (the
+                                                  replay's rows where they lie), or NULL */
+    const double *smoothing64;                 /* as smoothing, in float64 (each rounded to float32 as it is read), or NULL */
 } UpdateArgs;
 
 static size_t scratch_floats(int B, int actor_weights, int critic_weights) {
@@ -411,6 +444,8 @@ int ddpg_update(const UpdateArgs *args) {
     float *y = cursor; cursor += act_size;             /* critic target [B] */
     float *q_first = cursor; cursor += act_size;       /* the first target critic's values [B] */
     float *tanh_z = cursor; cursor += act_size;        /* tanh of the actor's output [B, A] */
+    long *sample = (long *)cursor;                     /* [B] the member's samples' row numbers */
+    float *noise32 = cursor + B * (sizeof(long) / sizeof(float));  /* [B, A] smoothing draws in float32 */
     cursor += act_size;
     float *scratch = cursor; cursor += 2 * B * MAXW + MAXW * MAXW;
     float *a_grad = cursor; cursor += an.n_weights;
@@ -418,18 +453,22 @@ int ddpg_update(const UpdateArgs *args) {
 
     for (int p = 0; p < P; p++) {
         const long os = args->obs_stride, as = args->action_stride, rs = args->reward_stride, ns = args->next_obs_stride, ds = args->done_stride;
-        const float *o = obs + (long)p * B * os, *a = action + (long)p * B * as, *rw = reward + (long)p * B * rs;
-        const float *no = next_obs + (long)p * B * ns, *dn = done + (long)p * B * ds;
+        /* sample r of member p: its row of the inputs, as given or through the index */
+        for (int r = 0; r < B; r++) sample[r] = args->index ? args->index[(long)p * B + r] : (long)p * B + r;
         const float *sc = scale + p * A;
         const float *noise = smoothing ? smoothing + (long)p * B * A : NULL;
+        if (args->smoothing64) {
+            for (int k = 0; k < B * A; k++) noise32[k] = (float)args->smoothing64[(long)p * B * A + k];
+            noise = noise32;
+        }
         const int bd = bounded[p];
         float *ar = actor + p * actor_stride, *atr = actor_target + p * actor_stride;
 
         /* critic target: y = r + gamma (1 - done) min_k Q'_k(s', mu'(s') + smoothing) */
-        for (int r = 0; r < B; r++) memcpy(a_acts[0] + r * F, no + r * ns, sizeof(float) * F);
+        for (int r = 0; r < B; r++) memcpy(a_acts[0] + r * F, next_obs + sample[r] * ns, sizeof(float) * F);
         forward(&an, atr, a_acts, B, z, scratch);
         for (int r = 0; r < B; r++) {
-            memcpy(c_acts[0] + r * CI, no + r * ns, sizeof(float) * F);
+            memcpy(c_acts[0] + r * CI, next_obs + sample[r] * ns, sizeof(float) * F);
             for (int j = 0; j < A; j++) {
                 float next = head(z[r * A + j], sc[j], bd);
                 if (noise) next = smoothed(next, noise[r * A + j], args->target_noise[p], args->target_noise_clip[p], sc[j], bd);
@@ -442,12 +481,12 @@ int ddpg_update(const UpdateArgs *args) {
             forward(&cn, critic_target + (long)(P + p) * critic_stride, c_acts, B, q, scratch);
             for (int r = 0; r < B; r++) q[r] = smaller(q_first[r], q[r]);
         }
-        for (int r = 0; r < B; r++) y[r] = rw[r * rs] + gamma[p] * (1.0f - dn[r * ds]) * q[r];
+        for (int r = 0; r < B; r++) y[r] = reward[sample[r] * rs] + gamma[p] * (1.0f - done[sample[r] * ds]) * q[r];
 
         /* each critic: minimise 0.5 mean((y - Q_k(s, a))^2) */
         for (int r = 0; r < B; r++) {
-            memcpy(c_acts[0] + r * CI, o + r * os, sizeof(float) * F);
-            memcpy(c_acts[0] + r * CI + F, a + r * as, sizeof(float) * A);
+            memcpy(c_acts[0] + r * CI, obs + sample[r] * os, sizeof(float) * F);
+            memcpy(c_acts[0] + r * CI + F, action + sample[r] * as, sizeof(float) * A);
         }
         float losses = 0.0f;
         for (int k = 0; k < critics; k++) {
@@ -460,7 +499,6 @@ int ddpg_update(const UpdateArgs *args) {
                 g_out[r] = e / (float)B;
             }
             losses += 0.5f * loss / (float)B;
-            memset(c_grad, 0, sizeof(float) * cn.n_weights);
             backward(&cn, critic + row, c_acts, B, g_out, c_grad, 0, 0, NULL, scratch);
             if (critic_grad_out) memcpy(critic_grad_out + row, c_grad, sizeof(float) * cn.n_weights);
             clip_adam_soft_update(cn.n_weights, c_grad, clip[p], critic + row, critic_m + row, critic_v + row,
@@ -471,7 +509,7 @@ int ddpg_update(const UpdateArgs *args) {
 
         /* actor: maximise mean Q_1(s, mu(s)) under the updated first critic */
         float *cr = critic + p * critic_stride;
-        for (int r = 0; r < B; r++) memcpy(a_acts[0] + r * F, o + r * os, sizeof(float) * F);
+        for (int r = 0; r < B; r++) memcpy(a_acts[0] + r * F, obs + sample[r] * os, sizeof(float) * F);
         forward(&an, ar, a_acts, B, z, scratch);
         for (int r = 0; r < B; r++)
             for (int j = 0; j < A; j++) {
@@ -488,7 +526,6 @@ int ddpg_update(const UpdateArgs *args) {
         backward(&cn, cr, c_acts, B, g_out, NULL, F, F + A, g_action, scratch);
         for (int r = 0; r < B; r++)
             for (int j = 0; j < A; j++) g_action[r * A + j] = head_backward(tanh_z[r * A + j], g_action[r * A + j], sc[j], bd);
-        memset(a_grad, 0, sizeof(float) * an.n_weights);
         backward(&an, ar, a_acts, B, g_action, a_grad, 0, 0, NULL, scratch);
         if (actor_grad_out) memcpy(actor_grad_out + p * actor_stride, a_grad, sizeof(float) * an.n_weights);
         clip_adam_soft_update(an.n_weights, a_grad, clip[p], ar, actor_m + p * actor_stride, actor_v + p * actor_stride,

@@ -40,6 +40,8 @@ class HeldArgs(ctypes.Structure):
         ("d_s", ctypes.c_void_p), ("alpha_s", ctypes.c_void_p), ("x_max", ctypes.c_double), ("y_max", ctypes.c_double), ("dt", ctypes.c_double),
         ("reward", ctypes.c_void_p), ("final_state", ctypes.c_void_p), ("terminated", ctypes.c_void_p), ("truncated", ctypes.c_void_p),
         ("episode_step_out", ctypes.c_void_p),
+        ("actions", ctypes.c_void_p), ("limits", ctypes.c_void_p), ("is_omega", ctypes.c_void_p), ("r_over_b", ctypes.c_double), ("r_half", ctypes.c_double),
+        ("applied", ctypes.c_void_p), ("omega_v_out", ctypes.c_void_p), ("in_goal", ctypes.c_void_p),
     ]
 
 
@@ -74,6 +76,35 @@ class NativeHeldLoop:
             self.reward.ctypes.data, self.final_state.ctypes.data, self.terminated.ctypes.data, self.truncated.ctypes.data, self.step_out.ctypes.data,
         )
         self._args_ref = ctypes.byref(self.args)
+        # whole periods from the actions (``period``)
+        self.actions, self.applied, self.omega_v_out = np.empty((p, 2)), np.empty((p, 2)), np.empty((p, 2))
+        self.in_goal = np.empty(p, dtype=np.bool_)
+        self.limits = np.ascontiguousarray(settings["limits"], dtype=np.float64) if settings["clip"] else None
+        self.is_omega = np.ascontiguousarray(settings["is_omega"], dtype=np.bool_)
+        self.r_over_b, self.r_half = float(settings["r_over_b"]), float(settings["r_half"])
+        self._period_addresses = (
+            self.actions.ctypes.data, None if self.limits is None else self.limits.ctypes.data, self.is_omega.ctypes.data,
+            self.applied.ctypes.data, self.omega_v_out.ctypes.data, self.in_goal.ctypes.data,
+        )  # once: each .ctypes costs a microsecond
+
+    def period(self, state, actions, repeat, episode_step):
+        """A whole control period from the actions: ``ddrive.env.WholePeriodLoop``."""
+        args = self.args
+        np.copyto(self.state, state)
+        np.copyto(self.actions, actions)
+        np.copyto(self.repeat, repeat)
+        np.copyto(self.episode_step, episode_step)
+        args.first, args.switch_step = None, None
+        args.actions, args.limits, args.is_omega, args.applied, args.omega_v_out, args.in_goal = self._period_addresses
+        args.r_over_b, args.r_half = self.r_over_b, self.r_half
+        try:
+            self.lib.held_steps(self._args_ref)
+        finally:
+            args.actions, args.in_goal = None, None
+        return (
+            self.applied.copy(), self.omega_v_out.copy(), self.reward.copy(), self.final_state.copy(), self.terminated.copy(),
+            self.truncated.copy(), self.step_out.copy(), self.in_goal.copy(),
+        )
 
     def __call__(self, state, omega_v, repeat, episode_step, first=None, switch=None):
         np.copyto(self.state, state)
@@ -125,7 +156,7 @@ def _mismatch() -> str | None:
         actions = gen.normal(0, 1, (n, 2)) * np.where(np.isfinite(limits), limits, 3.0)
         repeat = gen.integers(1, 13, n)
         expected, got = numpy_env.step_held(actions, repeat), native_env.step_held(actions, repeat)
-        for field in ("state", "final_state", "reward", "terminated", "truncated", "in_goal", "episode_index", "episode_step"):
+        for field in ("state", "final_state", "reward", "terminated", "truncated", "in_goal", "episode_index", "episode_step", "applied_action", "omega_v"):
             if not same_bits(getattr(expected, field), getattr(got, field)):
                 return _warn(f"gave another {field} than NumPy's in period {period} of the probe")
     # Periods that switch velocity part-way, as under a training latency (ddrive.domain).

@@ -31,6 +31,16 @@ typedef struct {
     double *final_state;           /* [P, 3] out: the state the period reached */
     unsigned char *terminated, *truncated;  /* [P] out */
     long *episode_step_out;        /* [P] out: the episode's step count at the period's end */
+    /* A whole period from the actions (ddrive.env's _step_held_with), when actions is not NULL:
+       clipped to ±limits (if not NULL), wheel speeds turned into [ω, v] where is_omega[p]
+       (ω = r/b·(ω_R − ω_L), v = r/2·(ω_R + ω_L)), written to applied and omega_v_out, which
+       are then held; omega_v and first are not read. */
+    const double *actions;         /* [P, 2] in each robot's own units, or NULL */
+    const double *limits;          /* [P, 2] bounds of |action| (inf: none), or NULL: no clipping */
+    const unsigned char *is_omega; /* [P] */
+    double r_over_b, r_half;       /* r/b and r/2, as Python computes them */
+    double *applied, *omega_v_out; /* [P, 2] out with actions */
+    unsigned char *in_goal;        /* [P] out, or NULL: the final state is inside Q_s (rewards.in_goal) */
 } HeldArgs;
 
 static const double PI = 3.141592653589793;
@@ -51,6 +61,9 @@ static double wrap_angle(double theta) {
     double wrapped = remainder_of(theta + PI, TWO_PI) - PI;
     return wrapped >= PI ? wrapped - TWO_PI : wrapped;
 }
+
+/* np.clip(x, −limit, limit) for a finite x */
+static double clip(double x, double limit) { return x < -limit ? -limit : (x > limit ? limit : x); }
 
 static int outside(const double *q, double x_max, double y_max) { return fabs(q[1]) >= x_max || fabs(q[2]) >= y_max; }
 
@@ -88,6 +101,16 @@ void held_steps(const HeldArgs *args) {
         const double dt = args->dt;
         const long switch_at = args->switch_step ? args->switch_step[p] : 0;
         const double *later = args->omega_v + 2 * p, *early = args->first ? args->first + 2 * p : later;
+        if (args->actions) {
+            double *a = args->applied + 2 * p, *u = args->omega_v_out + 2 * p;
+            for (int j = 0; j < 2; j++) {
+                const double x = args->actions[2 * p + j];
+                a[j] = args->limits ? clip(x, args->limits[2 * p + j]) : x;
+            }
+            u[0] = args->is_omega[p] ? args->r_over_b * (a[0] - a[1]) : a[0];
+            u[1] = args->is_omega[p] ? args->r_half * (a[0] + a[1]) : a[1];
+            later = early = u;
+        }
         long step = args->episode_step[p];
         double total = 0.0;
         int terminated = 0, truncated = 0;
@@ -110,5 +133,6 @@ void held_steps(const HeldArgs *args) {
         args->terminated[p] = (unsigned char)terminated;
         args->truncated[p] = (unsigned char)truncated;
         args->episode_step_out[p] = step;
+        if (args->in_goal) args->in_goal[p] = (unsigned char)(hypot(q[1], q[2]) <= args->d_s[p] && fabs(q[0]) <= args->alpha_s[p]);
     }
 }
