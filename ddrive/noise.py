@@ -81,6 +81,7 @@ class BatchedNoise:
         self._reset_keys = rng.stream_keys(seeds, RESET_STREAM)
         self.ou_state = np.zeros((len(params), action_dim))
         self._settled: tuple[int, np.ndarray] | None = None
+        self._anneal_end = float(self.anneal_steps.max())
         self._annealing: tuple[int, np.ndarray] = (0, np.zeros((0, len(params), action_dim)))
         """σ_n of consecutive steps while annealing (first step, [steps, P, action_dim]): a pure cache."""
 
@@ -88,17 +89,17 @@ class BatchedNoise:
         """σ_n of every member and action component, (P, action_dim)."""
         if self._settled is not None and step >= self._settled[0]:
             return self._settled[1]
-        if step >= self.anneal_steps.max():  # every member at its floor from here on: σ stays as it is
+        if step >= self._anneal_end:  # every member at its floor from here on: σ stays as it is
             sigma = annealed_sigma(self.sigma, self.anneal_steps, step, self.floor)
             self._settled = (step, sigma)
             sigma.flags.writeable = False
             return sigma
         first, block = self._annealing
         if not 0 <= step - first < len(block):  # the next SIGMA_BLOCK steps at once, each element as alone
-            steps = np.arange(step, step + SIGMA_BLOCK, dtype=np.float64)[:, None, None]
-            block = annealed_sigma(self.sigma, self.anneal_steps, steps, self.floor)
+            first = step
+            block = annealed_sigma(self.sigma, self.anneal_steps, np.arange(first, first + SIGMA_BLOCK, dtype=np.float64)[:, None, None], self.floor)
             block.flags.writeable = False
-            first, self._annealing = step, (step, block)
+            self._annealing = (first, block)
         return block[step - first]
 
     def restart(self, members: np.ndarray, episodes: np.ndarray, step: int) -> None:
