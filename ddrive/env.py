@@ -111,15 +111,12 @@ class HeldPeriodLoop(Protocol):
         ``switch[i]`` steps and ``omega_v[i]`` for the rest of its period."""
         ...
 
-
-class WholePeriodLoop(HeldPeriodLoop, Protocol):
-    """A ``HeldPeriodLoop`` that also runs a whole period from the actions: the clip to the
-    limits, the wheel speeds' body velocities and the goal test of the final state as well."""
-
     def period(
         self, state: np.ndarray, actions: np.ndarray, repeat: np.ndarray, episode_step: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The applied actions, their [ω, v], then ``__call__``'s five results, then in_goal (P,)."""
+        """A whole period from the actions (the nominal robot): the applied actions (clipped to
+        the limits), their ``[ω, v]``, then ``__call__``'s five results, then in_goal of the
+        final states (P,)."""
         ...
 
 
@@ -214,6 +211,10 @@ class BatchedDiffDrive:
             self.domain.begin(np.arange(self.n_robots), self.episode_index)  # the episodes' draws again
             self.domain.sent = None if sent is None else np.array(sent, dtype=float)
 
+    def clipped(self, actions: np.ndarray) -> np.ndarray:
+        """Actions (P, 2) clipped to each robot's limits (unbounded ones as they are)."""
+        return np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
+
     def to_body(self, applied: np.ndarray) -> np.ndarray:
         """Applied actions of every robot as [ω, v]."""
         if self._all_omega:
@@ -225,7 +226,7 @@ class BatchedDiffDrive:
     def step(self, actions: np.ndarray) -> BatchStep:
         """Apply one action per robot, (P, 2) in each robot's own units."""
         actions = check_actions(actions, self.n_robots)
-        applied = np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
+        applied = self.clipped(actions)
         omega_v = self.to_body(applied)
         q_prev = self.state
         q_next = euler_step(q_prev, omega_v, self.params.dt)
@@ -281,14 +282,7 @@ class BatchedDiffDrive:
         """``step_held`` with the held steps run by ``loop``; the restarts as ``step`` does them."""
         actions = check_actions(actions, self.n_robots)
         episode_index = self.episode_index.copy()
-        whole_period = getattr(loop, "period", None)  # a WholePeriodLoop
-        if whole_period is not None:
-            applied, omega_v, reward, final_state, terminated, truncated, episode_step, goal = whole_period(self.state, actions, repeat, self.episode_step)
-        else:
-            applied = np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
-            omega_v = self.to_body(applied)
-            reward, final_state, terminated, truncated, episode_step = loop(self.state, omega_v, repeat, self.episode_step)
-            goal = in_goal(final_state, self._delta_arg)
+        applied, omega_v, reward, final_state, terminated, truncated, episode_step, goal = loop.period(self.state, actions, repeat, self.episode_step)
         self.episode_step = episode_step.copy()
         state = self.state = self._restarted(final_state, terminated | truncated)
         return BatchStep(state, final_state, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
@@ -298,7 +292,7 @@ class BatchedDiffDrive:
         reach them after the episode's latency (``ddrive.domain``)."""
         assert self.domain is not None
         actions = check_actions(actions, self.n_robots)
-        applied = np.clip(actions, -self._limits, self._limits) if self._any_bounded else actions
+        applied = self.clipped(actions)
         command = self.domain.body_velocity(applied) if self._mismatch else self.to_body(applied)
         first, switch, second = self.domain.schedule(command, repeat)
         loop = self.held_period_loop or NumpyHeldLoop(self)
@@ -388,3 +382,10 @@ class NumpyHeldLoop:
             q = np.where(active[:, None], q_next, q)
             active &= ~(terminated | truncated)
         return total, q, terminated, truncated, steps
+
+    def period(self, state, actions, repeat, episode_step):
+        env = self.env
+        applied = env.clipped(actions)
+        omega_v = env.to_body(applied)
+        reward, final_state, terminated, truncated, steps = self(state, omega_v, repeat, episode_step)
+        return applied, omega_v, reward, final_state, terminated, truncated, steps, in_goal(final_state, env._delta_arg)

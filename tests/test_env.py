@@ -156,3 +156,26 @@ def test_nan_action_is_refused():
     batch = BatchedDiffDrive([RobotSpec()] * 2, seeds=[0, 1])
     with pytest.raises(ConfigError, match="robot 1"):
         batch.step(np.array([[0.0, 0.0], [0.0, np.inf]]))
+
+
+def test_numpys_held_loop_runs_whole_periods_as_step_held_does():
+    """``NumpyHeldLoop.period``, the reference of the native loop's whole periods, against the
+    environment's own step-by-step held periods: the same bits in every field."""
+    import copy
+
+    from ddrive.env import NumpyHeldLoop
+
+    specs = [RobotSpec(i, c, d, p) for i, c, d, p in (("U", "c8", 0.8, "bounded"), ("Omega", "c3", 1.0, "bounded"), ("Omega", "c5", 1.2, "paper"), ("U", "c1", 1.0, "paper"))]
+    plain = BatchedDiffDrive(specs, [0, 1, 2, 3])
+    looped = copy.deepcopy(plain)
+    looped.held_period_loop = NumpyHeldLoop(looped)
+    gen = np.random.default_rng(4)
+    ended = clipped = 0
+    for _ in range(120):
+        actions, repeat = gen.normal(0, 6, (4, 2)), gen.integers(1, 13, 4)
+        a, b = plain.step_held(actions, repeat), looped.step_held(actions, repeat)
+        for field in ("state", "final_state", "reward", "terminated", "truncated", "applied_action", "omega_v", "in_goal", "episode_index", "episode_step"):
+            assert np.asarray(getattr(a, field)).tobytes() == np.asarray(getattr(b, field)).tobytes(), field
+        ended += int((a.terminated | a.truncated).sum())
+        clipped += int((a.applied_action != actions).any(axis=1)[:2].sum())  # the bounded robots
+    assert ended > 0 and clipped > 0

@@ -88,7 +88,7 @@ class NativeHeldLoop:
         )  # once: each .ctypes costs a microsecond
 
     def period(self, state, actions, repeat, episode_step):
-        """A whole control period from the actions: ``ddrive.env.WholePeriodLoop``."""
+        """A whole control period from the actions: ``ddrive.env.HeldPeriodLoop.period``."""
         args = self.args
         np.copyto(self.state, state)
         np.copyto(self.actions, actions)
