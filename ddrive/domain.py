@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ddrive import rng
+from ddrive.errors import ConfigError
 from ddrive.model import DiffDriveParams, Spawn
 
 DOMAIN_STREAM = "domain"
@@ -38,7 +39,8 @@ class DomainSpec:
     """How one robot's training episodes differ from the nominal robot; all off is the paper's."""
 
     latency_steps: tuple[int, int] = (0, 0)
-    """The range of each episode's latency, in steps of ΔT (both ends included)."""
+    """The range of each episode's latency, in steps of ΔT (both ends included), at most an
+    episode's steps (``EpisodeDomains`` refuses more)."""
     wheel_radius_spread: float = 0.0
     """Each episode's wheel radius is the nominal one × (1 + u·spread), u uniform in [−1, 1]."""
     half_track_spread: float = 0.0
@@ -58,6 +60,10 @@ class EpisodeDomains:
         self.params, self.is_omega = params, np.asarray(is_omega, dtype=bool)
         self._keys = rng.stream_keys(seeds, DOMAIN_STREAM)
         self._low = np.array([s.latency_steps[0] for s in specs], dtype=np.int64)
+        latencies = [s.latency_steps for s in specs]
+        bad = [(low, high) for low, high in latencies if not 0 <= low <= high <= params.max_episode_steps]
+        if bad:  # the commands on their way are held per step of latency: beyond an episode they are only memory
+            raise ConfigError(f"latency steps must satisfy 0 <= low <= high <= {params.max_episode_steps} (the episode's steps), got {bad[0]}")
         self._high = np.array([s.latency_steps[1] for s in specs], dtype=np.int64)
         self._wheel_spread = np.array([s.wheel_radius_spread for s in specs])
         self._track_spread = np.array([s.half_track_spread for s in specs])

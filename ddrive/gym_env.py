@@ -23,6 +23,7 @@ from ddrive.model import (
     outside_world,
     sample_start_states,
     to_body,
+    wrap_heading,
 )
 from ddrive.rewards import check_cost, check_delta, in_goal, reward
 
@@ -83,7 +84,8 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
 
     θ uniform in ``[−π, π)``; the position at 1 m from the goal at a uniform bearing
     (``spawn="circle"``, the paper's), or uniform over the unit disc (``spawn="disk"``).
-    ``reset(options={"state": [θ, x, y]})`` starts from a given state.
+    ``reset(options={"state": [θ, x, y]})`` starts from a given state (finite numbers; a θ outside
+    ``[−π, π)`` is wrapped into it).
 
     ## Episode end
 
@@ -144,7 +146,7 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
             state = np.asarray(options["state"], dtype=float)
             if state.shape != (3,) or not np.isfinite(state).all():
                 raise ConfigError(f"options['state'] must be 3 finite numbers [θ, x, y], got {options['state']!r}")
-            self._state = state.copy()
+            self._state = wrap_heading(state)  # a θ in [−π, π) keeps its bits
         else:
             self._state = sample_start_states(self.np_random, 1, self.spawn, self.params)[0]
         self._steps = 0
@@ -152,6 +154,9 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._observation(), self._info(np.zeros(2))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One step of ΔT. ``action``: real finite numbers of the action space's shape, (2,); anything
+        else (another shape, complex numbers, NaN) is a ConfigError (a ValueError)."""
+        action = real_actions(action, self.action_space.shape or (2,), "action")
         commanded = check_actions(np.reshape(action, (1, 2)), 1)[0] * self._action_scale
         applied = np.clip(commanded, -self._limits, self._limits)
         omega_v = to_body(applied, self.input_type, self.params)
@@ -187,6 +192,21 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
             "in_goal": bool(in_goal(self._state, self.delta)),
             "omega_v": np.asarray(omega_v, dtype=float),
         }
+
+
+def real_actions(actions: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
+    """``actions`` as an array of exactly ``shape`` of real, finite numbers (integers or floats, as
+    given), or a ConfigError: no reshaping, no complex numbers, nothing that is not a number."""
+    array = np.asarray(actions)
+    if array.dtype.kind not in "iuf":
+        raise ConfigError(f"{what} must be real numbers (integers or floats), got an array of dtype {array.dtype}")
+    if array.shape != tuple(shape):
+        raise ConfigError(f"{what} must have shape {tuple(shape)}, got {array.shape}")
+    finite = np.isfinite(array)
+    if not finite.all():
+        where = tuple(int(i) for i in np.argwhere(~finite)[0])
+        raise ConfigError(f"{what} {float(array[where])!r} at {where} is not a finite number; allowed: finite values")
+    return array
 
 
 def action_scale(limits: np.ndarray, normalize: bool) -> np.ndarray:

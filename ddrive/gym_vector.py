@@ -17,8 +17,8 @@ from gymnasium.vector.utils import batch_space
 
 from ddrive.env import BatchedDiffDrive, RobotSpec
 from ddrive.errors import ConfigError
-from ddrive.gym_env import action_scale, action_space, observation_space
-from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Spawn, distance, effective_limits, heading_error
+from ddrive.gym_env import action_scale, action_space, observation_space, real_actions
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Spawn, distance, effective_limits, heading_error, wrap_heading
 from ddrive.rewards import check_cost, check_delta
 
 
@@ -65,13 +65,18 @@ class DiffDriveVectorEnv(VectorEnv):
         if len(seeds) != self.num_envs:
             raise ConfigError(f"reset needs one seed or {self.num_envs} seeds, got {len(seeds)}")
         self._env = BatchedDiffDrive([self.spec_of_robots] * self.num_envs, seeds, self.params)
-        state = self._env.reset(options.get("state") if options else None)
+        given = options.get("state") if options else None
+        if given is not None:  # θ outside [−π, π) wrapped into it, as DiffDriveEnv does; finite and shape: checked by reset
+            given = np.asarray(given, dtype=float)
+            given = wrap_heading(given) if given.ndim and given.shape[-1] == 3 and np.isfinite(given).all() else given
+        state = self._env.reset(given)
         return state.astype(np.float32), self._info(state, np.zeros((self.num_envs, 2)))
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         if self._env is None:
             raise ConfigError("call reset() before step()")
-        out = self._env.step(np.asarray(actions, dtype=float).reshape(self.num_envs, 2) * self._scale)
+        actions = real_actions(actions, (self.num_envs, 2), "actions")  # exactly (num_envs, 2), real and finite
+        out = self._env.step(np.asarray(actions, dtype=float) * self._scale)
         ended = out.terminated | out.truncated
         # as SyncVectorEnv's same-step autoreset: a restarted robot's info is its reset's, the step's goes to final_info
         info = self._info(out.state, np.where(ended[:, None], 0.0, out.omega_v))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -9,15 +10,17 @@ from typing import Any
 
 from ddrive.errors import BusyError, CorruptArtifactError, NotFoundError
 from ddrive.runs.record import DONE, FAILED, RunRecord
-from ddrive.store import RUN_FILE, Store, remove_temp_files, run_lock, sha256_file
+from ddrive.store import RUN_FILE, TEMP_MARK, Store, planted_links, read_verified, remove_temp_files, run_lock, sha256_file
+
+log = logging.getLogger("ddrive")
 
 
 def list_runs(store: Store) -> list[dict[str, Any]]:
-    """One summary per run folder; a run whose record cannot be read is listed as ``corrupt``."""
+    """One summary per run folder; a run whose record cannot be read is listed as ``corrupt``
+    with its reason, and an entry of runs/ that is a symlink as ``refused``."""
     rows: list[dict[str, Any]] = []
-    for folder in sorted(store.runs_dir.iterdir()) if store.runs_dir.is_dir() else []:
-        if not folder.is_dir():
-            continue
+    folders, strays = store.run_folders()
+    for folder in folders:
         try:
             record = RunRecord.read(folder)
         except (CorruptArtifactError, NotFoundError) as error:
@@ -36,6 +39,7 @@ def list_runs(store: Store) -> list[dict[str, Any]]:
                 "updated": record.updated,
             }
         )
+    rows += [{"run_id": _shown(stray), "status": "refused", "reason": _stray_problem(stray)} for stray in strays]
     return rows
 
 
@@ -51,29 +55,127 @@ class VerifyReport:
     runs: int = 0
     files: int = 0
     problems: list[dict[str, str]] = field(default_factory=list)
+    busy: list[str] = field(default_factory=list)
+    """Runs another process holds locked (training, validating): not checked now."""
+    in_progress: list[str] = field(default_factory=list)
+    """Run folders without a record yet, which a lock or a fresh temporary file shows are being made."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {"runs": self.runs, "files_checked": self.files, "problems": self.problems, "ok": not self.problems}
+        return {
+            "runs": self.runs, "files_checked": self.files, "problems": self.problems, "ok": not self.problems,
+            "skipped_busy": self.busy, "in_progress": self.in_progress,
+        }
 
 
 def verify_store(store: Store) -> VerifyReport:
-    """Check every run record and every recorded checksum of the store."""
+    """Check every run record, every recorded checksum, the controllers' records and the index.
+
+    Runs that another process holds locked are skipped and listed as busy, since their files
+    change under the check; a problem found in a run that became locked meanwhile counts as busy too.
+    """
+    if not store.root.is_dir():
+        raise NotFoundError(f"no store at {store.root}")
     report = VerifyReport()
-    for folder in sorted(store.runs_dir.iterdir()) if store.runs_dir.is_dir() else []:
-        if not folder.is_dir():
+    folders, strays = store.run_folders()
+    report.problems += [{"run_id": _shown(s), "file": str(s), "problem": _stray_problem(s)} for s in strays]
+    for folder in folders:
+        if _locked(folder):
+            report.busy.append(folder.name)
             continue
         report.runs += 1
-        try:
-            record = RunRecord.read(folder)
-        except (CorruptArtifactError, NotFoundError) as error:
-            report.problems.append({"run_id": folder.name, "file": str(folder / RUN_FILE), "problem": str(error)})
+        problems, files = _folder_problems(folder)
+        if problems and _locked(folder):
+            report.busy.append(folder.name)
+            report.runs -= 1
             continue
-        report.files += len(record.artifacts) + 1
-        report.problems += run_problems(folder, record)
+        if problems and problems[0]["problem"] == IN_PROGRESS:
+            report.in_progress.append(folder.name)
+            continue
+        report.files += files
+        report.problems += problems
+    report.problems += controller_problems(store)
     from ddrive.store_index import index_problems
 
     report.problems += index_problems(store)
     return report
+
+
+IN_PROGRESS = "being created by another process"
+
+
+def _folder_problems(folder: Path) -> tuple[list[dict[str, str]], int]:
+    """The problems of one run folder and the number of files checked."""
+    links = planted_links(folder)
+    if links:
+        return [{"run_id": folder.name, "file": str(p), "problem": "a symbolic link or special file, which ddrive never makes; refused"} for p in links], 0
+    try:
+        record = RunRecord.read(folder)
+    except NotFoundError as error:
+        if _fresh_temp(folder):
+            return [{"run_id": folder.name, "file": str(folder / RUN_FILE), "problem": IN_PROGRESS}], 0
+        return [{"run_id": folder.name, "file": str(folder / RUN_FILE), "problem": str(error)}], 1
+    except CorruptArtifactError as error:
+        return [{"run_id": folder.name, "file": str(folder / RUN_FILE), "problem": str(error)}], 1
+    return run_problems(folder, record), len(record.checked_files()) + 1
+
+
+FRESH_SECONDS = 600.0
+"""A temporary file younger than this shows that a writer is at work in its folder."""
+
+
+def _fresh_temp(folder: Path) -> bool:
+    import time
+
+    now = time.time()
+    try:
+        return any(p.lstat().st_mtime > now - FRESH_SECONDS for p in folder.glob(f".*{TEMP_MARK}*"))
+    except OSError:
+        return True  # it vanished while we looked: a rename by its writer
+
+
+def _locked(folder: Path) -> bool:
+    """Whether another process holds the run's lock (probed, and released at once)."""
+    try:
+        with run_lock(folder):
+            return False
+    except BusyError:
+        return True
+
+
+def controller_problems(store: Store) -> list[dict[str, str]]:
+    """Controller records (``<store>/controllers/*/controller.json``) that do not parse as one,
+    and their tables that are missing or do not match their checksum."""
+    from ddrive.runs.validation import controller_record
+
+    root = store.root / "controllers"
+    if not root.is_dir() or root.is_symlink():
+        return [{"run_id": "", "file": str(root), "problem": "a symbolic link; refused"}] if root.is_symlink() else []
+    problems = []
+    for folder in sorted(root.iterdir()):
+        if folder.is_symlink() or not folder.is_dir():
+            problems.append({"run_id": folder.name, "file": str(folder), "problem": "not a folder ddrive made; refused"})
+            continue
+        try:
+            record = controller_record(folder)
+        except (CorruptArtifactError, NotFoundError) as error:
+            problems.append({"run_id": folder.name, "file": str(folder / "controller.json"), "problem": str(error)})
+            continue
+        for relative, entry in sorted((record.get("artifacts") or {}).items()):
+            try:
+                read_verified(folder / relative, entry["sha256"], entry["bytes"])
+            except CorruptArtifactError as error:
+                problems.append({"run_id": folder.name, "file": str(folder / relative), "problem": str(error)})
+    return problems
+
+
+def _shown(path: Path) -> str:
+    return repr(path.name)[1:-1][:100]
+
+
+def _stray_problem(path: Path) -> str:
+    if path.is_symlink():
+        return "a symbolic link in runs/, which ddrive never makes; nothing reads or writes through it"
+    return "a name that is not a run id; left alone"
 
 
 def run_problems(folder: Path, record: RunRecord) -> list[dict[str, str]]:
@@ -82,7 +184,9 @@ def run_problems(folder: Path, record: RunRecord) -> list[dict[str, str]]:
     problems = []
     for relative, sha256 in sorted(record.checked_files().items()):
         path = folder / relative
-        if not path.is_file():
+        if path.is_symlink() or (path.exists() and not path.is_file()):
+            problems.append({"run_id": record.run_id, "file": str(path), "problem": "not a regular file; refused"})
+        elif not path.is_file():
             problems.append({"run_id": record.run_id, "file": str(path), "problem": "missing"})
         elif sha256_file(path) != sha256:
             problems.append({"run_id": record.run_id, "file": str(path), "problem": "checksum mismatch"})
@@ -100,7 +204,7 @@ class GcReport:
 
 
 def _size(folder: Path) -> int:
-    return sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+    return sum(p.lstat().st_size for p in folder.rglob("*") if not p.is_symlink() and p.is_file())
 
 
 def collect_garbage(store: Store) -> GcReport:
@@ -109,9 +213,10 @@ def collect_garbage(store: Store) -> GcReport:
     Runs another process is writing are skipped. Running runs keep their checkpoints.
     """
     report = GcReport()
-    for folder in sorted(store.runs_dir.iterdir()) if store.runs_dir.is_dir() else []:
-        if not folder.is_dir():
-            continue
+    folders, strays = store.run_folders()
+    for stray in strays:
+        log.warning("%s: %s", stray, _stray_problem(stray))
+    for folder in folders:
         try:
             with run_lock(folder):
                 _collect_run(folder, report)
@@ -128,7 +233,11 @@ def _collect_run(folder: Path, report: GcReport) -> None:
         record = RunRecord.read(folder)
     except (CorruptArtifactError, NotFoundError):
         return  # never delete what a damaged record might still need
-    if record.status in (DONE, FAILED) and (folder / "checkpoints").is_dir():
+    checkpoints = folder / "checkpoints"
+    if checkpoints.is_symlink():
+        log.warning("%s is a symbolic link, which ddrive never makes; left alone", checkpoints)
+        return
+    if record.status in (DONE, FAILED) and checkpoints.is_dir():
         report.bytes_freed += drop_checkpoints(folder, record)
         report.removed.append(str(folder / "checkpoints"))
 
@@ -137,8 +246,12 @@ def drop_checkpoints(folder: Path, record: RunRecord) -> int:
     """Delete a finished run's checkpoints and forget them in its record; return the bytes freed.
     Hold the run's lock."""
     checkpoints = folder / "checkpoints"
-    freed = _size(checkpoints) if checkpoints.is_dir() else 0
-    shutil.rmtree(checkpoints, ignore_errors=True)
+    freed = 0
+    if checkpoints.is_symlink():  # planted: remove the link, never what it points to
+        checkpoints.unlink()
+    elif checkpoints.is_dir():
+        freed = _size(checkpoints)
+        shutil.rmtree(checkpoints, ignore_errors=True)
     record.checkpoint = None
     record.write(folder)
     return freed

@@ -137,11 +137,42 @@ def to_body(action: np.ndarray, input_type: InputType, params: DiffDriveParams =
     return np.asarray(action, dtype=float)
 
 
+HUGE_HEADING = 2.0**53
+"""Beyond this |θ| a float64 holds no fraction: θ + π, and so the wrap's ``mod``, is off by up to
+π. ``wrap_angle`` wraps such headings another way."""
+
+
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
-    """θ wrapped to [−π, π)."""
-    wrapped = np.mod(np.asarray(theta) + np.pi, 2 * np.pi) - np.pi
+    """θ wrapped to [−π, π), for any finite θ.
+
+    Up to ``HUGE_HEADING`` (every heading the dynamics or a start produce) it is
+    ``mod(θ + π, 2π) − π``, the same bits as always. Beyond, where θ + π rounds, a heading is
+    wrapped as the direction it names, ``atan2(sin θ, cos θ)``: sin and cos reduce their argument
+    exactly (by π's true value, not its double), as the Euler step's own cos θ and sin θ do, so
+    the wrapped heading points where the robot moves. NaN and ±inf give NaN.
+    """
+    theta = np.asarray(theta)
+    wrapped = np.mod(theta + np.pi, 2 * np.pi) - np.pi
     # mod of a tiny negative number rounds up to 2π; fold that back into the interval.
-    return np.where(wrapped >= np.pi, wrapped - 2 * np.pi, wrapped)
+    wrapped = np.where(wrapped >= np.pi, wrapped - 2 * np.pi, wrapped)
+    if not np.fmax.reduce(np.abs(theta), axis=None, initial=0.0) > HUGE_HEADING:  # the step's path: one reduction (NaN ignored)
+        return wrapped
+    huge = np.abs(theta) > HUGE_HEADING
+    with np.errstate(invalid="ignore"):  # ±inf: NaN, as mod gives
+        direction = np.arctan2(np.sin(theta), np.cos(theta))
+    direction = np.where(direction >= np.pi, direction - 2 * np.pi, direction)  # atan2 may give π itself
+    return np.where(huge, direction, wrapped)
+
+
+def wrap_heading(states: np.ndarray) -> np.ndarray:
+    """States (..., 3) with every θ outside [−π, π) wrapped into it (``wrap_angle``); a θ already in
+    it keeps its bits (the wrap's own arithmetic would round it). For start states given by hand."""
+    states = np.array(states, dtype=float)
+    theta = states[..., 0]
+    outside = (theta < -np.pi) | (theta >= np.pi)
+    if outside.any():
+        states[..., 0] = np.where(outside, wrap_angle(theta), theta)
+    return states
 
 
 def euler_step(q: np.ndarray, u: np.ndarray, dt: float = DEFAULT_PARAMS.dt) -> np.ndarray:

@@ -23,6 +23,7 @@ import json
 import logging
 import os
 import re
+import stat
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -37,6 +38,7 @@ from ddrive.errors import (
     NotFoundError,
     WriteError,
 )
+from ddrive.untrusted import MAX_RECORD_BYTES, check_inside, read_json, read_regular
 
 RUN_FILE = "run.json"
 LAYOUT_FILE = "foxglove-layout.json"
@@ -44,7 +46,10 @@ log = logging.getLogger(__name__)
 LOCK_FILE = ".lock"
 RUN_FORMAT = 1
 TEMP_MARK = ".tmp-"
-_RUN_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,200}$")
+RUN_ID_MAX = 200
+_RUN_ID = re.compile(rf"[A-Za-z0-9][A-Za-z0-9._+-]{{0,{RUN_ID_MAX - 1}}}")
+MAX_ARTIFACT_BYTES = 8 << 30
+"""A file the record vouches for without noting its size (a checkpoint) is read up to this size."""
 UMASK = os.umask(0)
 os.umask(UMASK)
 
@@ -61,13 +66,16 @@ def sha256_file(path: Path) -> str:
     return digest.hexdigest()
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> str:
+def atomic_write_bytes(path: Path, data: bytes, root: Path | None = None) -> str:
     """Write ``data`` to ``path`` atomically (temp file, fsync, rename); return its sha256.
 
     A failed write (a full disk, a lost mount) leaves the previous file in place and no
-    temporary file behind, and raises WriteError naming the file.
+    temporary file behind, and raises WriteError naming the file. With ``root`` (a run folder,
+    the store), ``path`` must lie below it with no symlink on the way (``check_inside``).
     """
     kind = faults.artifact_kind(path)
+    if root is not None:
+        check_inside(root, path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, temp = tempfile.mkstemp(prefix=f".{path.name}{TEMP_MARK}", dir=path.parent)
@@ -96,8 +104,8 @@ def atomic_write_bytes(path: Path, data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def atomic_write_json(path: Path, data: Any) -> str:
-    return atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n").encode())
+def atomic_write_json(path: Path, data: Any, root: Path | None = None) -> str:
+    return atomic_write_bytes(path, (json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + "\n").encode(), root)
 
 
 def fsync_dir(folder: Path) -> None:
@@ -116,18 +124,27 @@ def remove_temp_files(folder: Path, pattern: str = "*") -> list[tuple[Path, int]
     """Delete leftovers of interrupted atomic writes below ``folder`` (of files matching
     ``pattern``); return each one with its size. Call it only while holding the lock that
     guards those files' writers."""
-    removed = []
-    for temp in folder.rglob(f".{pattern}{TEMP_MARK}*"):
-        if temp.is_file():
-            removed.append((temp, temp.stat().st_size))
-            temp.unlink(missing_ok=True)
+    import fnmatch
+
+    removed: list[tuple[Path, int]] = []
+    if folder.is_symlink() or not folder.is_dir():
+        return removed  # never walk into a link: its target is not the store's
+    for parent, _, names in os.walk(folder, followlinks=False):
+        for name in fnmatch.filter(names, f".{pattern}{TEMP_MARK}*"):
+            temp = Path(parent) / name
+            info = temp.lstat()
+            if stat.S_ISREG(info.st_mode):
+                removed.append((temp, info.st_size))
+                temp.unlink(missing_ok=True)
     return removed
 
 
 def check_run_id(run_id: str) -> str:
-    """A run id is a single safe path component: it can never leave the store."""
-    if not isinstance(run_id, str) or not _RUN_ID.match(run_id) or ".." in run_id:
-        raise ConfigError(f"invalid run id {run_id!r}: use letters, digits, '.', '_' and '-' only")
+    """A run id is a single safe path component: it can never leave the store, and it is safe
+    to print and to write into generated code (letters, digits, ``._+-``, at most RUN_ID_MAX)."""
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id) or ".." in run_id:
+        shown = run_id[:80] + "…" if isinstance(run_id, str) and len(run_id) > 80 else run_id
+        raise ConfigError(f"invalid run id {shown!r}: use letters, digits, '.', '_', '+' and '-' only, at most {RUN_ID_MAX} of them, starting with a letter or digit")
     return run_id
 
 
@@ -144,7 +161,24 @@ class Store:
         return self.root / "runs"
 
     def run_dir(self, run_id: str) -> Path:
-        return self.runs_dir / check_run_id(run_id)
+        """``<store>/runs/<run_id>``; a run folder (or runs/) that is a symlink is CorruptArtifactError."""
+        folder = self.runs_dir / check_run_id(run_id)
+        check_inside(self.root, folder / RUN_FILE)
+        return folder
+
+    def run_folders(self) -> tuple[list[Path], list[Path]]:
+        """The real folders under ``runs/`` (whatever their state), and the entries that are
+        symlinks or whose names are not run ids, which nothing may read or write through."""
+        if not self.runs_dir.is_dir():
+            return [], []
+        check_inside(self.root, self.runs_dir / "x")
+        folders, strays = [], []
+        for entry in sorted(self.runs_dir.iterdir()):
+            if entry.is_symlink() or not _RUN_ID.fullmatch(entry.name) or ".." in entry.name:
+                strays.append(entry)
+            elif entry.is_dir():
+                folders.append(entry)
+        return folders, strays
 
     def ensure_writable(self) -> None:
         try:
@@ -163,19 +197,18 @@ class Store:
         layout = resources.files("ddrive.data").joinpath("foxglove", "layout.json").read_bytes()
         target = self.root / LAYOUT_FILE
         try:
-            if target.read_bytes() == layout:
+            if read_regular(target, len(layout)) == layout:
                 return
-        except OSError:
-            pass
+        except (OSError, CorruptArtifactError):
+            pass  # missing, different, or not a plain file: written afresh
         with file_lock(self.root / f".{LAYOUT_FILE}.lock", True, "the store's Foxglove layout"):
             for leftover in self.root.glob(f".{LAYOUT_FILE}{TEMP_MARK}*"):  # of a write that was killed
                 leftover.unlink(missing_ok=True)
-            atomic_write_bytes(target, layout)
+            atomic_write_bytes(target, layout, self.root)
 
     def run_ids(self) -> list[str]:
-        if not self.runs_dir.is_dir():
-            return []
-        return sorted(p.name for p in self.runs_dir.iterdir() if (p / RUN_FILE).is_file())
+        """The runs with a record file (not yet read); symlinked folders are left out."""
+        return [folder.name for folder in self.run_folders()[0] if (folder / RUN_FILE).is_file()]
 
     def resolve(self, ref: str) -> Path:
         """A run directory from a run id, a path to a run directory, or ``latest``."""
@@ -199,7 +232,7 @@ class Store:
             folder = self.run_dir(run_id)
             try:
                 record = read_run_json(folder)
-            except CorruptArtifactError:
+            except (CorruptArtifactError, NotFoundError):
                 continue
             key = record.get("updated", "")
             if best is None or key > best[0]:
@@ -210,13 +243,15 @@ class Store:
 
 
 def read_run_json(folder: Path) -> dict[str, Any]:
+    """The raw JSON of a run record, parsed strictly (``ddrive.untrusted``); ``RunRecord.read``
+    checks every field."""
     path = folder / RUN_FILE
     try:
-        data = json.loads(path.read_text())
+        data = read_json(path, MAX_RECORD_BYTES)
     except FileNotFoundError:
         raise NotFoundError(f"{path} does not exist") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise CorruptArtifactError(f"{path} is not valid JSON ({error.__class__.__name__}); the run record is corrupt") from None
+    except CorruptArtifactError as error:
+        raise CorruptArtifactError(f"{error}; the run record is corrupt") from None
     if not isinstance(data, dict) or data.get("format") != RUN_FORMAT or "run_id" not in data:
         raise CorruptArtifactError(f"{path} is not a ddrive run record")
     if RECORD_CHECKSUM in data and data[RECORD_CHECKSUM] != record_digest(data):
@@ -228,7 +263,7 @@ def write_run_json(folder: Path, record: dict[str, Any]) -> None:
     """Write the run record atomically, with a checksum of its own content (``record_sha256``)."""
     record["updated"] = now_iso()
     record[RECORD_CHECKSUM] = record_digest(record)
-    atomic_write_json(folder / RUN_FILE, record)
+    atomic_write_json(folder / RUN_FILE, record, folder)
 
 
 RECORD_CHECKSUM = "record_sha256"
@@ -242,15 +277,40 @@ def record_digest(record: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False).encode()).hexdigest()
 
 
-def read_verified(path: Path, sha256: str) -> bytes:
-    """The file's bytes if they match ``sha256``; a missing or different file is CorruptArtifactError."""
+def read_verified(path: Path, sha256: str, limit: int = MAX_ARTIFACT_BYTES) -> bytes:
+    """The file's bytes if they match ``sha256``; a missing or different file, or one that is no
+    regular file or is larger than ``limit``, is CorruptArtifactError."""
     try:
-        data = path.read_bytes()
+        data = read_regular(path, limit)
     except FileNotFoundError:
         raise CorruptArtifactError(f"{path} is missing") from None
     if hashlib.sha256(data).hexdigest() != sha256:
         raise CorruptArtifactError(f"{path} does not match its checksum in {RUN_FILE}: the file is corrupt")
     return data
+
+
+MAX_WALK = 10_000
+"""Entries a run folder is searched through for planted links (a real one holds about ten)."""
+
+
+def planted_links(folder: Path) -> list[Path]:
+    """Entries below a run folder that are symlinks or neither files nor folders (a FIFO, a
+    device): ddrive never makes them, so they were planted. The folder itself is not followed
+    if it is a link; the search stops after MAX_WALK entries."""
+    if folder.is_symlink():
+        return [folder]
+    found, seen = [], 0
+    for parent, dirs, names in os.walk(folder, followlinks=False):
+        for name in [*dirs, *names]:
+            seen += 1
+            entry = Path(parent) / name
+            mode = entry.lstat().st_mode
+            if stat.S_ISLNK(mode) or not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                found.append(entry)
+        if seen > MAX_WALK:
+            found.append(Path(parent) / f"(more than {MAX_WALK} entries)")
+            break
+    return found
 
 
 def quarantine(folder: Path) -> Path:
@@ -260,8 +320,12 @@ def quarantine(folder: Path) -> Path:
     but nothing is deleted either.
     """
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S%f")
-    target = folder.parent.parent / "quarantine" / f"{folder.name}-{stamp}"
+    root = folder.parent.parent
+    target = check_inside(root, root / "quarantine" / f"{folder.name}-{stamp}" / RUN_FILE).parent
     target.mkdir(parents=True)
+    if folder.is_symlink():  # a planted link: move the link itself, never what it points to
+        os.replace(folder, target / "link")
+        return target
     for entry in folder.iterdir():
         if entry.name != LOCK_FILE:
             os.replace(entry, target / entry.name)
@@ -281,6 +345,11 @@ def file_lock(path: Path, wait: bool, what: str) -> Iterator[None]:
     from filelock import FileLock, Timeout
 
     path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_symlink():  # planted: the lock would truncate what it points to, so only the link goes
+        log.warning("%s is a symbolic link, which ddrive never makes; removed the link", path)
+        path.unlink(missing_ok=True)
+    elif path.exists() and not path.is_file():
+        raise CorruptArtifactError(f"{path} is not a regular file; {what} cannot be locked")
     lock = FileLock(path)
     try:
         lock.acquire(timeout=-1 if wait else 0)

@@ -10,18 +10,20 @@ derived data: deleting it loses nothing.
 
 from __future__ import annotations
 
-import io
 import logging
+import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.logs.tables import EPISODES_SCHEMA, FACTORS, SUITE_SCHEMA, TESTS_SCHEMA, factor_values, table_bytes
+from ddrive.runs.artifacts import read_table
 from ddrive.runs.record import RunRecord, readable_records
-from ddrive.store import Store, atomic_write_bytes, atomic_write_json, file_lock, now_iso, remove_temp_files
+from ddrive.store import Store, atomic_write_bytes, atomic_write_json, file_lock, now_iso, read_verified, remove_temp_files
+from ddrive.untrusted import read_json
 
 log = logging.getLogger("ddrive")
 
@@ -103,12 +105,11 @@ def build_index(store: Store) -> IndexReport:
         for kind, schema in KINDS.items():
             for relative in _files(record, kind):
                 try:
-                    table = pq.read_table(io.BytesIO(record.verified_bytes(folder, relative)))
-                except (CorruptArtifactError, NotFoundError) as error:
-                    log.warning("%s; left out of the store's index", error)
+                    table = read_table(folder, record, relative)
+                    parts[kind].append(_conformed(table, schema, factors))
+                except (CorruptArtifactError, NotFoundError, pa.ArrowException, OSError, ValueError, TypeError) as error:
+                    log.warning("%s; left out of the store's index", str(error).splitlines()[0][:300] if str(error) else folder / relative)
                     report.skipped.append(f"{record.run_id}/{relative}")
-                    continue
-                parts[kind].append(_conformed(table, schema, factors))
     report.runs = len(runs)
     tables = {"runs": pa.Table.from_pylist(runs, schema=RUNS_SCHEMA)} | {k: pa.concat_tables(v) if v else KINDS[k].empty_table() for k, v in parts.items()}
     folder = store.root / INDEX_DIR
@@ -118,29 +119,47 @@ def build_index(store: Store) -> IndexReport:
         entries = {}
         for name, table in tables.items():
             data = table_bytes(table)
-            entries[f"{name}.parquet"] = {"sha256": atomic_write_bytes(folder / f"{name}.parquet", data), "bytes": len(data), "rows": table.num_rows}
+            entries[f"{name}.parquet"] = {"sha256": atomic_write_bytes(folder / f"{name}.parquet", data, store.root), "bytes": len(data), "rows": table.num_rows}
             report.rows[name] = table.num_rows
-        atomic_write_json(folder / "index.json", {"format": INDEX_FORMAT, "built": now_iso(), "runs": report.runs, "files": entries, "skipped": report.skipped})
+        atomic_write_json(folder / "index.json", {"format": INDEX_FORMAT, "built": now_iso(), "runs": report.runs, "files": entries, "skipped": report.skipped}, store.root)
     return report
 
 
 def index_problems(store: Store) -> list[dict[str, str]]:
-    """Index tables that are missing or do not match their checksum in index.json."""
-    import hashlib
-    import json
-
+    """Index tables that are missing or do not match their checksum in index.json, and an
+    index.json that is not one (strict JSON, entries named ``<kind>.parquet`` with a sha256)."""
     folder = store.root / INDEX_DIR
-    if not (folder / "index.json").is_file():
+    path = folder / "index.json"
+    if not path.exists() and not path.is_symlink():
         return []
     try:
-        files = json.loads((folder / "index.json").read_text())["files"]
-    except (ValueError, KeyError, TypeError):
-        return [{"run_id": "", "file": str(folder / "index.json"), "problem": "not a ddrive index; rebuild it with ddrive store index"}]
+        files = _index_entries(read_json(path), path)
+    except CorruptArtifactError as error:
+        return [{"run_id": "", "file": str(path), "problem": f"{error}; rebuild it with ddrive store index"}]
     problems = []
-    for name, entry in files.items():
-        path = folder / name
-        if not path.is_file():
-            problems.append({"run_id": "", "file": str(path), "problem": "missing; rebuild it with ddrive store index"})
-        elif hashlib.sha256(path.read_bytes()).hexdigest() != entry["sha256"]:
-            problems.append({"run_id": "", "file": str(path), "problem": "checksum mismatch; rebuild it with ddrive store index"})
+    for name, (sha256, size) in files.items():
+        try:
+            read_verified(folder / name, sha256, size)
+        except CorruptArtifactError as error:
+            problems.append({"run_id": "", "file": str(folder / name), "problem": f"{error}; rebuild it with ddrive store index"})
     return problems
+
+
+_INDEX_TABLE = re.compile(r"[a-z]{1,20}\.parquet")
+
+
+def _index_entries(data: Any, path: Path) -> dict[str, tuple[str, int]]:
+    """``files`` of an index.json: table name → (sha256, bytes); anything else is CorruptArtifactError."""
+    files = data.get("files") if isinstance(data, dict) and data.get("format") == INDEX_FORMAT else None
+    if not isinstance(files, dict):
+        raise CorruptArtifactError(f"{path} is not a ddrive index")
+    entries = {}
+    for name, entry in files.items():
+        sha256 = entry.get("sha256") if isinstance(entry, dict) else None
+        size = entry.get("bytes") if isinstance(entry, dict) else None
+        if not _INDEX_TABLE.fullmatch(name) or not isinstance(sha256, str) or not re.fullmatch(r"[0-9a-f]{64}", sha256):
+            raise CorruptArtifactError(f"{path} is not a ddrive index: its entry {str(name)[:40]!r} is not a table with a sha256")
+        if isinstance(size, bool) or not isinstance(size, int) or size < 0:
+            raise CorruptArtifactError(f"{path} is not a ddrive index: its entry {name!r} has no size")
+        entries[name] = (sha256, size)
+    return entries

@@ -111,3 +111,68 @@ def test_every_help_page_fits_80_columns_with_every_option_whole(path, command):
         help_words = (getattr(param, "help", None) or "").split()
         if help_words:  # the whole help text is there, wrapped, not cut
             assert " ".join(help_words[-3:]).rstrip(".") in " ".join(text.split()), (path, param.name)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--profile", "paper", "--cost", "c1", "--action", "0,1e200", "--json"], "--action components must each be at most 1e+06 in magnitude"),
+        (["--action", "-2e6,0"], "at most 1e+06"),
+        (["--start", "0,2.6,0"], "--start x and y must lie in the world"),
+        (["--seed", "-1"], "--seed must be from 0 to 9223372036854775807"),
+        (["--seed", "9223372036854775808"], "--seed must be from 0 to 9223372036854775807"),
+        (["--every", "801"], "--every must be from 0 to 800"),
+        (["--every", "-3"], "--every must be from 0 to 800"),
+    ],
+)
+def test_rollout_numbers_beyond_their_bounds_are_one_line_errors(args, message):
+    result = runner.invoke(app, ["env", "rollout", *args])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith("error: ") and message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in result.output and result.stdout == ""
+
+
+def test_rollout_wraps_a_huge_start_heading():
+    result = runner.invoke(app, ["env", "rollout", "--start", "1e308,0,0", "--steps", "3", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert all(-3.141592653589793 <= row["theta"] < 3.141592653589793 for row in data["rows"]) and data["start"][0] == data["rows"][0]["theta"]
+
+
+def test_rollout_json_writes_a_number_that_is_not_finite_as_null(monkeypatch):
+    from ddrive import demo
+
+    real = demo.constant_action_rollout
+
+    def overflowing(**kwargs):
+        report = real(**kwargs)
+        report.rows[1]["reward"] = float("-inf")
+        return demo.RolloutReport(**(report.to_dict() | {"total_reward": float("-inf")}))
+
+    monkeypatch.setattr(demo, "constant_action_rollout", overflowing)
+    result = runner.invoke(app, ["env", "rollout", "--steps", "2", "--json"])
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout)
+    assert data["total_reward"] is None and data["rows"][1]["reward"] is None and data["rows"][2]["reward"] is not None
+
+
+def _numeric(param) -> bool:
+    """The option takes an int or a float (read from its annotation: Typer's own types)."""
+    import typing
+
+    annotation = param.type_descriptor.annotation
+    return annotation in (int, float) or bool(set(typing.get_args(annotation)) & {int, float})
+
+
+def test_every_numeric_option_documents_its_upper_bound():
+    """An int or float option's help says how far it goes (a choice of numbers lists them)."""
+    bounded = ("at most", "2**63−1", " to ", "0.8, 1.0 or 1.2", "below", "<=", "between")
+    numeric, missing = [], []
+    for path, command in _leaf_commands():
+        for param in command.params:
+            if getattr(param, "type_descriptor", None) is not None and _numeric(param):
+                numeric.append((" ".join(path), param.opts[0]))
+                if not any(word in (param.help or "") for word in bounded):
+                    missing.append(numeric[-1])
+    assert ("train", "--seed") in numeric and ("train", "--batch-size") in numeric and ("sweep", "--tests") in numeric
+    assert missing == []

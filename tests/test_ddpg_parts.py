@@ -54,6 +54,28 @@ def test_stacked_mlp_matches_torch_linear_layers_and_autograd():
         assert torch.allclose(grad_in[m], xm.grad, atol=1e-6)
 
 
+@pytest.mark.parametrize("sizes", [(5, 32, 32, 32, 1), (9, 64, 64, 1), (3, 16, 16, 16, 2)])
+def test_a_member_alone_computes_what_it_computes_in_a_population_with_any_number_of_threads(sizes):
+    layout = MLPLayout(sizes)
+    flat = layout.glorot_uniform([3, 4, 5], "test") + 0.01
+    x = torch.randn(3, 32, sizes[0], generator=torch.Generator().manual_seed(0))
+    grad_out = torch.randn(3, 32, sizes[-1], generator=torch.Generator().manual_seed(1))
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        out, cache = forward(layout.layers(flat), x, keep=True)
+        together = (out, *backward(layout.layers(flat), cache, grad_out, want_input=True))
+        for n_threads in (1, 2, 3, 4, 8):  # MKL split a lone product's rows over 2 or 8 threads (AVX2)
+            torch.set_num_threads(n_threads)
+            for m in range(3):
+                row = flat[m : m + 1].clone()
+                out, cache = forward(layout.layers(row), x[m : m + 1], keep=True)
+                alone = (out, *backward(layout.layers(row), cache, grad_out[m : m + 1], want_input=True))
+                assert all(torch.equal(a[0], t[m]) for a, t in zip(alone, together, strict=True)), (n_threads, m)
+    finally:
+        torch.set_num_threads(threads)
+
+
 def test_glorot_uniform_limits_and_zero_biases():
     layout = MLPLayout((3, 16, 2))
     flat = layout.glorot_uniform(list(range(200)), "init")

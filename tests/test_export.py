@@ -320,3 +320,47 @@ def test_the_float32_rounding_bound_holds_for_any_summation_order_and_catches_a_
     weights[1][0][:] *= np.float32(1.001)  # a hidden layer's weights off by 0.1 %
     changed = DeployableActor(actor.run_id, config, weights, actor.bounded, actor.limits)
     assert allowance_used(reference_float64(changed, states), exact, allowed_error(actor, states, exact)) > 1
+
+
+def test_c_comment_text_and_c_string_literal(tmp_path):
+    """Record text reaches the C only escaped: ordinary text is unchanged, hostile text can end
+    no comment and no string, and a string literal holds exactly the text's UTF-8."""
+    from ddrive.export.c_format import c_comment_text, c_string_literal
+
+    ordinary = ["U-c8-gaussian-d0.8-s0-1a2b3c4d", "parking_relnoise_td3-Omega-c8-ou-d1.2-s3+x", '["rad/s", "m/s"]', "turtlebot3-burger", "[3.1415927410125732, null]"]
+    for text in ordinary:
+        assert c_comment_text(text) == text
+    assert c_string_literal("turtlebot3-burger") == '"turtlebot3-burger"'
+    hostile = ["a*/b", "a/*b", "*/*/", "//**//", "/*/", "x\ny", "x\r\n#define A 1", "\x00\x1b[31m", "ω θ €", "??/", "???=", "a\\", 'q"uote', "\ud800", "*" * 5 + "/" * 5]
+    for text in hostile:
+        safe = c_comment_text(text)
+        assert "*/" not in safe and "/*" not in safe and "??" not in safe and "\\" not in safe
+        assert all(" " <= ch <= "~" for ch in safe) and len(safe) == len(text), safe
+    program = ["#include <stdio.h>", "int main(void)", "{"]
+    for text in hostile + ordinary:  # each in a comment and as a literal; 0xff (never in UTF-8) after each
+        literal = c_string_literal(text)
+        program += [f"    /* {c_comment_text(text)} */", f"    fwrite({literal}, 1, sizeof {literal} - 1, stdout);", "    putchar(255);"]
+    program += ["    return 0;", "}"]
+    (tmp_path / "t.c").write_text("\n".join(program) + "\n")
+    subprocess.run(["gcc", *CFLAGS, "-o", str(tmp_path / "t"), str(tmp_path / "t.c")], check=True, capture_output=True)
+    out = subprocess.run([str(tmp_path / "t")], capture_output=True, check=True).stdout
+    assert out == b"".join(text.encode("utf-8", "surrogatepass") + b"\xff" for text in hostile + ordinary)
+
+
+def test_the_c_check_gives_the_bits_of_the_compiled_export(exported, tmp_path):
+    """The check's child process returns exactly what the exported C computes (the text harness
+    prints 9 significant digits: every float32 exactly)."""
+    from ddrive.export.c_format import CPolicy
+
+    c_dir = exported["out"] / "c"
+    (tmp_path / "harness.c").write_text(HARNESS)
+    binary = tmp_path / "harness"
+    subprocess.run(["gcc", *CFLAGS, f"-I{c_dir}", "-o", str(binary), str(tmp_path / "harness.c"), str(c_dir / "ddrive_actor.c"), "-lm"], check=True)
+    states = parity_states(3000, seed=9)
+    text = "\n".join(" ".join(f"{v:.9g}" for v in s) for s in states)
+    out = subprocess.run([str(binary)], input=text, capture_output=True, text=True, check=True).stdout
+    harness = np.array([[np.float32(v) for v in line.split()] for line in out.splitlines()], dtype=np.float32)
+    with CPolicy({p.name: p.read_text() for p in c_dir.iterdir()}) as policy:
+        checked = policy(states)
+    assert checked.dtype == np.float64 and np.array_equal(checked.astype(np.float32), harness)
+    assert np.array_equal(checked, checked.astype(np.float32).astype(np.float64))

@@ -126,3 +126,67 @@ def test_a_short_sb3_training_on_the_vector_env():
     assert model.num_timesteps == 400
     action, _ = model.predict(env.reset(), deterministic=True)
     assert action.shape == (4, 2) and np.all(np.abs(action) <= 1)
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        (np.zeros((2, 1)), r"action must have shape \(2,\), got \(2, 1\)"),
+        (np.zeros((1, 2)), r"action must have shape \(2,\), got \(1, 2\)"),
+        ([[0.0], [1.0]], r"action must have shape \(2,\)"),
+        (np.array([0.5 + 1j, 0.2]), "action must be real numbers"),
+        (np.array([0.5, 0.2], dtype=complex), "action must be real numbers"),
+        (["0.5", "0.2"], "action must be real numbers"),
+        ([0.1, 0.2, 0.3], r"action must have shape \(2,\), got \(3,\)"),
+        (np.array([0.0, np.inf]), "inf at .* is not a finite number"),
+    ],
+)
+def test_step_takes_only_real_finite_actions_of_the_action_spaces_shape(action, message):
+    for env in (DiffDriveEnv(), DiffDriveEnv(normalize_actions=True)):
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=message):
+            env.step(action)
+
+
+def test_valid_actions_step_as_before_whatever_their_real_dtype():
+    steps = []
+    for action in ([0.5, 0.25], np.array([0.5, 0.25]), np.array([0.5, 0.25], dtype=np.float32), (0.5, 0.25)):
+        env = DiffDriveEnv()
+        env.reset(options={"state": [0.3, 0.5, -0.2]})
+        steps.append(env.step(action))
+    for obs, reward, *_ in steps[1:]:
+        assert obs.tobytes() == steps[0][0].tobytes() and reward == steps[0][1]
+    env = DiffDriveEnv(input_type="Omega")
+    env.reset(seed=0)
+    env.step(np.array([3, -2]))  # integers are real numbers
+
+
+@pytest.mark.parametrize(
+    ("actions", "message"),
+    [
+        (np.zeros(6), r"actions must have shape \(3, 2\), got \(6,\)"),
+        (np.zeros((2, 3)), r"actions must have shape \(3, 2\), got \(2, 3\)"),
+        (np.zeros((3, 2, 1)), r"actions must have shape \(3, 2\)"),
+        (np.zeros((3, 2), dtype=complex), "actions must be real numbers"),
+        (np.full((3, 2), np.nan), "nan at .* is not a finite number"),
+    ],
+)
+def test_the_vector_env_takes_only_real_finite_actions_of_shape_num_envs_by_2(actions, message):
+    envs = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point")
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match=message):
+        envs.step(actions)
+    envs.step(np.zeros((3, 2), dtype=np.float32))
+
+
+def test_a_reset_state_outside_minus_pi_to_pi_is_wrapped_into_the_observation_space():
+    env = DiffDriveEnv()
+    obs, _ = env.reset(options={"state": [10.0, 0.5, 0.0]})
+    assert env.observation_space.contains(obs) and obs[0] == np.float32(10.0 - 4 * np.pi)
+    obs, _ = env.reset(options={"state": [1e308, 0.5, 0.0]})
+    assert env.observation_space.contains(obs)
+    obs, _ = env.reset(options={"state": [0.1, 0.5, 0.0]})
+    assert env.state[0] == 0.1  # an ordinary heading keeps its bits
+    envs = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
+    obs, _ = envs.reset(seed=0, options={"state": np.array([[7.0, 0.0, 0.5], [-0.2, 0.5, 0.0]])})
+    assert envs.single_observation_space.contains(obs[0]) and obs[1, 0] == np.float32(-0.2)

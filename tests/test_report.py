@@ -9,6 +9,7 @@ from typer.testing import CliRunner
 
 from ddrive.cli import app
 from ddrive.controllers import AicardiController
+from ddrive.ddpg.config import TrainConfig
 from ddrive.env import RobotSpec
 from ddrive.logs import mcap_log
 from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA, build_table, factor_values, table_bytes
@@ -22,14 +23,15 @@ from ddrive.store import RUN_FORMAT, Store, atomic_write_bytes, write_run_json
 
 def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, success=None, mcap=False, recipe=None):
     """A done, validated run whose tests have J_xy = J_q = J_qk = J_a = the given values."""
-    run_id = f"{recipe + '-' if recipe else ''}{input_type}-{cost}-{noise}-d{delta}-s{seed}-synthetic"
+    config = TrainConfig(input_type=input_type, cost=cost, noise=noise, delta=delta, seed=seed, recipe=recipe or "paper")
+    run_id = config.run_id
     folder = store.run_dir(run_id)
     n = len(j_values)
     factors = factor_values({"input_type": input_type, "cost": cost, "noise": noise, "delta": delta, "seed": seed, "profile": "bounded", "recipe": recipe or "paper"}, run_id)
     columns = {"test": list(range(n)), "start_theta": [0.0] * n, "start_x": [1.0] * n, "start_y": [0.0] * n, "N": [800] * n}
     columns |= {name: list(map(float, j_values)) for name in ("J_xy", "J_q", "J_qk", "J_a")}
     columns |= {"final_d": [0.1] * n, "final_alpha": [0.1] * n, "success": success or [False] * n, "escaped": [False] * n}
-    record = {"format": RUN_FORMAT, "run_id": run_id, "config_hash": "synthetic", "config": {"recipe": recipe} if recipe else {}, "versions": {}, "status": "done", "artifacts": {}, "timings": {}}
+    record = {"format": RUN_FORMAT, "run_id": run_id, "config_hash": config.config_hash(), "config": config.to_dict(), "versions": {}, "status": "done", "artifacts": {}, "timings": {}}
     sha = atomic_write_bytes(folder / "eval/tests.parquet", table_bytes(build_table(TESTS_SCHEMA, columns, factors)))
     record["artifacts"]["eval/tests.parquet"] = {"sha256": sha, "bytes": (folder / "eval/tests.parquet").stat().st_size}
     episodes = {"episode": [0, 1], "first_step": [0, 800], "length": [800, 800], "episode_return": [-80.0, -40.0], "mean_reward": [-0.1, -0.05],
@@ -169,3 +171,15 @@ def test_reference_controller_parks_from_100_start_states(input_type):
     assert in_goal(final, 1.0).all() and not traj.escaped.any()
     limits = RobotSpec(input_type).input_type
     assert np.all(np.abs(traj.actions) <= controller.params.action_limits(limits) + 1e-12)
+
+
+def test_a_report_on_a_full_disk_names_the_file_and_leaves_no_empty_figure(store, tmp_path, monkeypatch):
+    from ddrive import faults
+
+    monkeypatch.setenv(faults.ENV, "enospc:fig2_open_loop.png:partial:1")
+    faults._hits.clear()
+    out = tmp_path / "out"
+    outcome = CliRunner().invoke(app, ["report", "--store", str(store.root), "--out", str(out)])
+    assert outcome.exit_code == 8, outcome.output
+    assert "fig2_open_loop.png" in outcome.output and "No space left on device" in outcome.output
+    assert not (out / "fig2_open_loop.png").exists() and not list(out.glob(".*tmp-*"))

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
+import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 from rich.console import Console
@@ -28,20 +31,82 @@ def parse_floats(text: str, count: int, what: str) -> list[float]:
     return values
 
 
+INT64_MAX = 2**63 - 1
+"""The bound of the options that count steps or episodes without a tighter one: int64, as they are compared
+with the step and episode counters."""
+
+
 def parse_ints(text: str, what: str) -> tuple[int, ...]:
-    """``"64,64"`` → ``(64, 64)``: one or more whole numbers from 1 to 4096, or a ConfigError."""
+    """``"64,64"`` → ``(64, 64)``: one to ``HIDDEN_LAYERS_MAX`` (8) whole numbers from 1 to
+    ``HIDDEN_WIDTH_MAX`` (4096), or a ConfigError."""
+    from ddrive.ddpg.config import HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX
+
+    if len(text) > 16 * HIDDEN_LAYERS_MAX:  # never parse a huge list only to refuse it
+        raise ConfigError(f"{what} takes at most {HIDDEN_LAYERS_MAX} layer sizes, got {len(text.split(','))} of them")
     try:
         values = tuple(int(p.strip()) for p in text.split(","))
     except ValueError:
         raise ConfigError(f"{what} must be comma-separated whole numbers, got {text!r}") from None
-    if not all(1 <= v <= 4096 for v in values):
-        raise ConfigError(f"{what} sizes must be between 1 and 4096, got {text!r}")
+    if not all(1 <= v <= HIDDEN_WIDTH_MAX for v in values):
+        raise ConfigError(f"{what} sizes must be between 1 and {HIDDEN_WIDTH_MAX}, got {text!r}")
+    if len(values) > HIDDEN_LAYERS_MAX:
+        raise ConfigError(f"{what} takes at most {HIDDEN_LAYERS_MAX} layer sizes, got {len(values)}")
     return values
 
 
+def check_int(option: str, value: int, low: int, high: int, why: str = "") -> int:
+    """An integer option's value if it is in [low, high], else a ConfigError that names the option and its bounds."""
+    if not low <= value <= high:
+        raise ConfigError(f"{option} must be from {low} to {high}{why}, got {value}")
+    return value
+
+
+@contextmanager
+def options_named(options: Mapping[str, str]) -> Iterator[None]:
+    """ConfigErrors raised inside name the command-line options the user set, not the library's fields:
+    ``options`` maps fields to options (``{"batch_size": "--batch-size"}``). A field with an
+    underscore is renamed wherever it appears; a one-word field only as the message's subject."""
+    try:
+        yield
+    except ConfigError as error:
+        raise ConfigError(_renamed(str(error), options)) from None
+
+
+def _renamed(message: str, options: Mapping[str, str]) -> str:
+    def swap(match: re.Match[str]) -> str:
+        word = match.group(0)
+        return options[word] if word in options and ("_" in word or match.start() == 0) else word
+
+    return re.sub(r"(?<![\w-])[a-z][a-z0-9_]*(?![\w-])", swap, message)
+
+
 def print_json(data: Any) -> None:
-    """One JSON document on stdout, nothing else."""
-    sys.stdout.write(json.dumps(data, allow_nan=False, default=_jsonable) + "\n")
+    """One JSON document on stdout, nothing else. A number that is not finite (NaN, ±inf) has no
+    JSON form: it is written as null, and a warning on stderr says where."""
+    try:
+        text = json.dumps(data, allow_nan=False, default=_jsonable)
+    except ValueError:
+        where: list[str] = []
+        text = json.dumps(_finite(data, "", where), allow_nan=False, default=_jsonable)
+        shown = ", ".join(where[:5]) + (f" and {len(where) - 5} more" if len(where) > 5 else "")
+        logging.getLogger("ddrive").warning("%d value(s) are not finite numbers, written as null: %s", len(where), shown)
+    sys.stdout.write(text + "\n")
+
+
+def _finite(value: Any, path: str, where: list[str]) -> Any:
+    """``value`` with every non-finite float replaced by None; ``where`` gets their JSON paths."""
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):
+        value = value.tolist()
+    if isinstance(value, float):
+        if math.isfinite(value):
+            return value
+        where.append(f"{path or '.'} = {value}")
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v, f"{path}.{k}", where) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v, f"{path}[{i}]", where) for i, v in enumerate(value)]
+    return value
 
 
 def _jsonable(value: Any) -> Any:

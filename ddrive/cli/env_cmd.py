@@ -13,34 +13,42 @@ app = typer.Typer(help="Explore the robot environment: roll out actions, see sta
 
 @app.command(short_help="Roll out a constant action: states and rewards.")
 def rollout(
-    action: Annotated[str, typer.Option(help="The constant action 'a0,a1' in the input type's units: [ω rad/s, v m/s] for U, [ω_R, ω_L] rad/s for Omega.")] = "0.5,0.2",
+    action: Annotated[str, typer.Option(help="The constant action 'a0,a1' in the input type's units: [ω rad/s, v m/s] for U, [ω_R, ω_L] rad/s for Omega; each at most 1e6 in magnitude, so that every reward is finite.")] = "0.5,0.2",
     input_type: Annotated[InputType, typer.Option("--input", help="Input type: U (yaw rate, speed) or Omega (wheel speeds).")] = InputType.U,
     cost: Annotated[str, typer.Option(help="Goal cost c1 … c8 used for the reward.")] = "c8",
     delta: Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2 (d_s = 0.05·δ m, α_s = 30°·δ).")] = 0.8,
     profile: Annotated[Profile, typer.Option(help="bounded clips actions to the limits; paper leaves them unbounded.")] = Profile.BOUNDED,
     steps: Annotated[int, typer.Option(help="Number of steps (1 to 800); the rollout stops early if the robot leaves the world.")] = 100,
-    start: Annotated[str | None, typer.Option(help="Start state 'θ,x,y' (rad, m, m). Default: drawn on the unit circle from --seed.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed for the start state when --start is not given.")] = 0,
-    every: Annotated[int, typer.Option(help="Show every N-th step in the table (0: about 20 rows). JSON output holds every step.")] = 0,
+    start: Annotated[str | None, typer.Option(help="Start state 'θ,x,y' (rad, m, m): any finite θ, wrapped to [−π, π); |x|, |y| <= 2.5 (the world). Default: drawn on the unit circle from --seed.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed for the start state when --start is not given, from 0 to 2**63−1.")] = 0,
+    every: Annotated[int, typer.Option(help="Show every N-th step in the table, N from 0 to 800 (0: about 20 rows). JSON output holds every step.")] = 0,
     json_output: Annotated[bool, typer.Option("--json", help="Print the trajectory as one JSON object instead of a table.")] = False,
 ) -> None:
     """Roll out a constant action and print the trajectory and rewards."""
-    from ddrive.cli.common import parse_floats, print_json
-    from ddrive.demo import constant_action_rollout
+    from ddrive.cli.common import INT64_MAX, check_int, options_named, parse_floats, print_json
+    from ddrive.demo import check_action, check_start, constant_action_rollout
+    from ddrive.model import DEFAULT_PARAMS
 
+    check_int("--seed", seed, 0, INT64_MAX, " (2**63−1)")
+    check_int("--every", every, 0, DEFAULT_PARAMS.max_episode_steps, " (an episode's steps)")
     start_state = parse_floats(start, 3, "--start") if start is not None else None
-    result = constant_action_rollout(
-        action=parse_floats(action, 2, "--action"),
-        input_type=input_type.value,
-        cost=cost,
-        delta=delta,
-        profile=profile.value,
-        steps=steps,
-        start=start_state,
-        seed=seed,
-    )
+    actions = parse_floats(action, 2, "--action")
+    with options_named({"action": "--action", "start": "--start", "seed": "--seed", "steps": "--steps"}):
+        check_action(actions)  # the rollout checks them too; here before anything else
+        if start_state is not None:
+            check_start(start_state)
+        result = constant_action_rollout(
+            action=actions,
+            input_type=input_type.value,
+            cost=cost,
+            delta=delta,
+            profile=profile.value,
+            steps=steps,
+            start=start_state,
+            seed=seed,
+        )
     if json_output:
-        print_json(result.to_dict())
+        print_json(result.to_dict())  # a number that is not finite is written as null, with a warning
         return
     _print_rollout_table(result, every)
 

@@ -19,19 +19,19 @@ CONTROLLER_PANEL = "A reference controller instead of runs"
 
 def evaluate(
     runs: Annotated[list[str] | None, typer.Argument(help="Run ids, run folders, or 'latest' (the most recently updated run of the store).", metavar="RUN...", show_default=False)] = None,
-    tests: Annotated[int | None, typer.Option(help="Tests: of the validation (default 10, the paper's start states), or per scenario of a suite (default 1000).", show_default=False)] = None,
+    tests: Annotated[int | None, typer.Option(help="Tests: of the validation (default 10, the paper's start states; at most 1,309, or 349 on the burger: every test's steps go to eval/tests.mcap, built in memory within 1 GiB), or per scenario of a suite (default 1000; at most 32,000, one batched rollout of about 3 GB).", show_default=False)] = None,
     suite: Annotated[str | None, typer.Option(help="Run a scenario suite instead of the validation: robustness (held-out starts, model mismatch, noise, latency) or region (a grid of starts over the world). See docs/evaluation.md.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     scenario: Annotated[list[str] | None, typer.Option(help="Only this scenario of the suite; repeat it for several.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of runs: aicardi (Aicardi et al., 1995).", rich_help_panel=CONTROLLER_PANEL, show_default=False)] = None,
     input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.", rich_help_panel=CONTROLLER_PANEL)] = InputType.U,
-    delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success.", rich_help_panel=CONTROLLER_PANEL)] = 0.8,
+    delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success: 0.8, 1.0 or 1.2.", rich_help_panel=CONTROLLER_PANEL)] = 0.8,
     robot: Annotated[Robot, typer.Option(help="With --controller: the robot it drives (runs use their own).", rich_help_panel=CONTROLLER_PANEL)] = Robot["paper"],
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:
     """Validate runs (or a reference controller) on the paper's start states, or run a scenario
     suite: J_xy, J_q, J_qk, J_a, success and escape, with 95 % intervals."""
-    from ddrive.cli.common import print_json
+    from ddrive.cli.common import options_named, print_json
     from ddrive.errors import ConfigError
     from ddrive.store import Store
 
@@ -41,18 +41,21 @@ def evaluate(
     if controller is not None and runs:
         raise ConfigError("give either runs or --controller, not both")
     if suite is not None:
-        from ddrive.runs.suites import evaluate_controller_suite, evaluate_suite
+        from ddrive.runs.suites import MAX_BATCH_TESTS, evaluate_controller_suite, evaluate_suite
         from ddrive.suites import DEFAULT_SUITE_TESTS, scenarios
 
         scenarios(suite, scenario)  # an unknown suite or scenario fails before anything is read
         n = DEFAULT_SUITE_TESTS if tests is None else tests
-        if controller is not None:
-            suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario, robot.value)
-        else:
-            from ddrive.cli.common import suite_progress
+        if n > MAX_BATCH_TESTS:  # one run's tests of a scenario are one batched rollout, in memory
+            raise ConfigError(f"--tests of a suite must be at most {MAX_BATCH_TESTS:,} per scenario (one batched rollout, about 3 GB), got {n}")
+        with options_named(TESTS_NAME):
+            if controller is not None:
+                suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario, robot.value)
+            else:
+                from ddrive.cli.common import suite_progress
 
-            with suite_progress() as on_progress:
-                suite_result = evaluate_suite([root.resolve(r) for r in runs or ["latest"]], root, suite, n, scenario, on_progress)
+                with suite_progress() as on_progress:
+                    suite_result = evaluate_suite([root.resolve(r) for r in runs or ["latest"]], root, suite, n, scenario, on_progress)
         if json_output:
             print_json(suite_result.to_dict())
         else:
@@ -61,10 +64,14 @@ def evaluate(
     from ddrive.pipeline import evaluate_controller, evaluate_runs
 
     n = 10 if tests is None else tests
-    if controller is not None:
-        results = [evaluate_controller(controller.value, input_type.value, delta, root, n, robot.value)]
-    else:
-        results = [r for r in evaluate_runs([root.resolve(r) for r in runs or ["latest"]], root, n) if r is not None]
+    with options_named(TESTS_NAME):  # the tests' bound is each robot's, checked before any test runs
+        if controller is not None:
+            from ddrive.runs.validation import check_tests, robot_params
+
+            check_tests(n, robot_params(robot.value))
+            results = [evaluate_controller(controller.value, input_type.value, delta, root, n, robot.value)]
+        else:
+            results = [r for r in evaluate_runs([root.resolve(r) for r in runs or ["latest"]], root, n) if r is not None]
     if json_output:
         documents = [{"run_id": r.run_id, "path": str(r.path), "tests": r.rows, "means": r.means} for r in results]
         print_json(documents[0] if len(documents) == 1 else {"runs": documents, "pooled": _pooled(results)})
@@ -73,6 +80,9 @@ def evaluate(
         _print_validation(result)
     if len(results) > 1:
         _print_pooled(_pooled(results), len(results))
+
+
+TESTS_NAME = {"tests": "--tests"}
 
 
 def _pooled(results: list[Any]) -> dict[str, Any]:

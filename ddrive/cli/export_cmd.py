@@ -13,13 +13,15 @@ from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 def export(
     run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run).", metavar="RUN", show_default=False)],
     format: Annotated[list[str] | None, typer.Option("--format", "-f", help="onnx (recommended), torchscript, c, or all; repeat it for several. Default: onnx.", metavar="FORMAT", show_default=False)] = None,
-    out: Annotated[Path | None, typer.Option(help="Output folder, replaced as a whole when every format passes (default: <store>/exports/<run_id>).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Output folder: new, empty, or an earlier ddrive export, replaced as a whole when every format passes; never '.', a symlink or the store (default: <store>/exports/<run_id>).")] = None,
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:
     """Export a run's actor: state [θ, x, y] in (any real θ), physical action out. Every format
     is checked against the actor on 80,000+ states and in the run's validation tests;
     a refused export writes nothing and exits 7."""
+    from rich.markup import escape
+
     from ddrive.cli.common import print_json, stderr_console
     from ddrive.export.exporter import export_run
     from ddrive.store import Store
@@ -27,7 +29,7 @@ def export(
     root = Store(store)
     folder = root.resolve(run)
     if run == "latest":
-        stderr_console.print(f"latest is run {folder.name}")
+        stderr_console.print(f"latest is run {escape(folder.name)}")
     result = export_run(str(folder), root, format or ["onnx"], out)
     if json_output:
         print_json(result.to_dict())
@@ -36,6 +38,8 @@ def export(
 
 
 def _print_checks(result, console) -> None:
+    from rich.markup import escape
+
     baseline = result.summary["torch_one_ulp"]
     for fmt, check in result.checks.items():
         loop = check.closed_loop
@@ -44,7 +48,7 @@ def _print_checks(result, console) -> None:
         vs_exact = max(float(p["max_error"]) for p in check.parity.values())
         used = max(float(p["allowance_used"]) for p in check.parity.values())
         names = ", ".join(str(Path(f).relative_to(result.out)) for f in result.files[fmt])
-        console.print(f"[bold]{fmt}[/]: {names}")
+        console.print(f"[bold]{fmt}[/]: {escape(names)}")
         console.print(
             f"  parity: {states:,} states; largest difference {vs_torch:.2g} from the torch actor, {vs_exact:.2g} from the exact "
             f"(float64) actor; {used:.2%} of the allowance used"
@@ -55,4 +59,4 @@ def _print_checks(result, console) -> None:
             f"  closed loop: {loop['tests']} tests, {loop['identical_tests']} identical, largest gap {loop['max_position_gap_m']:.2g} m / "
             f"{loop['max_heading_gap_rad']:.2g} rad, {outcome} (the torch actor moved by one ulp: {baseline['max_position_gap_m']:.2g} m)"
         )
-    console.print(f"→ {result.out} (export.json holds every figure)")
+    console.print(f"→ {escape(str(result.out))} (export.json holds every figure)")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -14,7 +14,7 @@ def report(
     store: StoreOption = DEFAULT_STORE,
     out: Annotated[Path | None, typer.Option(help="Output folder for report.md, report.html and the figures (default: <store>/report).")] = None,
     where: Annotated[list[str] | None, typer.Option(metavar="KEY=VALUE", help="Keep only tests with KEY=VALUE (input, cost, noise, delta, seed, profile); repeat it, values of one key are OR-ed.")] = None,
-    focus: Annotated[str, typer.Option(help="The configuration of Fig. 5–7, as input,cost,noise,delta.")] = "U,c8,gaussian,0.8",
+    focus: Annotated[str, typer.Option(help="The configuration of Fig. 5–7, as input,cost,noise,delta: U or Omega, c1 … c8, gaussian or ou, 0.8, 1.0 or 1.2.")] = "U,c8,gaussian,0.8",
     controller: Annotated[str, typer.Option(help="The classical reference controller shown beside the learned policies.")] = "aicardi",
     recipes: Annotated[bool, typer.Option("--recipes", help="Compare recipes instead: recipes.md with success, indicators and training cost per recipe beside the reference controller, learning curves and the best trajectories.")] = False,
     rewards: Annotated[bool, typer.Option("--rewards", help="A reward study instead: rewards.md ranks the costs of each recipe by the IQM of their runs' success (held-out nominal starts where every run has a robustness suite, else validation), with bootstrap intervals and P(A beats B) for every pair of costs.")] = False,
@@ -51,13 +51,7 @@ def report(
         else:
             stderr_console.print(f"Recipe comparison of {len(summary['rows'])} configurations → {target / 'recipes.md'}")
         return
-    parts = [p.strip() for p in focus.split(",")]
-    if len(parts) != 4:
-        raise ConfigError(f"--focus needs input,cost,noise,delta, got {focus!r}")
-    try:
-        focus_config = {"input_type": parts[0], "cost": parts[1], "noise": parts[2], "delta": float(parts[3])}
-    except ValueError:
-        raise ConfigError(f"--focus needs a number for delta, got {parts[3]!r}") from None
+    focus_config = parse_focus(focus)
     root = Store(store)
     result = build_report(root, out or root.root / "report", where or [], focus_config, controller)
     if json_output:
@@ -68,3 +62,23 @@ def report(
     verdicts = Counter(c.verdict for c in result.claims)
     tally = ", ".join(f"{n} {v}" for v, n in sorted(verdicts.items()))
     stderr_console.print(f"Report of {result.n_runs} runs ({result.n_tests} tests), {len(result.claims)} claims: {tally} → {result.markdown}, {result.html}")
+
+
+def parse_focus(text: str) -> dict[str, Any]:
+    """``"U,c8,gaussian,0.8"`` → the focus configuration as the tests table holds it; each part must
+    be one of its choices (input type, cost, noise, δ), else a ConfigError that lists them."""
+    from ddrive.errors import ConfigError
+    from ddrive.model import InputType
+    from ddrive.noise import NoiseKind
+    from ddrive.rewards import check_cost, check_delta
+
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 4:
+        raise ConfigError(f"--focus needs input,cost,noise,delta, got {text!r}")
+    try:
+        return {
+            "input_type": InputType.parse(parts[0]).value, "cost": check_cost(parts[1]),
+            "noise": NoiseKind.parse(parts[2]).value, "delta": check_delta(parts[3]),
+        }
+    except ConfigError as error:
+        raise ConfigError(f"--focus: {error}") from None

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ddrive.cli.switches import RecipeOption, with_switches
+from ddrive.cli.switches import SWITCH_NAMES, RecipeOption, with_switches
 from ddrive.model import InputType, Profile, Spawn
 from ddrive.noise import NoiseKind
 
@@ -28,22 +28,22 @@ def train(
     cost: Annotated[str | None, typer.Option(help="Goal cost: c1 … c8 (definitions: docs/decisions.md); default c8, or the cost --recipe recommended names.", rich_help_panel=RUN_PANEL, show_default=False)] = None,
     noise: Annotated[NoiseKind, typer.Option(help="Exploration noise: gaussian (σ = 1) or ou (Ornstein–Uhlenbeck, θ = 3, σ = 0.5).", rich_help_panel=RUN_PANEL)] = NoiseKind.GAUSSIAN,
     delta: DeltaOption = 0.8,
-    seed: Annotated[int, typer.Option(help="Seed of every random stream of the run (>= 0).", rich_help_panel=RUN_PANEL)] = 0,
-    steps: Annotated[int, typer.Option(help="Training transitions; the paper's is 160000 (800 per episode).", rich_help_panel=RUN_PANEL)] = 160_000,
+    seed: Annotated[int, typer.Option(help="Seed of every random stream of the run, from 0 to 2**63−1 (seeds are stored as int64).", rich_help_panel=RUN_PANEL)] = 0,
+    steps: Annotated[int, typer.Option(help="Training transitions; the paper's is 160000 (800 per episode); at most 10**9, and at most 1,048,576 × --log-every (the step log is built in memory).", rich_help_panel=RUN_PANEL)] = 160_000,
     profile: Annotated[Profile, typer.Option(help="bounded: tanh actor and clipped actions; paper: linear actor, unbounded actions.", rich_help_panel=RUN_PANEL)] = Profile.BOUNDED,
     spawn: Annotated[Spawn, typer.Option(help="Start positions: on the unit circle (the paper's) or uniform over the unit disc.", rich_help_panel=RUN_PANEL)] = Spawn.CIRCLE,
     timeout_terminal: Annotated[bool, typer.Option("--timeout-terminal", help="Treat the 800-step time limit as terminal in the critic target, as keras-rl did (default: bootstrap).", rich_help_panel=RUN_PANEL)] = False,
     recipe: RecipeOption = "paper",
     store: StoreOption = DEFAULT_STORE,
-    checkpoint_every: Annotated[int, typer.Option(help="Save a resumable checkpoint every N steps; rerun the same command after a kill to resume.", rich_help_panel=OUTPUT_PANEL)] = 10_000,
-    log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap.", rich_help_panel=OUTPUT_PANEL)] = 10,
+    checkpoint_every: Annotated[int, typer.Option(help="Save a resumable checkpoint every N steps (N from 1 to 2**63−1); rerun the same command after a kill to resume.", rich_help_panel=OUTPUT_PANEL)] = 10_000,
+    log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap (k from 1 to 2**63−1).", rich_help_panel=OUTPUT_PANEL)] = 10,
     log_all: Annotated[bool, typer.Option("--log-all", help="Log every training episode to MCAP (same as --log-every 1).", rich_help_panel=OUTPUT_PANEL)] = False,
     json_output: JsonOption = False,
     *,
     switches: dict[str, Any],
 ) -> None:
     """Train one DDPG run into the store, resuming it if it was interrupted."""
-    from ddrive.cli.common import training_progress
+    from ddrive.cli.common import options_named, training_progress
     from ddrive.ddpg.config import TrainConfig
     from ddrive.ddpg.recipes import recipe_cost, recipe_fields
     from ddrive.pipeline import TrainOptions
@@ -51,14 +51,48 @@ def train(
     from ddrive.store import Store
 
     cost = cost or recipe_cost(recipe) or "c8"
-    config = TrainConfig(
-        input_type=input_type, cost=cost, noise=noise, delta=delta, seed=seed, steps=steps,
-        profile=profile, spawn=spawn, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),
-    )
-    options = TrainOptions(checkpoint_every=checkpoint_every, log_every=1 if log_all else log_every)
+    log_every = 1 if log_all else log_every
+    check_output_options(checkpoint_every, log_every)
+    with options_named(TRAIN_NAMES):
+        config = TrainConfig(
+            input_type=input_type, cost=cost, noise=noise, delta=delta, seed=seed, steps=steps,
+            profile=profile, spawn=spawn, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),
+        )
+    check_logged_steps(config.steps, log_every)
+    options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every)
     with training_progress() as on_progress:
         result = train_run(config, Store(store), options, on_progress)
     _report_training(result, json_output)
+
+
+TRAIN_NAMES = SWITCH_NAMES | {
+    "input_type": "--input", "cost": "--cost", "noise": "--noise", "delta": "--delta", "seed": "--seed", "steps": "--steps",
+    "profile": "--profile", "spawn": "--spawn",
+}
+"""The TrainConfig fields train's options set, for its messages."""
+
+
+def check_output_options(checkpoint_every: int, log_every: int) -> None:
+    """--checkpoint-every and --log-every within 1 … 2**63−1 (they meet int64 step and episode counters)."""
+    from ddrive.cli.common import INT64_MAX, check_int
+
+    check_int("--checkpoint-every", checkpoint_every, 1, INT64_MAX, " (2**63−1)")
+    check_int("--log-every", log_every, 1, INT64_MAX, " (2**63−1)")
+
+
+def check_logged_steps(steps: int, log_every: int) -> None:
+    """Every log_every-th episode's steps, about steps / log_every of them, are held in memory until the
+    run's train/episodes.mcap is written: at most ``mcap_log.MAX_STEPS_IN_MEMORY`` (1 GiB)."""
+    from ddrive.errors import ConfigError
+    from ddrive.logs.mcap_log import MAX_STEPS_IN_MEMORY
+
+    logged = -(-steps // log_every)
+    if logged > MAX_STEPS_IN_MEMORY:
+        needed = -(-steps // MAX_STEPS_IN_MEMORY)
+        raise ConfigError(
+            f"--steps {steps} with --log-every {log_every} logs about {logged:,} steps, and the log is built in memory: "
+            f"at most {MAX_STEPS_IN_MEMORY:,} (1 GiB); give --log-every {needed} or more"
+        )
 
 
 def _report_training(result, json_output: bool) -> None:

@@ -14,6 +14,7 @@ app = typer.Typer(help="Inspect and look after an artifact store: ls, show, veri
 @app.command("ls", short_help="List the runs with their status and results.")
 def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """List the runs of the store with their status, progress and validation summary."""
+    from rich.markup import escape
     from rich.table import Table
 
     from ddrive.cli.common import print_json, stdout_console
@@ -31,7 +32,7 @@ def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = F
         step = f"{r.get('step')}/{r.get('steps')}" if r.get("steps") else ""
         success = "" if r.get("success_rate") is None else f"{r['success_rate']:.0%}"
         j_xy = "" if r.get("mean_J_xy") is None else f"{r['mean_J_xy']:.3g}"
-        table.add_row(r["run_id"], str(r["status"]), step, success, j_xy)
+        table.add_row(escape(str(r["run_id"])), escape(str(r["status"])), step, success, j_xy)
     stdout_console.print(table)
 
 
@@ -58,6 +59,8 @@ def show_command(
 @app.command("verify", short_help="Check every checksum of the store (exit 4 on damage).")
 def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """Check every run record and every checksum; exit 4 if anything is damaged."""
+    from rich.markup import escape
+
     from ddrive.cli.common import print_json, stderr_console
     from ddrive.errors import CorruptArtifactError
     from ddrive.inventory import verify_store
@@ -68,8 +71,10 @@ def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption =
         print_json(report.to_dict())
     else:
         for p in report.problems:
-            stderr_console.print(f"{p['file']}: {p['problem']}")
-        stderr_console.print(f"{report.runs} runs, {report.files} files checked, {len(report.problems)} problems")
+            stderr_console.print(escape(f"{p['file']}: {p['problem']}"))
+        skipped = f"; {len(report.busy)} runs in use by another process skipped" if report.busy else ""
+        making = f"; {len(report.in_progress)} runs being created" if report.in_progress else ""
+        stderr_console.print(escape(f"{report.runs} runs, {report.files} files checked, {len(report.problems)} problems{skipped}{making}"))
     if report.problems:
         raise CorruptArtifactError(f"{len(report.problems)} damaged files in store {store}")
 

@@ -9,7 +9,7 @@ import typer
 
 from ddrive.cli.run_cmd import DEFAULT_STORE, OUTPUT_PANEL, JsonOption, StoreOption
 from ddrive.cli.switches import PANEL as SWITCH_PANEL
-from ddrive.cli.switches import with_switches
+from ddrive.cli.switches import SWITCH_NAMES, with_switches
 from ddrive.model import InputType, Profile
 from ddrive.noise import NoiseKind
 
@@ -33,43 +33,53 @@ def sweep(
     costs: Annotated[str | None, typer.Option(help="Comma-separated costs out of c1 … c8; default all eight, or the cost --recipes recommended names.", rich_help_panel=GRID_PANEL, show_default=False)] = None,
     noises: Annotated[str, typer.Option(help="Comma-separated noises: gaussian, ou.", rich_help_panel=GRID_PANEL)] = "gaussian,ou",
     deltas: Annotated[str, typer.Option(help="Comma-separated δ values out of 0.8, 1.0, 1.2.", rich_help_panel=GRID_PANEL)] = "0.8,1.0,1.2",
-    seeds: Annotated[int, typer.Option(help="Seeds 0 … N−1 of every configuration.", rich_help_panel=GRID_PANEL)] = 4,
-    steps: Annotated[int, typer.Option(help="Training transitions of every run.", rich_help_panel=GRID_PANEL)] = 160_000,
+    seeds: Annotated[int, typer.Option(help="Seeds 0 … N−1 of every configuration; the grid may have at most 100,000 runs, so N at most 100,000.", rich_help_panel=GRID_PANEL)] = 4,
+    steps: Annotated[int, typer.Option(help="Training transitions of every run, at most 10**9 and at most 1,048,576 × --log-every (each run's step log is built in memory).", rich_help_panel=GRID_PANEL)] = 160_000,
     profile: Annotated[Profile, typer.Option(help="bounded (tanh actor, clipped actions) or paper (linear actor, unbounded).", rich_help_panel=GRID_PANEL)] = Profile.BOUNDED,
     paper: Annotated[bool, typer.Option("--paper", help="The paper's grid: 2 inputs × 8 costs × 2 noises × 3 δ × 4 seeds = 384 runs of 160,000 steps (overrides the axes and --steps).", rich_help_panel=GRID_PANEL)] = False,
     recipes: Annotated[str, typer.Option(help="Comma-separated recipes, an axis like the others: paper, parking, paper+SWITCH+… (see ddrive train --help).", rich_help_panel=SWITCH_PANEL)] = "paper",
-    tests: Annotated[int, typer.Option(help="Validation tests per run.", rich_help_panel=GRID_PANEL)] = 10,
-    jobs: Annotated[int | None, typer.Option(help="Worker processes, each training a population on its share of the cores (default: one per core this process may use, from its CPU affinity, e.g. under taskset or Slurm; with --backend ray, the cluster's CPUs).", rich_help_panel=WORK_PANEL, show_default=False)] = None,
-    shard: Annotated[str | None, typer.Option(help="Take shard I of N of the grid, 'I/N' with 0 <= I < N, for job arrays; the N shards cover the grid exactly.", rich_help_panel=WORK_PANEL, show_default=False)] = None,
+    tests: Annotated[int, typer.Option(help="Validation tests per run: 1 to 1,309 (349 on the burger), as many as its in-memory MCAP log of 1 GiB holds (ddrive eval --help).", rich_help_panel=GRID_PANEL)] = 10,
+    jobs: Annotated[int | None, typer.Option(help="Worker processes, each training a population on its share of the cores (default: one per core this process may use, from its CPU affinity, e.g. under taskset or Slurm; with --backend ray, the cluster's CPUs); at most 100,000, the largest grid's runs.", rich_help_panel=WORK_PANEL, show_default=False)] = None,
+    shard: Annotated[str | None, typer.Option(help="Take shard I of N of the grid, 'I/N' with 0 <= I < N <= 100,000, for job arrays; the N shards cover the grid exactly.", rich_help_panel=WORK_PANEL, show_default=False)] = None,
     backend: Annotated[Backend, typer.Option(help="local (processes on this machine) or ray (tasks on a Ray cluster; pip install 'ddrive[ray]').", rich_help_panel=WORK_PANEL)] = Backend.local,
     address: Annotated[str | None, typer.Option(help="With --backend ray: the cluster address (default: start a local Ray instance).", rich_help_panel=WORK_PANEL, show_default=False)] = None,
     store: StoreOption = DEFAULT_STORE,
-    checkpoint_every: Annotated[int, typer.Option(help="Checkpoint every run every N steps; rerun the same command to resume.", rich_help_panel=OUTPUT_PANEL)] = 10_000,
-    log_every: Annotated[int, typer.Option(help="Log every k-th training episode of each run to MCAP.", rich_help_panel=OUTPUT_PANEL)] = 50,
+    checkpoint_every: Annotated[int, typer.Option(help="Checkpoint every run every N steps (N from 1 to 2**63−1); rerun the same command to resume.", rich_help_panel=OUTPUT_PANEL)] = 10_000,
+    log_every: Annotated[int, typer.Option(help="Log every k-th training episode of each run to MCAP (k from 1 to 2**63−1).", rich_help_panel=OUTPUT_PANEL)] = 50,
     json_output: JsonOption = False,
     *,
     switches: dict[str, Any],
 ) -> None:
     """Train and validate every run of a grid; rerun the same command to resume it."""
-    from ddrive.cli.common import print_json, stderr_console, sweep_progress
+    from ddrive.cli.common import check_int, options_named, print_json, stderr_console, sweep_progress
+    from ddrive.cli.run_cmd import check_logged_steps, check_output_options
     from ddrive.ddpg.recipes import recipe_cost
     from ddrive.pipeline import TrainOptions
+    from ddrive.runs.validation import check_tests
     from ddrive.store import Store
-    from ddrive.sweep.grid import SweepSpec, parse_shard
+    from ddrive.sweep.grid import MAX_RUNS, SweepSpec, parse_shard
     from ddrive.sweep.runner import run_sweep
+
+    check_output_options(checkpoint_every, log_every)
+    if jobs is not None:
+        check_int("--jobs", jobs, 1, MAX_RUNS, " (the largest grid's runs)")
 
     if costs is None:  # every recipe names the same cost (--recipes recommended): that one; else all eight
         named = {recipe_cost(r) for r in _split(recipes)}
         only = named.pop() if len(named) == 1 else None
         costs = only or "c1,c2,c3,c4,c5,c6,c7,c8"
-    if paper:
-        spec = SweepSpec(profile=profile, recipes=tuple(_split(recipes)), overrides=switches)
-    else:
-        spec = SweepSpec(
-            inputs=tuple(InputType.parse(i) for i in _split(inputs)), costs=tuple(_split(costs)), noises=tuple(NoiseKind.parse(n) for n in _split(noises)),
-            deltas=tuple(_parse_delta(d) for d in _split(deltas)), seeds=seeds, steps=steps, profile=profile,
-            recipes=tuple(_split(recipes)), overrides=switches,
-        )
+    with options_named(SWEEP_NAMES):
+        if paper:
+            spec = SweepSpec(profile=profile, recipes=tuple(_split(recipes)), overrides=switches)
+        else:
+            spec = SweepSpec(
+                inputs=tuple(InputType.parse(i) for i in _split(inputs)), costs=tuple(_split(costs)), noises=tuple(NoiseKind.parse(n) for n in _split(noises)),
+                deltas=tuple(_parse_delta(d) for d in _split(deltas)), seeds=seeds, steps=steps, profile=profile,
+                recipes=tuple(_split(recipes)), overrides=switches,
+            )
+        for robot in spec.robots():  # the validation's bound, before any run trains
+            check_tests(tests, robot)
+    check_logged_steps(spec.steps, log_every)
     index, count = parse_shard(shard)
     options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every)
     with sweep_progress() as on_progress:
@@ -79,6 +89,10 @@ def sweep(
         return
     counts = ", ".join(f"{n} {status}" for status, n in sorted(result.counts.items()))
     stderr_console.print(f"Sweep {result.sweep_id}: {len(result.runs)} runs ({counts}) in {result.wall_seconds:.0f} s → {result.record_path}")
+
+
+SWEEP_NAMES = SWITCH_NAMES | {"seeds": "--seeds", "steps": "--steps", "tests": "--tests"}
+"""The fields sweep's options set, for its messages."""
 
 
 def _parse_delta(text: str) -> float:

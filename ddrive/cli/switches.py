@@ -18,10 +18,11 @@ from typing import Annotated, Any
 
 import typer
 
-from ddrive.ddpg.config import ENGINES, OBSERVATIONS, TrainConfig
+from ddrive.ddpg.config import ENGINES, HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX, OBSERVATIONS, STEPS_MAX, TrainConfig, last_actions_bounds
 from ddrive.ddpg.engines import ENGINES as ENGINE_DECLARATIONS
 from ddrive.ddpg.recipes import NAMED, RECOMMENDED, RECOMMENDED_COST, SWITCHES
-from ddrive.model import ROBOT_PRESETS
+from ddrive.errors import ConfigError
+from ddrive.model import DEFAULT_PARAMS, ROBOT_PRESETS
 
 PANEL = "Recipe switches"
 RANDOM_PANEL = "Training-time randomisation"
@@ -48,6 +49,8 @@ class Switch:
     flags: str | None = None
     """Option declarations when not ``--field-name`` (a bool gets an on/off pair)."""
     panel: str = PANEL
+    high: float | None = None
+    """The option's upper bound where ``TrainConfig`` has none (checked here; the help names it)."""
 
     @property
     def option(self) -> str:
@@ -58,9 +61,15 @@ class Switch:
         declarations = self.flags or (f"{self.option}/--no-{self.option[2:]}" if kind is bool else self.option)
         return Annotated[kind | None, typer.Option(declarations, help=self.full_help(), rich_help_panel=self.panel, show_default=False)]
 
+    @property
+    def name(self) -> str:
+        """The option's first name, as its messages call it (``--robot``, ``--twin-critics``)."""
+        return (self.flags or self.option).split("/")[0]
+
     def full_help(self) -> str:
         setters = [f"switch {name}: {_shown(values[self.field])}" for name, values in SWITCHES.items() if self.field in values]
-        return f"{self.help} (paper: {_shown(_PAPER[self.field])}{'; ' + '; '.join(setters) if setters else ''})."
+        bound = f", at most {self.high:g}" if self.high is not None else ""
+        return f"{self.help}{bound} (paper: {_shown(_PAPER[self.field])}{'; ' + '; '.join(setters) if setters else ''})."
 
     def parse(self, value: Any) -> Any:
         """The option's value as the field wants it."""
@@ -70,6 +79,8 @@ class Switch:
             from ddrive.cli.common import parse_ints
 
             return parse_ints(value, self.option)
+        if self.high is not None and value > self.high:  # NaN and the lower bounds: TrainConfig's
+            raise ConfigError(f"{self.name} must be at most {self.high:g}, got {value!r}")
         return value
 
 
@@ -86,32 +97,50 @@ def _shown(value: Any) -> str:
 _PAPER = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
 _PAPER["noise_sigma"] = "1 for gaussian, 0.5 for ou"
 
+FLOAT_SWITCH_MAX = 1e6
+"""The bound of the σs, noise clips and reward scale, which TrainConfig leaves unbounded (a library run
+may diverge on purpose): a million times any action limit, world size or reward of the robot, while
+their products with the networks' float32 numbers stay finite."""
+_LAST = last_actions_bounds(TrainConfig.memory_size, DEFAULT_PARAMS.max_episode_steps)
+_EPISODE = f"{DEFAULT_PARAMS.max_episode_steps}, {ROBOT_PRESETS['turtlebot3-burger'].max_episode_steps} on the burger"
+_SECONDS = f"{DEFAULT_PARAMS.max_episode_steps * DEFAULT_PARAMS.dt:g} s, {ROBOT_PRESETS['turtlebot3-burger'].max_episode_steps * DEFAULT_PARAMS.dt:g} s on the burger"
+_NATIVE = ENGINE_DECLARATIONS["native"]
+_HIDDEN = (
+    f"1 to {HIDDEN_LAYERS_MAX} layers of 1 to {HIDDEN_WIDTH_MAX} units; --engine native: 1 to {_NATIVE.layers_max} layers of "
+    f"{', '.join(str(w) for w in range(_NATIVE.hidden_multiple, (_NATIVE.hidden_max or 0) + 1, _NATIVE.hidden_multiple))} units"
+)
+
 SWITCH_OPTIONS: tuple[Switch, ...] = (
     Switch("observation", "What the networks see: raw [θ, x, y] or sincos [sin θ, cos θ, x, y]; exports take [θ, x, y] either way", Observation),
-    Switch("noise_sigma", "σ of the exploration noise", float),
+    Switch("noise_sigma", "σ of the exploration noise", float, high=FLOAT_SWITCH_MAX),
     Switch("noise_relative", "σ as a fraction of each action's limit, not in the action's units", bool, "--noise-relative/--noise-absolute"),
-    Switch("noise_floor", "σ anneals to this fraction of itself instead of 0"),
-    Switch("noise_anneal_steps", "Steps over which σ anneals"),
-    Switch("action_repeat", "Hold each action for N steps of ΔT = 5 ms: one transition per action"),
-    Switch("gamma", "Discount factor per transition"),
-    Switch("reward_scale", "Multiply rewards by this before replay"),
-    Switch("actor_hidden", "The actor's hidden layer sizes, comma-separated", str),
-    Switch("critic_hidden", "The critic's hidden layer sizes, comma-separated", str),
-    Switch("batch_size", "Minibatch size"),
+    Switch("noise_floor", "σ anneals to this fraction of itself instead of 0, from 0 to 1"),
+    Switch("noise_anneal_steps", f"Steps over which σ anneals, at most {STEPS_MAX:,}"),
+    Switch("action_repeat", f"Hold each action for N steps of ΔT = 5 ms: one transition per action; N at most the episode's steps ({_EPISODE})"),
+    Switch("gamma", "Discount factor per transition, from 0 to 1"),
+    Switch("reward_scale", "Multiply rewards by this before replay", high=FLOAT_SWITCH_MAX),
+    Switch("actor_hidden", f"The actor's hidden layer sizes, comma-separated: {_HIDDEN}", str),
+    Switch("critic_hidden", f"The critic's hidden layer sizes, comma-separated: {_HIDDEN}", str),
+    Switch("batch_size", f"Minibatch size, at most the replay memory's {TrainConfig.memory_size:,} transitions"),
     Switch("twin_critics", "TD3: two critics, the target the smaller of their values", bool, "--twin-critics/--one-critic"),
-    Switch("policy_delay", "TD3: the actor and the targets update once per N critic updates"),
-    Switch("target_noise", "TD3 target smoothing: σ as a fraction of each action's scale"),
-    Switch("target_noise_clip", "TD3 target smoothing: the noise's clip, in the same units"),
+    Switch("policy_delay", f"TD3: the actor and the targets update once per N critic updates; N at most {STEPS_MAX:,}"),
+    Switch("target_noise", "TD3 target smoothing: σ as a fraction of each action's scale", high=FLOAT_SWITCH_MAX),
+    Switch("target_noise_clip", "TD3 target smoothing: the noise's clip, in the same units", high=FLOAT_SWITCH_MAX),
     Switch("engine", " ".join(f"{name}: {e.summary}." for name, e in ENGINE_DECLARATIONS.items()) + " Runs of two engines round differently: they are different runs", Engine),
-    Switch("obs_noise_xy", "Randomise: σ of noise on the observed x and y in training (m)", panel=RANDOM_PANEL),
-    Switch("obs_noise_theta", "Randomise: σ of noise on the observed θ in training (rad)", panel=RANDOM_PANEL),
-    Switch("latency_min", "Randomise: each episode's latency from observation to wheels is uniform from this (s) …", panel=RANDOM_PANEL),
-    Switch("latency_max", "… to this (s)", panel=RANDOM_PANEL),
-    Switch("last_actions", "The networks also see the last N actions they commanded; exports then take them too", panel=RANDOM_PANEL),
-    Switch("wheel_radius_spread", "Randomise: each episode's true wheel radius is nominal × (1 ± up to this)", panel=RANDOM_PANEL),
-    Switch("half_track_spread", "Randomise: the same for the half-track", panel=RANDOM_PANEL),
-    Switch("spawn_radius_min", "Randomise: each episode starts at a radius uniform from this (m) …", float, panel=RANDOM_PANEL),
-    Switch("spawn_radius_max", "… to this (m; with --spawn disk, over the disc of this radius)", float, panel=RANDOM_PANEL),
+    Switch("obs_noise_xy", "Randomise: σ of noise on the observed x and y in training (m)", panel=RANDOM_PANEL, high=FLOAT_SWITCH_MAX),
+    Switch("obs_noise_theta", "Randomise: σ of noise on the observed θ in training (rad)", panel=RANDOM_PANEL, high=FLOAT_SWITCH_MAX),
+    Switch("latency_min", "Randomise: each episode's latency from observation to wheels is uniform from this (s, at most --latency-max) …", panel=RANDOM_PANEL),
+    Switch("latency_max", f"… to this (s), at most the episode's length ({_SECONDS})", panel=RANDOM_PANEL),
+    Switch(
+        "last_actions",
+        f"The networks also see the last N actions they commanded; exports then take them too. N at most the episode's steps ({_EPISODE}) "
+        f"and {_LAST['replay']:,} (a replay memory within 2 GiB); with --engine native at most {_LAST['native']} (its widest layer holds the critic's input)",
+        panel=RANDOM_PANEL,
+    ),
+    Switch("wheel_radius_spread", "Randomise: each episode's true wheel radius is nominal × (1 ± up to this), below 1", panel=RANDOM_PANEL),
+    Switch("half_track_spread", "Randomise: the same for the half-track, below 1", panel=RANDOM_PANEL),
+    Switch("spawn_radius_min", "Randomise: each episode starts at a radius uniform from this (m, at most --spawn-radius-max) …", float, panel=RANDOM_PANEL),
+    Switch("spawn_radius_max", f"… to this (m, below the world's half-width, {min(DEFAULT_PARAMS.x_max, DEFAULT_PARAMS.y_max):g} m; with --spawn disk, over the disc of this radius)", float, panel=RANDOM_PANEL),
     Switch("robot_preset", f"The robot: {', '.join(ROBOT_PRESETS)} (wheel radius 0.033 m, wheel separation 0.160 m, |v| <= 0.22 m/s, |ω| <= 2.84 rad/s, episodes of 15 s); part of the run id", Robot, "--robot", panel=ROBOT_PANEL),
 )
 """Every switch, in the order --help lists them."""
@@ -123,6 +152,10 @@ RECIPE_HELP = (
 )
 
 RecipeOption = Annotated[str, typer.Option(help=f"The recipe: {RECIPE_HELP}.", rich_help_panel=PANEL)]
+
+
+SWITCH_NAMES = {s.field: s.name for s in SWITCH_OPTIONS}
+"""Each switch's TrainConfig field → its option, for messages (``ddrive.cli.common.options_named``)."""
 
 
 def overrides(given: dict[str, Any]) -> dict[str, Any]:

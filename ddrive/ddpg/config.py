@@ -20,6 +20,49 @@ OBSERVATIONS = ("raw", "sincos")
 ENGINES = tuple(ENGINE_DECLARATIONS)
 """How the gradient steps are computed (see ``TrainConfig.engine`` and ``ddrive.ddpg.engines``)."""
 
+# The bounds of a config's numbers: what the store, the engines and the machine can hold. Each is
+# refused when the config is made, before anything trains, with the bound in the message.
+SEED_MAX = 2**63 - 1
+"""The largest seed: seeds are stored as int64 (Parquet, the run record)."""
+STEPS_MAX = 10**9
+"""The most training steps of one run (about two weeks at 1,000 steps/s; step counters and the
+random streams' counters, step × minibatch, stay far inside 64 bits)."""
+HIDDEN_LAYERS_MAX = 8
+"""The most hidden layers per network (the native engine takes 7, ``ddrive.ddpg.engines``)."""
+HIDDEN_WIDTH_MAX = 4096
+"""The widest hidden layer: 8 layers of 4096 are ~120 M weights, ~0.5 GB per float32 copy of one
+network, of which a run holds four (the network, its target and two Adam moments)."""
+REPLAY_BYTES_MAX = 2**31
+"""The most bytes of one run's replay memory, ``memory_size`` rows of float32 transitions."""
+NATIVE_INPUT_MAX = 64
+"""The native kernel's widest layer, its inputs included (``MAXW`` in ``native/ddpg_update.c``):
+the critic's input, the features and the action, must fit in it."""
+_OBS_DIM, _ACTION_DIM = 3, 2  # as ddrive.ddpg.replay (imported by it, so not imported here)
+_FEATURES = {"raw": _OBS_DIM, "sincos": _OBS_DIM + 1}
+
+
+def replay_row_floats(last_actions: int) -> int:
+    """The float32s of one replay row: observation and next observation (the state and the last
+    actions), the action, the reward and the done flag."""
+    return 2 * (_OBS_DIM + _ACTION_DIM * last_actions) + _ACTION_DIM + 2
+
+
+def last_actions_bounds(memory_size: int, max_episode_steps: int, observation: str = "raw") -> dict[str, int]:
+    """What bounds the last actions a run may observe: an episode's steps (older ones are always
+    zeros), a replay memory of ``memory_size`` rows within ``REPLAY_BYTES_MAX``, and for the native
+    engine a critic input (features and action) within ``NATIVE_INPUT_MAX``."""
+    return {
+        "episode": max_episode_steps,
+        "replay": max(0, (REPLAY_BYTES_MAX // (4 * max(memory_size, 1)) - replay_row_floats(0)) // (2 * _ACTION_DIM)),
+        "native": (NATIVE_INPUT_MAX - _FEATURES.get(observation, _OBS_DIM + 1) - _ACTION_DIM) // _ACTION_DIM,
+    }
+
+
+def last_actions_max(memory_size: int, max_episode_steps: int, engine: str = "torch", observation: str = "raw") -> int:
+    """The most last actions a run of this engine may observe (``last_actions_bounds``)."""
+    bounds = last_actions_bounds(memory_size, max_episode_steps, observation)
+    return min(bounds["episode"], bounds["replay"], *([bounds["native"]] if engine == "native" else []))
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -143,12 +186,14 @@ class TrainConfig:
         self._validate()
 
     def _validate(self) -> None:
-        _int_at_least("seed", self.seed, 0)
-        _int_at_least("steps", self.steps, 1)
+        _int_within("seed", self.seed, 0, SEED_MAX, " (2**63−1: seeds are stored as int64)")
+        _int_within("steps", self.steps, 1, STEPS_MAX, " (10**9)")
         _int_at_least("warmup_steps", self.warmup_steps, 0)
-        _int_at_least("batch_size", self.batch_size, 1)
-        _int_at_least("memory_size", self.memory_size, self.batch_size)
-        _int_at_least("noise_anneal_steps", self.noise_anneal_steps, 0)
+        _int_at_least("memory_size", self.memory_size, 1)
+        row_bytes = 4 * replay_row_floats(0)  # with the last actions, see _validate_randomisation
+        _int_within("memory_size", self.memory_size, 1, REPLAY_BYTES_MAX // row_bytes, f" (a replay memory of {row_bytes}-byte rows within 2 GiB)")
+        _int_within("batch_size", self.batch_size, 1, self.memory_size, " (the replay memory's size)")
+        _int_within("noise_anneal_steps", self.noise_anneal_steps, 0, STEPS_MAX, " (10**9, the most steps of a run)")
         for name in ("actor_lr", "critic_lr", "adam_epsilon", "grad_clip_norm", "tau", "ou_dt"):
             _positive_finite(name, getattr(self, name))
         if not (0.0 <= self.gamma <= 1.0):
@@ -159,11 +204,11 @@ class TrainConfig:
             raise ConfigError(f"noise_sigma must be a finite number >= 0, got {self.noise_sigma!r}")
         if not math.isfinite(self.ou_theta) or self.ou_theta < 0:
             raise ConfigError(f"ou_theta must be a finite number >= 0, got {self.ou_theta!r}")
-        _int_at_least("action_repeat", self.action_repeat, 1)
+        _int_within("action_repeat", self.action_repeat, 1, self.robot.max_episode_steps, " (the episode's steps)")
         if not (isinstance(self.noise_floor, (int, float)) and 0.0 <= self.noise_floor <= 1.0):
             raise ConfigError(f"noise_floor must be a fraction in [0, 1], got {self.noise_floor!r}")
         _positive_finite("reward_scale", self.reward_scale)
-        _int_at_least("policy_delay", self.policy_delay, 1)
+        _int_within("policy_delay", self.policy_delay, 1, STEPS_MAX, " (10**9, the most steps of a run)")
         for name in ("target_noise", "target_noise_clip"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
@@ -179,12 +224,20 @@ class TrainConfig:
         if not isinstance(self.recipe, str) or not self.recipe:
             raise ConfigError(f"recipe must be a non-empty name, got {self.recipe!r}")
         for name in ("actor_hidden", "critic_hidden"):
-            if not getattr(self, name) or min(getattr(self, name)) < 1:
-                raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {getattr(self, name)!r}")
+            sizes = getattr(self, name)
+            if not sizes or min(sizes) < 1:
+                raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {sizes!r}")
         self._validate_randomisation()
         refusal = ENGINE_DECLARATIONS[self.engine].refusal(self)
         if refusal:
             raise ConfigError(refusal)
+        for name in ("actor_hidden", "critic_hidden"):  # after the engine's own (tighter) limits
+            sizes = getattr(self, name)
+            if len(sizes) > HIDDEN_LAYERS_MAX or max(sizes) > HIDDEN_WIDTH_MAX:
+                raise ConfigError(
+                    f"{name} must have at most {HIDDEN_LAYERS_MAX} hidden layers of at most {HIDDEN_WIDTH_MAX} units, "
+                    f"got {len(sizes)} layer(s) of up to {max(sizes)}"
+                )
 
     def _validate_randomisation(self) -> None:
         for name in ("obs_noise_xy", "obs_noise_theta", "latency_min", "latency_max", "wheel_radius_spread", "half_track_spread"):
@@ -193,10 +246,24 @@ class TrainConfig:
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value!r}")
         if self.latency_min > self.latency_max:
             raise ConfigError(f"latency_min ({self.latency_min}) must not exceed latency_max ({self.latency_max})")
+        episode = self.robot.max_episode_steps * self.robot.dt
+        if self.latency_max / self.robot.dt > self.robot.max_episode_steps + 0.5:  # more whole steps of ΔT than an episode has
+            raise ConfigError(
+                f"latency_max must be at most the episode's length, {episode:g} s ({self.robot.max_episode_steps} steps of {self.robot.dt:g} s), "
+                f"got {self.latency_max!r}"
+            )
         for name in ("wheel_radius_spread", "half_track_spread"):
             if getattr(self, name) >= 1:
                 raise ConfigError(f"{name} must be below 1 (a fraction of the nominal size), got {getattr(self, name)!r}")
         _int_at_least("last_actions", self.last_actions, 0)
+        bound = last_actions_max(self.memory_size, self.robot.max_episode_steps, self.engine, self.observation)
+        if self.last_actions > bound:
+            parts = last_actions_bounds(self.memory_size, self.robot.max_episode_steps, self.observation)
+            raise ConfigError(
+                f"last_actions must be at most {bound} with engine {self.engine}, got {self.last_actions!r} (the episode's steps: "
+                f"{parts['episode']}; a replay memory of {self.memory_size} rows within 2 GiB: {parts['replay']}; engine native, "
+                f"whose widest layer of {NATIVE_INPUT_MAX} holds the critic's input: {parts['native']})"
+            )
         low, high = self.spawn_radius_min, self.spawn_radius_max
         if (low is None) != (high is None):
             raise ConfigError("give spawn_radius_min and spawn_radius_max together")
@@ -290,6 +357,13 @@ PAPER_DEFAULTS = {
 def _int_at_least(name: str, value: Any, low: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < low:
         raise ConfigError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def _int_within(name: str, value: Any, low: int, high: int, why: str = "") -> None:
+    """An integer in [low, high]; the message names the bound it broke (and why it is there)."""
+    _int_at_least(name, value, low)
+    if value > high:
+        raise ConfigError(f"{name} must be at most {high}{why}, got {value!r}")
 
 
 def _positive_finite(name: str, value: Any) -> None:

@@ -136,7 +136,26 @@ def _affine(h: torch.Tensor, layer: Layer) -> torch.Tensor:
     compute the same numbers in any population."""
     if layer.w.shape[2] == 1:
         return (h * layer.w_t).sum(dim=-1, keepdim=True).add_(layer.b)
-    return torch.bmm(h, layer.w).add_(layer.b)
+    return _bmm(h, layer.w).add_(layer.b)
+
+
+def _bmm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``torch.bmm``, computed in one thread for a batch of one matrix.
+
+    torch hands a batch of several matrices to MKL's batched gemm, which computes each matrix
+    in one thread; a batch of one goes to a plain gemm, which MKL splits over the threads, and
+    how it splits the rows changes the rounding (AVX2, 2 threads: results of 5 to 10 rows,
+    such as the critic's first weight gradient). A population of one, or a member alone, must
+    compute what a member of a larger population computes, whatever ``torch.get_num_threads()``.
+    """
+    threads = torch.get_num_threads() if a.shape[0] == 1 else 1
+    if threads == 1:
+        return torch.bmm(a, b)
+    torch.set_num_threads(1)
+    try:
+        return torch.bmm(a, b)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def backward(
@@ -156,10 +175,10 @@ def backward(
         narrow = w_t.shape[1] == 1
         if want_params:
             grads.append(g.sum(dim=1).reshape(p, -1))
-            weight_grad = (h_in * g).sum(dim=1) if narrow else torch.bmm(h_in.transpose(1, 2), g)
+            weight_grad = (h_in * g).sum(dim=1) if narrow else _bmm(h_in.transpose(1, 2), g)
             grads.append(weight_grad.reshape(p, -1))
         if i > 0 or want_input:
-            g = g * w_t if narrow else torch.bmm(g, w_t)
+            g = g * w_t if narrow else _bmm(g, w_t)
             if i > 0:  # through the ReLU, in place: g is a fresh product
                 g = torch.ops.aten.threshold_backward.grad_input(g, h_in, 0, grad_input=g)
     grad_params = None

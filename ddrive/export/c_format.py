@@ -1,26 +1,90 @@
 """Dependency-free C99: one header and one source file, weights as ``static const float``,
 ``void ddrive_actor(const float state[3], float action[2])``, no allocation, no mutable state.
 
-The export verifies the code by compiling it with strict flags into a shared library beside a
-small batch entry point, and calling that library on every checked state (``CPolicy``)."""
+What a run record says reaches the code only as numbers formatted from ints and floats, as
+text escaped for the C comment it is written into (``c_comment_text``), or as an escaped string
+literal (``c_string_literal``): a record is no signature, and a run id must never become code.
+
+The export verifies the code by compiling it with strict flags into a small standalone program
+(``CHECK_SOURCE``) and running that program in a child process on every checked state
+(``CPolicy``): the generated code is never loaded into ddrive's own process."""
 
 from __future__ import annotations
 
-import ctypes
+import math
 import os
+import re
 import shutil
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
 
-from ddrive.errors import DDriveError
+from ddrive.errors import ConfigError, DDriveError
 from ddrive.export.actor import PI, PI_FLOAT32, TWO_PI, DeployableActor
 
 HEADER_NAME = "ddrive_actor.h"
 SOURCE_NAME = "ddrive_actor.c"
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-O2"]
+COMPILE_TIMEOUT_S = 300.0
+"""How long compiling the check may take (a few tenths of a second in practice)."""
+RUN_TIMEOUT_S = 300.0
+"""How long the compiled check may take for one batch of inputs (milliseconds in practice)."""
+
+
+# --- what a record may put into the C -------------------------------------------------------------
+
+
+_TRIGRAPH_START = re.compile(r"\?\?")
+
+
+def c_comment_text(text: object) -> str:
+    """``text`` made harmless inside a C block comment: every character that is not printable
+    ASCII (newlines, control characters, non-ASCII) and every backslash becomes ``?``, so are
+    the ``/`` of ``*/`` and the ``*`` of ``/*``, and ``??`` (the start of a trigraph) becomes
+    ``?_``. Ordinary text (a run id of ``[A-Za-z0-9._+-]``, JSON of names and numbers) is unchanged."""
+    out = "".join(ch if " " <= ch <= "~" and ch != "\\" else "?" for ch in str(text))
+    while "*/" in out or "/*" in out:
+        out = out.replace("*/", "*?").replace("/*", "/?")
+    return _TRIGRAPH_START.sub("?_", out)
+
+
+def c_string_literal(text: object) -> str:
+    """``text`` as a C string literal, quotes included: printable ASCII as itself, but ``"``,
+    ``\\`` and ``?`` (trigraphs) escaped, every other byte of its UTF-8 as a three-digit octal escape."""
+    out = ['"']
+    for byte in str(text).encode("utf-8", "surrogatepass"):
+        char = chr(byte)
+        if char in '"\\?':
+            out.append("\\" + char)
+        elif 0x20 <= byte <= 0x7E:
+            out.append(char)
+        else:
+            out.append(f"\\{byte:03o}")
+    out.append('"')
+    return "".join(out)
+
+
+def _c_real(value: object, name: str) -> str:
+    """A finite int or float as a C constant (``repr``: exact, and as the header always had it);
+    anything else, a string above all, is refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigError(f"the C export's {name} must be a number, got {type(value).__name__} {value!r:.80}")
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    number = float(value)
+    if not math.isfinite(number):
+        raise ConfigError(f"the C export's {name} must be a finite number, got {number!r}")
+    return repr(number)
+
+
+def _c_int(value: object, name: str) -> str:
+    """An int as a C constant; anything else is refused."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f"the C export's {name} must be an integer, got {type(value).__name__} {value!r:.80}")
+    return str(int(value))
 
 
 def _c_float(value: float) -> str:
@@ -33,7 +97,8 @@ def _floats(values: np.ndarray) -> str:
 
 
 def header(actor: DeployableActor) -> str:
-    meta = actor.metadata
+    meta = {key: c_comment_text(value) for key, value in actor.metadata.items()}
+    robot = actor.config.robot
     return f"""/* ddrive actor {meta["run_id"]} (ddrive {meta["ddrive_version"]}), generated: do not edit.
  * Input type {meta["input_type"]}: action = {meta["action_names"]} in {meta["action_units"]}.
  * State layout {meta["state_layout"]}. Action limits {meta["action_limits"]} (null: unbounded).
@@ -44,11 +109,11 @@ def header(actor: DeployableActor) -> str:
 #define DDRIVE_STATE_DIM 3
 #define DDRIVE_ACTION_DIM 2
 #define DDRIVE_INPUT_IS_U {1 if actor.config.input_type.value == "U" else 0} /* 1: action = [omega, v]; 0: action = [omega_R, omega_L] */
-#define DDRIVE_WHEEL_RADIUS {actor.config.robot.wheel_radius!r} /* r (m) */
-#define DDRIVE_HALF_TRACK {actor.config.robot.half_track!r} /* b (m) */
-#define DDRIVE_DT {actor.config.robot.dt!r} /* integration step of the model (s) */
-#define DDRIVE_CONTROL_PERIOD {actor.control_period!r} /* call ddrive_actor every this many seconds and hold its action */
-#define DDRIVE_CONTROL_STEPS {actor.config.action_repeat} /* = DDRIVE_CONTROL_PERIOD / DDRIVE_DT: model steps per call */
+#define DDRIVE_WHEEL_RADIUS {_c_real(robot.wheel_radius, "wheel_radius")} /* r (m) */
+#define DDRIVE_HALF_TRACK {_c_real(robot.half_track, "half_track")} /* b (m) */
+#define DDRIVE_DT {_c_real(robot.dt, "dt")} /* integration step of the model (s) */
+#define DDRIVE_CONTROL_PERIOD {_c_real(actor.control_period, "control period")} /* call ddrive_actor every this many seconds and hold its action */
+#define DDRIVE_CONTROL_STEPS {_c_int(actor.config.action_repeat, "action_repeat")} /* = DDRIVE_CONTROL_PERIOD / DDRIVE_DT: model steps per call */
 {_robot_lines(actor)}
 {_declaration(actor)}
 #endif /* DDRIVE_ACTOR_H */
@@ -61,8 +126,8 @@ def _robot_lines(actor: DeployableActor) -> str:
     if c.robot_preset == "paper":
         return ""
     return (
-        f'#define DDRIVE_ROBOT "{c.robot_preset}" /* the robot it was trained for */\n'
-        f"#define DDRIVE_MAX_EPISODE_STEPS {c.robot.max_episode_steps} /* steps of DDRIVE_DT an episode lasted in training */\n"
+        f"#define DDRIVE_ROBOT {c_string_literal(c.robot_preset)} /* the robot it was trained for */\n"
+        f"#define DDRIVE_MAX_EPISODE_STEPS {_c_int(c.robot.max_episode_steps, 'max_episode_steps')} /* steps of DDRIVE_DT an episode lasted in training */\n"
     )
 
 
@@ -72,9 +137,9 @@ def _declaration(actor: DeployableActor) -> str:
  * to [-pi, pi) inside. Re-entrant: no allocation, no mutable state. */
 void ddrive_actor(const float state[3], float action[2]);
 """
-    layout = "; ".join(actor.input_layout())
-    return f"""#define DDRIVE_LAST_ACTIONS {actor.last_actions} /* the actions of the last calls it also takes */
-#define DDRIVE_INPUT_DIM {actor.input_dim} /* = DDRIVE_STATE_DIM + DDRIVE_ACTION_DIM * DDRIVE_LAST_ACTIONS */
+    layout = c_comment_text("; ".join(actor.input_layout()))
+    return f"""#define DDRIVE_LAST_ACTIONS {_c_int(actor.last_actions, "last_actions")} /* the actions of the last calls it also takes */
+#define DDRIVE_INPUT_DIM {_c_int(actor.input_dim, "input size")} /* = DDRIVE_STATE_DIM + DDRIVE_ACTION_DIM * DDRIVE_LAST_ACTIONS */
 
 /* Map the input [theta, x, y, then the actions this function returned at its last
  * DDRIVE_LAST_ACTIONS calls, newest first; zeros at the start of a run] to the action.
@@ -88,7 +153,7 @@ void ddrive_actor(const float input[DDRIVE_INPUT_DIM], float action[2]);
 def source(actor: DeployableActor) -> str:
     widest = max(w.shape[1] for w, _ in actor.weights)
     parts = [
-        f'/* Generated by ddrive for run {actor.run_id}: do not edit.\n'
+        f"/* Generated by ddrive for run {c_comment_text(actor.run_id)}: do not edit.\n"
         " * Sums accumulate in DDRIVE_ACCUM (double by default, which ddrive verifies; define it as\n"
         " * float for a single-precision FPU, at the cost of float32 rounding in the sums). */\n"
         f'#include "{HEADER_NAME}"\n'
@@ -193,19 +258,50 @@ int main(void)
 actions if the model takes them), one action per line out."""
 
 
-BATCH_SOURCE = r"""#include "ddrive_actor.h"
+CHECK_SOURCE = r"""#include <stdio.h>
+#include <stdlib.h>
+#include "ddrive_actor.h"
 #ifndef DDRIVE_INPUT_DIM
 #define DDRIVE_INPUT_DIM DDRIVE_STATE_DIM
 #endif
-void ddrive_actor_batch(int n, const float *states, float *actions)
+#define MAX_BATCH (1UL << 22)
+int main(void)
 {
-    int i;
-    for (i = 0; i < n; ++i) {
-        ddrive_actor(states + DDRIVE_INPUT_DIM * i, actions + 2 * i);
+    unsigned int n;
+    for (;;) {
+        size_t i;
+        float *s, *a;
+        if (fread(&n, sizeof n, 1, stdin) != 1) {
+            return feof(stdin) ? 0 : 2;
+        }
+        if (n == 0 || n > MAX_BATCH) {
+            return 4;
+        }
+        s = malloc(sizeof *s * DDRIVE_INPUT_DIM * n);
+        a = malloc(sizeof *a * 2 * n);
+        if (!s || !a || fread(s, sizeof *s * DDRIVE_INPUT_DIM, n, stdin) != n) {
+            return 2;
+        }
+        for (i = 0; i < n; ++i) {
+            ddrive_actor(s + DDRIVE_INPUT_DIM * i, a + 2 * i);
+        }
+        if (fwrite(a, sizeof *a * 2, n, stdout) != n || fflush(stdout) != 0) {
+            return 3;
+        }
+        free(s);
+        free(a);
     }
 }
 """
-"""The batch entry point the export's checks call through ctypes (not part of the export)."""
+"""The program the export's checks run (not part of the export), one child process for all
+checks of an export: each request is a uint32 count n, then n float32 inputs of DDRIVE_INPUT_DIM
+in binary on stdin; it reads the whole batch, then answers the n float32 actions on stdout,
+exact to the bit."""
+
+MAX_BATCH = 1 << 22
+"""The most inputs one request may carry (the program's MAX_BATCH)."""
+
+CHECK_NAME = "ddrive_actor_check"
 
 
 def compiler() -> str:
@@ -215,39 +311,99 @@ def compiler() -> str:
     return found
 
 
+def _first_line(text: str) -> str:
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return c_comment_text(lines[0][:300]) if lines else "no message"
+
+
 class CPolicy:
-    """The generated C, compiled with ``CFLAGS`` into a shared library: states (n, 3) → actions (n, 2).
-    Use it as a context manager; the library and its build folder are removed on exit."""
+    """The generated C, compiled with ``CFLAGS`` into a standalone checking program
+    (``CHECK_SOURCE``) and run in a child process: states (n, 3) → actions (n, 2).
+
+    Nothing of the generated code is loaded into this process. One child runs the program for
+    every call, in its private build folder, with a minimal environment and a timeout per call. Use it as a context
+    manager; the program and its build folder are removed on exit."""
 
     def __init__(self, files: dict[str, str]) -> None:
         self._folder = tempfile.TemporaryDirectory(prefix="ddrive-c-")
         root = Path(self._folder.name)
-        for name, text in files.items():
-            (root / name).write_text(text)
-        (root / "batch.c").write_text(BATCH_SOURCE)
-        library = root / "libddrive_actor.so"
-        sources = [str(root / "batch.c"), str(root / SOURCE_NAME)]
-        build = subprocess.run([compiler(), *CFLAGS, "-fPIC", "-shared", "-o", str(library), *sources, "-lm"], capture_output=True, text=True)
-        if build.returncode != 0:
+        self._program = root / CHECK_NAME
+        self._child: subprocess.Popen[bytes] | None = None
+        try:
+            for name, text in files.items():
+                if not isinstance(name, str) or "/" in name or name.startswith(".") or name in (CHECK_NAME, f"{CHECK_NAME}.c") or not name:
+                    raise DDriveError(f"cannot check the C export: {name!r} is not a plain file name")
+                (root / name).write_text(text)
+            (root / f"{CHECK_NAME}.c").write_text(CHECK_SOURCE)
+            sources = [str(root / f"{CHECK_NAME}.c"), str(root / SOURCE_NAME)]
+            environment = {"PATH": os.environ.get("PATH", os.defpath), "LC_ALL": "C", "TMPDIR": str(root)}
+            try:
+                build = subprocess.run(
+                    [compiler(), *CFLAGS, "-o", str(self._program), *sources, "-lm"],
+                    cwd=root, env=environment, stdin=subprocess.DEVNULL, capture_output=True, text=True, errors="replace", timeout=COMPILE_TIMEOUT_S,
+                )
+            except subprocess.TimeoutExpired:
+                raise DDriveError(f"the generated C code did not compile within {COMPILE_TIMEOUT_S:g} s") from None
+            except OSError as error:
+                raise DDriveError(f"the C export is verified by compiling it, and the compiler could not be run: {error.strerror or error}") from None
+            if build.returncode != 0:
+                raise DDriveError(f"the generated C code did not compile: {_first_line(build.stderr)}")
+        except BaseException:
             self._folder.cleanup()
-            first = build.stderr.strip().splitlines()[0] if build.stderr.strip() else "no message"
-            raise DDriveError(f"the generated C code did not compile: {first}")
-        self._lib = ctypes.CDLL(str(library))
-        self._lib.ddrive_actor_batch.argtypes = [ctypes.c_int, ctypes.POINTER(ctypes.c_float), ctypes.POINTER(ctypes.c_float)]
-        self._lib.ddrive_actor_batch.restype = None
+            raise
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
         """Actions (n, 2) for inputs (n, DDRIVE_INPUT_DIM): states, with the last actions if the model takes them."""
-        states = np.ascontiguousarray(states, dtype=np.float32)
-        actions = np.zeros((len(states), 2), dtype=np.float32)
-        pointer = ctypes.POINTER(ctypes.c_float)
-        self._lib.ddrive_actor_batch(len(states), states.ctypes.data_as(pointer), actions.ctypes.data_as(pointer))
-        return actions.astype(np.float64)
+        inputs = np.ascontiguousarray(states, dtype="=f4")
+        if len(inputs) == 0:
+            return np.zeros((0, 2))
+        return np.concatenate([self._ask(inputs[i : i + MAX_BATCH]) for i in range(0, len(inputs), MAX_BATCH)])
+
+    def _ask(self, inputs: np.ndarray) -> np.ndarray:
+        """One request to the checking program, started on first use; its answer as float64."""
+        import select
+
+        if self._child is None:
+            self._child = subprocess.Popen(
+                [str(self._program)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, cwd=self._folder.name, env={"LC_ALL": "C"},
+            )
+        child = self._child
+        assert child.stdin is not None and child.stdout is not None
+        n = len(inputs)
+        expected = n * 2 * np.dtype("=f4").itemsize
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        try:
+            child.stdin.write(np.uint32(n).astype("=u4").tobytes() + inputs.tobytes())
+            child.stdin.flush()
+            answer = bytearray()
+            while len(answer) < expected:
+                ready, _, _ = select.select([child.stdout], [], [], max(0.0, deadline - time.monotonic()))
+                chunk = os.read(child.stdout.fileno(), expected - len(answer)) if ready else b""
+                if not chunk:
+                    break
+                answer += chunk
+        except OSError:
+            answer = bytearray()
+        if len(answer) != expected:
+            self._stop()
+            why = "no answer in time" if time.monotonic() >= deadline else f"{len(answer)} bytes of actions instead of {expected}"
+            raise DDriveError(f"the compiled C check failed ({why})")
+        return np.frombuffer(bytes(answer), dtype="=f4").reshape(n, 2).astype(np.float64)
+
+    def _stop(self) -> None:
+        if self._child is not None:
+            self._child.kill()
+            self._child.wait()
+            for stream in (self._child.stdin, self._child.stdout):
+                if stream is not None:
+                    stream.close()
+            self._child = None
 
     def __enter__(self) -> CPolicy:
         return self
 
     def __exit__(self, *exc) -> None:
+        self._stop()
         self._folder.cleanup()
 
 

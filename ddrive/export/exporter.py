@@ -4,6 +4,10 @@ Every format is built and checked (``ddrive.export.verify``) in a hidden staging
 the output folder; only when every requested format passes is the staging folder renamed
 into place, with ``export.json`` (every figure of the checks and each file's sha256). A refused
 export (exit 7) or a killed one leaves the output folder as it was.
+
+The run folder may come from someone else: its run id is checked before it names anything, and
+the output folder is replaced only if it is missing, empty, or a ddrive export and nothing else
+(``export_problem``); it is never the filesystem root, the current folder, the store or a symlink.
 """
 
 from __future__ import annotations
@@ -11,7 +15,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -19,14 +25,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ddrive.errors import ConfigError, choice_error
+from ddrive.errors import ConfigError, CorruptArtifactError, choice_error
 from ddrive.export.actor import PARITY_TOLERANCE, DeployableActor, ExportRefusedError
 from ddrive.export.verify import FormatCheck, Verifier
-from ddrive.store import TEMP_MARK, UMASK, Store, atomic_write_bytes, atomic_write_json, file_lock, fsync_dir
+from ddrive.store import RUN_FILE, TEMP_MARK, UMASK, Store, atomic_write_bytes, atomic_write_json, check_run_id, file_lock, fsync_dir
+from ddrive.untrusted import read_json
 
 FORMATS = ("onnx", "torchscript", "c")
 MANIFEST = "export.json"
 MANIFEST_FORMAT = "ddrive-export-2"
+MANIFEST_FORMATS = (MANIFEST_FORMAT,)
+"""The manifests of every ddrive export (the first exports had none)."""
+MAX_MANIFEST_BYTES = 16 << 20
+"""An ``export.json`` larger than this is no ddrive export's (a real one is about 100 kB)."""
 EXPORTS_DIR = "exports"
 """Without ``--out``, a run's export goes to ``<store>/exports/<run_id>/``."""
 _OLD_MARK = ".old-"
@@ -79,7 +90,43 @@ def parse_formats(values: Sequence[str]) -> list[str]:
 
 
 def default_out(store: Store, run_id: str) -> Path:
-    return store.root / EXPORTS_DIR / run_id
+    """``<store>/exports/<run_id>``: a run id that is no single safe name, or one whose folder
+    leads outside ``<store>/exports`` (a symlink), is ConfigError."""
+    exports = store.root / EXPORTS_DIR
+    target = exports / check_run_id(run_id)
+    real_exports, real = exports.resolve(), target.resolve()
+    if real.parent != real_exports:
+        raise ConfigError(f"the export folder of run {run_id} leads to {real}, outside {exports}; refused")
+    return target
+
+
+def output_folder(out: Path, store: Store) -> Path:
+    """The folder an export writes, as an absolute path by its real name: ``.``, ``..`` and
+    symlinked parents resolved. Refused (ConfigError): a target that is itself a symlink, the
+    filesystem root, the current folder or one containing it (it cannot be replaced while it is
+    the current folder), the store's root, and any folder that contains or lies in its runs."""
+    raw = Path(out)
+    if raw.name in ("", "..", "."):
+        target = raw.resolve()
+    else:
+        if raw.is_symlink():
+            raise ConfigError(f"the output folder {raw} is a symlink; refused: pass the folder itself, or a new one")
+        target = raw.parent.resolve() / raw.name
+    if target.parent == target:
+        raise ConfigError(f"the output folder {target} is the filesystem root; pass a named folder with --out")
+    try:
+        here = Path.cwd().resolve()
+    except OSError:
+        here = None
+    if here is not None and (target == here or here.is_relative_to(target)):
+        raise ConfigError(
+            f"the output folder {target} is the current folder or contains it, which an export cannot replace; "
+            "pass a named folder instead, e.g. --out export"
+        )
+    root, runs = store.root.resolve(), store.runs_dir.resolve()
+    if target == root or runs.is_relative_to(target) or target.is_relative_to(runs):
+        raise ConfigError(f"the output folder {target} is the store at {store.root}, contains its runs or lies among them; pass another folder with --out")
+    return target
 
 
 def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None = None) -> ExportResult:
@@ -91,10 +138,14 @@ def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None 
     formats = parse_formats(formats)
     folder = store.resolve(ref)
     record = RunRecord.read(folder)
+    try:
+        check_run_id(record.run_id)  # it names the default folder and is written into every format
+    except ConfigError as error:
+        raise CorruptArtifactError(f"{folder / RUN_FILE} is not a valid run record: {error}") from None
+    target = output_folder(Path(out) if out is not None else default_out(store, record.run_id), store)
     config, arrays = trained_actor(folder, record, "export")
     warn_about_damage(folder, record, "export")
     actor = DeployableActor.from_arrays(record.run_id, config, arrays)
-    target = Path(out) if out is not None else default_out(store, record.run_id)
     stored_eval = record.eval or {}
     result = ExportResult(record.run_id, target)
     with _staged(target) as staging:
@@ -189,8 +240,10 @@ def _manifest(actor: DeployableActor, result: ExportResult, staging: Path) -> di
 @contextmanager
 def _staged(target: Path) -> Iterator[Path]:
     """A hidden staging folder beside ``target``, renamed to ``target`` when the block succeeds
-    and removed when it fails. ``target`` may be missing, empty, or an earlier ddrive export
-    (replaced); anything else is refused. Exports of one target take turns (a lock file)."""
+    and removed when it fails. ``target`` (absolute, see ``output_folder``) may be missing, empty,
+    or an earlier ddrive export (replaced); anything else is refused before anything is written.
+    Exports of one target take turns (a lock file)."""
+    _check_replaceable(target)
     parent = target.parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -198,7 +251,10 @@ def _staged(target: Path) -> Iterator[Path]:
         raise ConfigError(f"cannot create the output folder {target}: {error.strerror}") from None
     if not os.access(parent, os.W_OK):
         raise ConfigError(f"cannot create the output folder {target}: {parent} is not writable")
-    with file_lock(parent / f".{target.name}.lock", True, f"export folder {target}"):
+    lock = parent / f".{target.name}.lock"
+    if lock.is_symlink():
+        raise ConfigError(f"the lock file {lock} of the output folder is a symlink; refused")
+    with file_lock(lock, True, f"export folder {target}"):
         _check_replaceable(target)
         _remove_leftovers(parent, target.name)
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name}{TEMP_MARK}", dir=parent))
@@ -212,21 +268,108 @@ def _staged(target: Path) -> Iterator[Path]:
 
 
 def _check_replaceable(target: Path) -> None:
-    if target.exists() and not target.is_dir():
+    """Refuse (ConfigError) a target that exists and is not an empty folder or a ddrive export."""
+    try:
+        info = os.lstat(target)
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    except OSError as error:
+        raise ConfigError(f"cannot use the output folder {target}: {error.strerror}") from None
+    if stat.S_ISLNK(info.st_mode):
+        raise ConfigError(f"the output folder {target} is a symlink; refused: pass the folder itself, or a new one")
+    if not stat.S_ISDIR(info.st_mode):
         raise ConfigError(f"cannot create the output folder {target}: it exists and is not a folder")
-    if target.is_dir() and any(target.iterdir()) and not (target / MANIFEST).is_file():
-        raise ConfigError(f"the output folder {target} exists and is not a ddrive export; choose an empty or new folder with --out")
+    problem = export_problem(target)
+    if problem is not None:
+        raise ConfigError(f"the output folder {target} exists and is not a ddrive export ({problem}); choose an empty or new folder with --out")
+
+
+def export_problem(folder: Path) -> str | None:
+    """Why the existing folder ``folder`` is not one ``ddrive export`` may replace (None: it may).
+
+    It may if it is empty, or if it is a ddrive export and nothing else: its ``export.json`` is a
+    regular file of at most MAX_MANIFEST_BYTES, strict JSON (no NaN or infinities), of a
+    MANIFEST_FORMATS format, whose ``files`` maps relative paths inside the folder; and the
+    folder holds nothing but that manifest, files it lists and the folders above them (no
+    symlinks, no other entries). A listed file may be missing: nothing of anyone else's is lost."""
+    try:
+        if not os.listdir(folder):
+            return None
+    except OSError as error:
+        return f"it cannot be read: {error.strerror}"
+    manifest = _read_manifest(folder / MANIFEST)
+    if isinstance(manifest, str):
+        return manifest
+    files = manifest.get("files")
+    if not isinstance(files, dict):
+        return f"its {MANIFEST} lists no files"
+    listed: set[str] = set()
+    parents: set[str] = set()
+    for name in files:
+        parts = name.split("/")
+        if name == MANIFEST or any(part in ("", ".", "..") or "\0" in part for part in parts):
+            return f"its {MANIFEST} lists {name[:100]!r}, which is no file inside the folder"
+        listed.add(name)
+        parents.update("/".join(parts[:i]) for i in range(1, len(parts)))
+    pending = [(folder, "")]
+    while pending:
+        where, prefix = pending.pop()
+        try:
+            with os.scandir(where) as entries:
+                found = [(entry, prefix + entry.name) for entry in entries]
+        except OSError as error:
+            return f"{prefix or '.'} cannot be read: {error.strerror}"
+        for entry, relative in found:
+            if entry.is_symlink():
+                return f"{relative[:100]!r} is a symlink"
+            if entry.is_dir(follow_symlinks=False):
+                if relative not in parents:
+                    return f"it holds the folder {relative[:100]!r}, which its {MANIFEST} does not list"
+                pending.append((Path(entry.path), relative + "/"))
+            elif not entry.is_file(follow_symlinks=False):
+                return f"{relative[:100]!r} is not a regular file"
+            elif relative != MANIFEST and relative not in listed:
+                return f"it holds {relative[:100]!r}, which its {MANIFEST} does not list"
+    return None
+
+
+def _read_manifest(path: Path) -> dict[str, Any] | str:
+    """The manifest, or why it is no ddrive export's manifest (a string): read as every record
+    of a store is (``ddrive.untrusted``: a regular file of at most MAX_MANIFEST_BYTES, strict JSON)."""
+    try:
+        manifest = read_json(path, MAX_MANIFEST_BYTES)
+    except FileNotFoundError:
+        return f"no {MANIFEST}"
+    except CorruptArtifactError as error:
+        return f"its {MANIFEST} is refused: {error}"
+    if not isinstance(manifest, dict) or manifest.get("format") not in MANIFEST_FORMATS:
+        return f"its {MANIFEST} is not a ddrive export manifest"
+    return manifest
+
+
+def _leftover(name: str) -> re.Pattern[str]:
+    """The names mkdtemp gives the staging and replaced folders of ``name`` (8 random characters)."""
+    return re.compile(rf"\.{re.escape(name)}(?:{re.escape(TEMP_MARK)}|{re.escape(_OLD_MARK)})[a-z0-9_]{{8}}")
 
 
 def _remove_leftovers(parent: Path, name: str) -> None:
-    """Staging and replaced folders of exports that were killed (we hold the target's lock)."""
-    for mark in (TEMP_MARK, _OLD_MARK):
-        for leftover in parent.glob(f".{name}{mark}*"):
-            shutil.rmtree(leftover, ignore_errors=True)
+    """Staging and replaced folders of exports that were killed (we hold the target's lock). A
+    symlink of such a name is removed itself, never followed; other files are left alone."""
+    pattern = _leftover(name)
+    with os.scandir(parent) as entries:
+        leftovers = [entry for entry in entries if pattern.fullmatch(entry.name)]
+    for entry in leftovers:
+        if entry.is_symlink():
+            Path(entry.path).unlink(missing_ok=True)
+        elif entry.is_dir(follow_symlinks=False):
+            shutil.rmtree(entry.path, ignore_errors=True)  # never follows the links inside
 
 
 def _move_into_place(staging: Path, target: Path) -> None:
-    """Rename ``staging`` to ``target``; an earlier export there is moved aside first, then removed."""
+    """Rename ``staging`` to ``target``; an earlier export there is moved aside first, then removed.
+    A target that is a symlink is refused (ConfigError): neither it nor what it points to is touched."""
+    if target.is_symlink():
+        raise ConfigError(f"the output folder {target} is a symlink; refused: pass the folder itself, or a new one")
     old = None
     if target.exists():
         old = Path(tempfile.mkdtemp(prefix=f".{target.name}{_OLD_MARK}", dir=target.parent))

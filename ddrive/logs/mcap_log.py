@@ -54,6 +54,20 @@ STEP_TOPICS = ("/tf", "/robot/pose", "/ddrive/step")
 """The topics with a message at every step (``/tf`` has one more, map → odom, at the start)."""
 MAP, ODOM, BASE = "map", "odom", "base_link"
 
+MEMORY_BUDGET = 2**30
+"""The memory a log of steps may take while ``write_steps`` builds it: 1 GiB."""
+BYTES_PER_STEP = 1024
+"""What one logged step costs in memory while its MCAP is built: its row as Python numbers, its three
+messages, the chunk and the file's bytes, and for a validation its trajectory arrays (measured: about
+840 bytes per step of ``ddrive eval --tests 1000``, 0.67 GB; rounded up to 1 KiB)."""
+MAX_STEPS_IN_MEMORY = MEMORY_BUDGET // BYTES_PER_STEP
+"""The most steps one log may hold: 1,048,576 (validation tests of up to 801 states each: 1,309)."""
+
+
+def max_tests_in_memory(max_episode_steps: int) -> int:
+    """The most validation tests whose log (``max_episode_steps + 1`` states each) fits ``MEMORY_BUDGET``."""
+    return MAX_STEPS_IN_MEMORY // (max_episode_steps + 1)
+
 
 def foxglove_schema(name: str) -> dict:
     """A Foxglove JSON schema embedded in the package (``FrameTransform``, ``PoseInFrame`` or ``SceneUpdate``)."""
@@ -196,3 +210,47 @@ def read_messages(source, topics: list[str] | None = None) -> Iterable[tuple[str
     with (io.BytesIO(source) if isinstance(source, bytes) else open(source, "rb")) as f:
         for schema, channel, message in make_reader(f).iter_messages(topics=topics):
             yield channel.topic, schema.name if schema else "", message.log_time, json.loads(message.data)
+
+
+def step_points(data: bytes, path: object) -> list[dict[str, float]]:
+    """``test``, ``x``, ``y`` and ``theta`` of every ``/ddrive/step`` message of a validation log,
+    in log-time order. A file that is not such a log (damaged, or made by someone else with a
+    matching checksum) is CorruptArtifactError naming ``path``."""
+    from ddrive.errors import CorruptArtifactError
+
+    points = []
+    try:
+        _check_chunk_sizes(data, path)
+        for _, _, _, message in read_messages(data, topics=["/ddrive/step"]):
+            points.append({"test": int(message["test"]), "x": float(message["x"]), "y": float(message["y"]), "theta": float(message["theta"])})
+    except CorruptArtifactError:
+        raise
+    except Exception as error:  # noqa: BLE001 - the MCAP reader fails on foreign input in many ways
+        raise CorruptArtifactError(f"{path} is not a ddrive step log ({error.__class__.__name__})") from None
+    return points
+
+
+MAX_CHUNK_BYTES = 256 << 20
+"""A chunk of ddrive's logs holds a few MB once decompressed; a larger claim is a decompression bomb."""
+
+
+def _check_chunk_sizes(data: bytes, path: object) -> None:
+    """Refuse a log whose chunks claim to decompress past MAX_CHUNK_BYTES (each) or 64 times the
+    file's size (all together), before anything is decompressed."""
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from ddrive.errors import CorruptArtifactError
+
+    total = 0
+    for record in StreamReader(io.BytesIO(data), emit_chunks=True).records:
+        if not isinstance(record, Chunk):
+            continue
+        claimed = record.uncompressed_size
+        if record.compression == "zstd":
+            framed = zstandard.frame_content_size(record.data)
+            claimed = max(claimed, framed if framed >= 0 else 0)
+        total += claimed
+        if claimed > MAX_CHUNK_BYTES or total > 64 * len(data) + MAX_CHUNK_BYTES:
+            raise CorruptArtifactError(f"{path} claims {claimed} bytes in one chunk once decompressed; refused as a decompression bomb")

@@ -126,12 +126,13 @@ def focus_trajectories(store: Store, tests: pa.Table, focus: dict[str, Any]) -> 
         folder = store.run_dir(run_id)
         try:
             data = RunRecord.read(folder).verified_bytes(folder, "eval/tests.mcap")
+            points = mcap_log.step_points(data, folder / "eval/tests.mcap")
         except (CorruptArtifactError, NotFoundError) as error:
             log.warning("%s; its trajectories are left out of Fig. 5-7", error)
             continue
         per_test: dict[int, dict[str, list]] = {}
-        for _topic, _, _, message in mcap_log.read_messages(data, topics=["/ddrive/step"]):
-            t = per_test.setdefault(message["test"], {"x": [], "y": [], "theta": []})
+        for message in points:
+            t = per_test.setdefault(int(message["test"]), {"x": [], "y": [], "theta": []})
             for key in ("x", "y", "theta"):
                 t[key].append(message[key])
         out += [{k: np.array(v) for k, v in t.items()} for _, t in sorted(per_test.items())]

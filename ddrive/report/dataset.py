@@ -10,10 +10,11 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
 
-from ddrive.errors import ConfigError, NotFoundError
+from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
 from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA
+from ddrive.runs.artifacts import read_table
 from ddrive.runs.record import readable_records
-from ddrive.store import Store, sha256_file
+from ddrive.store import Store
 
 log = logging.getLogger("ddrive")
 
@@ -54,14 +55,14 @@ def verified_files(store: Store, relative: str, tell: bool = True) -> list[Path]
         if record.recipe != "paper":
             other_recipes += 1
             continue
-        entry = record.artifacts.get(relative)
-        if entry is None:
+        if relative not in record.artifacts:
             continue
-        path = folder / relative
-        if not path.is_file() or sha256_file(path) != entry.sha256:
-            log.warning("%s does not match its checksum; the run is left out of the report", path)
+        try:
+            read_table(folder, record, relative)  # its checksum, a regular file, and a Parquet table
+        except (CorruptArtifactError, NotFoundError) as error:
+            log.warning("%s; the run is left out of the report", error)
             continue
-        files.append(path)
+        files.append(folder / relative)
         engines[record.engine] += 1
     if tell and other_recipes:
         log.info("%d runs of other recipes than paper are left out of the paper's tables (see ddrive report --recipes)", other_recipes)
@@ -76,8 +77,7 @@ def load_tests(store: Store, where: dict[str, list] | None = None) -> pa.Table:
     files = verified_files(store, "eval/tests.parquet")
     if not files:
         raise NotFoundError(f"no validated runs in store {store.root}: run ddrive eval or ddrive sweep first")
-    dataset = ds.dataset([str(f) for f in files], format="parquet", schema=TESTS_SCHEMA)
-    return dataset.to_table(filter=_filter(where or {}))
+    return _scan(files, TESTS_SCHEMA, where)
 
 
 def load_episodes(store: Store, where: dict[str, list] | None = None) -> pa.Table:
@@ -85,5 +85,23 @@ def load_episodes(store: Store, where: dict[str, list] | None = None) -> pa.Tabl
     files = verified_files(store, "train/episodes.parquet", tell=False)
     if not files:
         return EPISODES_SCHEMA.empty_table()
-    dataset = ds.dataset([str(f) for f in files], format="parquet", schema=EPISODES_SCHEMA)
-    return dataset.to_table(filter=_filter(where or {}))
+    return _scan(files, EPISODES_SCHEMA, where)
+
+
+def _scan(files: list[Path], schema: pa.Schema, where: dict[str, list] | None) -> pa.Table:
+    """The rows of ``files`` in ``schema`` that ``where`` keeps. A file whose columns do not
+    convert to the schema is left out with a warning (each file is tried alone only then)."""
+    try:
+        return ds.dataset([str(f) for f in files], format="parquet", schema=schema).to_table(filter=_filter(where or {}))
+    except (pa.ArrowException, OSError, ValueError) as together:
+        first = str(together).splitlines()[0][:200]
+        good = []
+        for f in files:
+            try:
+                ds.dataset([str(f)], format="parquet", schema=schema).to_table(filter=_filter(where or {}))
+                good.append(f)
+            except (pa.ArrowException, OSError, ValueError) as error:
+                log.warning("%s is not a table of ddrive's (%s); the run is left out of the report", f, str(error).splitlines()[0][:200])
+        if len(good) == len(files):
+            raise CorruptArtifactError(f"the tables of the store's runs cannot be read together: {first}") from None
+        return _scan(good, schema, where) if good else schema.empty_table()

@@ -20,7 +20,7 @@ OPEN_LOOP = {
 }
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -29,11 +29,19 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path: Path, tight: bool = True) -> Path:
+def save_figure(fig, path: Path, tight: bool = True, dpi: float | None = 110) -> Path:
+    """Draw the figure as PNG in memory and write it atomically: a full disk is WriteError
+    naming the file (exit 8), never a truncated or empty image."""
+    import io
+
+    from ddrive.store import atomic_write_bytes
+
     if tight:
         fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    _pyplot().close(fig)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", **({} if dpi is None else {"dpi": dpi}))
+    pyplot().close(fig)
+    atomic_write_bytes(path, buffer.getvalue())
     return path
 
 
@@ -47,7 +55,7 @@ def open_loop_movements() -> dict[str, np.ndarray]:
 
 
 def fig2_open_loop(path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4.5))
     for name, states in open_loop_movements().items():
         ax.plot(states[:, 1], states[:, 2], label=name)
@@ -55,11 +63,11 @@ def fig2_open_loop(path: Path) -> Path:
     ax.plot(0, 0, "k*", markersize=12, label="goal")
     ax.set(xlabel="x (m)", ylabel="y (m)", title="Fig. 2 — open-loop movements", aspect="equal")
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig3_rewards(path: Path, delta: float = 1.0) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     movements = open_loop_movements()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=False)
     for ax, (name, states) in zip(axes, movements.items(), strict=True):
@@ -68,11 +76,11 @@ def fig3_rewards(path: Path, delta: float = 1.0) -> Path:
         ax.set(xlabel="step k (ΔT = 5 ms)", ylabel="reward r_k (–)", title=name, yscale="symlog")
     axes[0].legend(ncol=2, fontsize=8)
     fig.suptitle(f"Fig. 3 — reward of c1…c8 along the open-loop movements (δ = {delta})")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig4_noise(path: Path, steps: int = 1200) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     for ax, kind, sigma in ((axes[0], NoiseKind.GAUSSIAN, 1.0), (axes[1], NoiseKind.OU, 0.5)):
         noise = BatchedNoise([NoiseParams(kind, sigma)], seeds=[0])
@@ -83,11 +91,11 @@ def fig4_noise(path: Path, steps: int = 1200) -> Path:
         ax.set(xlabel="global step n", ylabel="noise (action units)", title=f"{kind.value}: σ = {sigma}, annealed to 0 at n = 800")
         ax.legend(fontsize=8)
     fig.suptitle("Fig. 4 — exploration noise realisations")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig5_trajectories(path: Path, trajectories: list[dict[str, np.ndarray]], label: str) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 6))
     for t in trajectories:
         ax.plot(t["x"], t["y"], linewidth=0.8, alpha=0.8)
@@ -95,7 +103,7 @@ def fig5_trajectories(path: Path, trajectories: list[dict[str, np.ndarray]], lab
     ax.plot(0, 0, "k*", markersize=14, label="goal")
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"Fig. 5 — validation trajectories\n{label}", aspect="equal")
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _mean_abs(trajectories: list[dict[str, np.ndarray]], key: str, length: int) -> np.ndarray:
@@ -106,31 +114,31 @@ def _mean_abs(trajectories: list[dict[str, np.ndarray]], key: str, length: int) 
 
 
 def fig6_position_errors(path: Path, trajectories: list[dict[str, np.ndarray]], label: str) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     length = max(len(t["x"]) for t in trajectories)
     fig, ax = plt.subplots(figsize=(7, 3.8))
     for key in ("x", "y"):
         ax.plot(_mean_abs(trajectories, key, length), label=f"mean |{key}|")
     ax.set(xlabel="step k (ΔT = 5 ms)", ylabel="position error (m)", title=f"Fig. 6 — mean absolute position error\n{label}")
     ax.legend()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig7_orientation_error(path: Path, trajectories: list[dict[str, np.ndarray]], label: str) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     length = max(len(t["theta"]) for t in trajectories)
     fig, ax = plt.subplots(figsize=(7, 3.8))
     ax.plot(_mean_abs(trajectories, "theta", length), label="mean |θ|", color="tab:green")
     ax.set(xlabel="step k (ΔT = 5 ms)", ylabel="orientation error (rad)", title=f"Fig. 7 — mean absolute orientation error\n{label}")
     ax.legend()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def fig8_learning(path: Path, episodes: pa.Table) -> Path:
     """Mean reward per episode against the episode, by input and cost, with a band across seeds."""
     from matplotlib.ticker import MaxNLocator
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=False)
     data = episodes.select(["input_type", "cost", "seed", "episode", "mean_reward"])
     per_seed = data.group_by(["input_type", "cost", "seed", "episode"]).aggregate([("mean_reward", "mean")]).to_pydict()
@@ -152,7 +160,7 @@ def fig8_learning(path: Path, episodes: pa.Table) -> Path:
         if ax.lines:
             ax.legend(ncol=2, fontsize=8)
     fig.suptitle("Fig. 8 — mean reward per episode during learning (band: range across seeds)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def draw_all(out: Path, trajectories: dict[str, Any], episodes: pa.Table) -> dict[str, Path]:

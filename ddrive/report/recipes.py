@@ -3,14 +3,12 @@ learning curves and trajectories (``ddrive report --recipes``)."""
 
 from __future__ import annotations
 
-import io
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow.parquet as pq
 
 from ddrive.controllers import make_controller
 from ddrive.ddpg.recipes import canonical_name
@@ -19,6 +17,7 @@ from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.evaluate import INDICATORS, summary, validate
 from ddrive.logs import mcap_log
 from ddrive.model import InputType
+from ddrive.runs.artifacts import read_table
 from ddrive.runs.record import RunRecord, readable_records
 from ddrive.store import Store, atomic_write_bytes
 
@@ -99,7 +98,7 @@ def _tests(run: _Run) -> _RunTests | None:
     """A run's validation tests from its verified table (None, with a warning, if it is damaged)."""
     try:
         record = RunRecord.read(run.folder)
-        table = pq.read_table(io.BytesIO(record.verified_bytes(run.folder, "eval/tests.parquet")))
+        table = read_table(run.folder, record, "eval/tests.parquet", [*INDICATORS, "success", "escaped"])
     except (CorruptArtifactError, NotFoundError) as error:
         log.warning("%s; its row uses the means in its record", error)
         return None
@@ -134,9 +133,9 @@ def curve_rows(rows: list[dict[str, Any]], input_type: str) -> list[dict[str, An
 
 def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Path:
     """Training-episode success (the episode ended in Q_s) against simulated time, per recipe and input."""
-    from ddrive.report.figures import _pyplot, _save
+    from ddrive.report.figures import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     for ax, input_type in zip(axes, ("U", "Omega"), strict=True):
         for row in curve_rows(rows, input_type):
@@ -145,7 +144,7 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
                 folder = store.run_dir(run_id)
                 try:
                     record = RunRecord.read(folder)
-                    table = pq.read_table(io.BytesIO(record.verified_bytes(folder, "train/episodes.parquet")))
+                    table = read_table(folder, record, "train/episodes.parquet", ["first_step", "in_goal"])
                 except (CorruptArtifactError, NotFoundError) as error:
                     log.warning("%s; left out of the learning curves", error)
                     continue
@@ -164,7 +163,7 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
         ax.set(title=f"{input_type}: training episodes that end in Q_s", xlabel="simulated time (min)", ylabel="fraction (20-episode mean)")
         if ax.lines:
             ax.legend(fontsize=6.5, loc="upper left", title="best groups (validation success)", title_fontsize=7)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
@@ -176,27 +175,28 @@ def _trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
 
 def trajectories(store: Store, row: dict[str, Any], path: Path) -> Path:
     """The validation paths of every seed of one row."""
-    from ddrive.report.figures import _pyplot, _save
+    from ddrive.report.figures import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
     for run_id in row["run_ids"]:
         try:
             folder = store.run_dir(run_id)
             data = RunRecord.read(folder).verified_bytes(folder, "eval/tests.mcap")
+            points = mcap_log.step_points(data, folder / "eval/tests.mcap")
         except (CorruptArtifactError, NotFoundError) as error:
             log.warning("%s; left out of the trajectories", error)
             continue
         paths: dict[int, list[tuple[float, float]]] = {}
-        for _, _, _, message in mcap_log.read_messages(data, topics=["/ddrive/step"]):
-            paths.setdefault(message["test"], []).append((message["x"], message["y"]))
-        for points in paths.values():
-            xy = np.array(points)
+        for message in points:
+            paths.setdefault(int(message["test"]), []).append((message["x"], message["y"]))
+        for path_points in paths.values():
+            xy = np.array(path_points)
             ax.plot(xy[:, 0], xy[:, 1], lw=0.7, color="tab:blue", alpha=0.6)
             ax.plot(xy[0, 0], xy[0, 1], ".", color="tab:gray")
     ax.plot(0, 0, "k*", markersize=12)
     ax.set(xlabel="x (m)", ylabel="y (m)", aspect="equal", title=f"{row['recipe']} · {row['input_type']} {row['cost']} {row['noise']} δ={row['delta']}")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") -> dict[str, Any]:

@@ -160,6 +160,8 @@ def _figure(section: dict[str, Any], out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ddrive.report.figures import save_figure
+
     rows = section["rows"]
     fig, ax = plt.subplots(figsize=(6, 0.45 * len(rows) + 1.2), dpi=110)
     y = np.arange(len(rows))[::-1]
@@ -171,12 +173,8 @@ def _figure(section: dict[str, Any], out: Path) -> Path:
     ax.set_xlim(-0.02, 1.02)
     ax.set_xlabel("IQM of the runs' success (95 % stratified-bootstrap interval)")
     ax.set_title(f"{section['recipe']}: {' and '.join(section['tasks'])}, {rows[0]['seeds'] if rows else 0} seeds")
-    fig.tight_layout()
     slug = re.sub(r"[^A-Za-z0-9]+", "_", section["title"]).strip("_")
-    path = out / f"rewards-{slug}.png"
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / f"rewards-{slug}.png", dpi=None)
 
 
 def _pct(x: float) -> str:

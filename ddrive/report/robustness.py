@@ -9,7 +9,6 @@ controller.
 
 from __future__ import annotations
 
-import io
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -39,10 +38,10 @@ class _Tests:
 
 
 def _read(folder: Path, record: RunRecord, suite: str) -> dict[str, _Tests] | None:
-    import pyarrow.parquet as pq
+    from ddrive.runs.artifacts import read_table
 
     try:
-        table = pq.read_table(io.BytesIO(record.verified_bytes(folder, suite_file(suite))))
+        table = read_table(folder, record, suite_file(suite), ["scenario", *INDICATORS, "success", "escaped", "start_theta", "start_x", "start_y"])
     except (CorruptArtifactError, NotFoundError) as error:
         log.warning("%s; left out of the robustness section", error)
         return None
@@ -111,12 +110,12 @@ def _section(suite: str, key: dict[str, Any], read: list[tuple[RunRecord, dict[s
 
 def region_map(section: dict[str, Any], out: Path) -> Path:
     """Success from each start position (the fraction over headings and runs), learned beside the controller."""
-    from ddrive.report.figures import _pyplot, _save
+    from ddrive.report.figures import pyplot, save_figure
 
     parts, reference = section["rows"][0]["_maps"]
     grid = region_grid()
     xs, ys = np.unique(grid[:, 1]), np.unique(grid[:, 2])
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharey=True)
     label = ", ".join(f"{k.replace('_type', '')} {v}" for k, v in section["group"].items())
     fig.suptitle(f"Success from each start: {label}")
@@ -132,4 +131,4 @@ def region_map(section: dict[str, Any], out: Path) -> Path:
         ax.set(title=title, xlabel="start x (m)", ylabel="start y (m)", aspect="equal")
     fig.colorbar(image, ax=axes, shrink=0.8, label="success from this start (fraction of headings and runs)")
     name = "region-" + "-".join(str(v) for v in section["group"].values()).replace("+", "_").replace(".", "p") + ".png"
-    return _save(fig, out / name, tight=False)
+    return save_figure(fig, out / name, tight=False)

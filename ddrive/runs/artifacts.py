@@ -8,6 +8,7 @@ run record first and never unpickles anything.
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import struct
@@ -41,7 +42,7 @@ VALIDATION_ARTIFACTS = (TESTS_PARQUET, TESTS_MCAP)
 
 def write_artifact(folder: Path, record: RunRecord, relative: str, data: bytes) -> None:
     """Write one artifact atomically and note its checksum in the record (not yet written)."""
-    record.add_artifact(folder, relative, atomic_write_bytes(folder / relative, data))
+    record.add_artifact(folder, relative, atomic_write_bytes(folder / relative, data, folder))
 
 
 def damaged_artifacts(folder: Path, record: RunRecord, relatives: Sequence[str]) -> list[str]:
@@ -113,10 +114,40 @@ def load_actor(folder: Path, record: RunRecord) -> dict[str, np.ndarray]:
     from safetensors.numpy import load
 
     data = record.verified_bytes(folder, ACTOR_FILE)
+    path = folder / ACTOR_FILE
+    header = struct.unpack("<Q", data[:8])[0] if len(data) >= 8 else -1
+    if not 0 < header <= min(len(data) - 8, MAX_ACTOR_HEADER):
+        raise CorruptArtifactError(f"{path} is not a valid safetensors file: its header length {header} does not fit the file")
     try:
-        return load(data)
+        arrays = load(data)
     except (SafetensorError, ValueError) as error:
-        raise CorruptArtifactError(f"{folder / ACTOR_FILE} is not a valid safetensors file: {error}") from None
+        raise CorruptArtifactError(f"{path} is not a valid safetensors file: {error}") from None
+    check_actor_layout(arrays, record.train_config, path)
+    return arrays
+
+
+MAX_ACTOR_HEADER = 1 << 20
+"""A ddrive actor's safetensors header names a few layers: a few hundred bytes."""
+
+
+def check_actor_layout(arrays: dict[str, np.ndarray], config: TrainConfig, path: Path) -> None:
+    """The actor holds exactly the layers its config's network has (``l<i>.weight`` [in, out] and
+    ``l<i>.bias`` [out]), as finite float32; anything else is CorruptArtifactError naming the layer."""
+    from ddrive.ddpg.policy import actor_layout
+
+    sizes = actor_layout(config).sizes
+    expected: dict[str, tuple[int, ...]] = {}
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        expected[f"l{i}.weight"], expected[f"l{i}.bias"] = (fan_in, fan_out), (fan_out,)
+    if set(arrays) != set(expected):
+        missing, extra = sorted(set(expected) - set(arrays)), sorted(set(arrays) - set(expected))
+        raise CorruptArtifactError(f"{path} does not hold the actor of its run's config (layers {sizes}): missing {missing}, unexpected {extra[:5]}")
+    for name, shape in expected.items():
+        array = arrays[name]
+        if array.dtype != np.float32 or tuple(array.shape) != shape:
+            raise CorruptArtifactError(f"{path}: {name} is {array.dtype} {list(array.shape)}, and the run's config needs float32 {list(shape)}")
+        if not np.isfinite(array).all():
+            raise CorruptArtifactError(f"{path}: {name} holds values that are not finite")
 
 
 def trained_actor(folder: Path, record: RunRecord, doing: str) -> tuple[TrainConfig, dict[str, np.ndarray]]:
@@ -125,6 +156,27 @@ def trained_actor(folder: Path, record: RunRecord, doing: str) -> tuple[TrainCon
     if not record.done:
         raise NotFoundError(f"run {record.run_id} has no trained actor{' to ' + doing if doing == 'export' else ''}: its status is {record.status_text()}")
     return record.train_config, load_actor(folder, record)
+
+
+# --- tables ------------------------------------------------------------------------------------
+
+
+def read_table(folder: Path, record: RunRecord, relative: str, columns: Sequence[str] = ()) -> Any:
+    """A Parquet artifact of the run as a pyarrow Table, verified against its checksum, with the
+    ``columns`` a reader needs. A file that is not such a table (damaged, or another program's
+    with a matching checksum) is CorruptArtifactError naming it."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = record.verified_bytes(folder, relative)
+    try:
+        table = pq.read_table(io.BytesIO(data))
+    except (pa.ArrowException, OSError, ValueError) as error:
+        raise CorruptArtifactError(f"{folder / relative} is not a Parquet table ({str(error).splitlines()[0][:200]})") from None
+    missing = [c for c in columns if c not in table.column_names]
+    if missing:
+        raise CorruptArtifactError(f"{folder / relative} is not a table of ddrive's: it has no column {missing[0]!r}")
+    return table
 
 
 # --- training episodes --------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import platform
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.store import RECORD_CHECKSUM, RUN_FILE, RUN_FORMAT, Store, now_iso, read_run_json, read_verified, write_run_json
+from ddrive.untrusted import INT64_MAX
 
 if TYPE_CHECKING:
     from ddrive.ddpg.config import TrainConfig
@@ -108,35 +110,62 @@ class RunRecord:
 
     @classmethod
     def from_json(cls, data: dict[str, Any], path: Path) -> RunRecord:
+        """The record of a run.json that ``read_run_json`` parsed: every field is checked for its
+        type and range, and the run id against its pattern, its folder's name and its config
+        (docs/artifacts.md#security). Anything else is CorruptArtifactError naming the field."""
         try:
-            progress = data.get("progress") or {}
-            checkpoint = progress.get("checkpoint")
-            timings = data.get("timings") or {}
-            record = cls(
-                run_id=_text(data["run_id"]),
-                config_hash=_text(data["config_hash"]),
-                config=dict(data["config"]),
-                versions=dict(data.get("versions") or {}),
-                status=_text(data["status"]),
-                reason=data.get("reason"),
-                created=_text(data.get("created", "")),
-                updated=data.get("updated"),
-                train_seconds=float(timings.get("train_seconds", 0.0)),
-                eval_seconds=None if timings.get("eval_seconds") is None else float(timings["eval_seconds"]),
-                step=int(progress.get("step") or 0),
-                checkpoint=None if not checkpoint else Checkpoint(_text(checkpoint["file"]), _text(checkpoint["sha256"]), int(checkpoint["step"])),
-                history=[Segment(int(s["from_step"]), int(s["pid"]), str(s["host"]), str(s["started"])) for s in data.get("history") or []],
-                artifacts={_text(k): Artifact(_text(v["sha256"]), int(v["bytes"])) for k, v in (data.get("artifacts") or {}).items()},
-                summary=data.get("summary"),
-                eval=data.get("eval"),
-                suites=dict(data.get("suites") or {}),
-                extra={k: v for k, v in data.items() if k not in _KNOWN},
-            )
+            record = cls._parse(data)
+            record._check(path)
         except (KeyError, TypeError, ValueError, AttributeError) as error:
             raise CorruptArtifactError(f"{path} is not a valid ddrive run record ({error.__class__.__name__}: {error})") from None
-        if record.status not in STATUSES:
-            raise CorruptArtifactError(f"{path} holds an unknown status {record.status!r}")
         return record
+
+    @classmethod
+    def _parse(cls, data: dict[str, Any]) -> RunRecord:
+        progress = _mapping(data.get("progress") or {}, "progress")
+        checkpoint = progress.get("checkpoint")
+        timings = _mapping(data.get("timings") or {}, "timings")
+        history = data.get("history") or []
+        if not isinstance(history, list) or len(history) > MAX_HISTORY:
+            raise ValueError(f"history must be a list of at most {MAX_HISTORY} segments")
+        artifacts = _mapping(data.get("artifacts") or {}, "artifacts")
+        return cls(
+            run_id=_text(data["run_id"], "run_id"),
+            config_hash=_sha256(data["config_hash"], "config_hash"),
+            config=_mapping(data["config"], "config"),
+            versions={_text(k, "a version's name", 40): _text(v, f"version {k}", 100) for k, v in _mapping(data.get("versions") or {}, "versions").items()},
+            status=_text(data["status"], "status"),
+            reason=_optional_text(data.get("reason"), "reason", MAX_REASON),
+            created=_stamp(data.get("created", ""), "created"),
+            updated=None if data.get("updated") is None else _stamp(data["updated"], "updated"),
+            train_seconds=_seconds(timings.get("train_seconds", 0.0), "train_seconds"),
+            eval_seconds=None if timings.get("eval_seconds") is None else _seconds(timings["eval_seconds"], "eval_seconds"),
+            step=_count(progress.get("step") or 0, "progress.step"),
+            checkpoint=None if not checkpoint else _checkpoint(_mapping(checkpoint, "checkpoint")),
+            history=[_segment(_mapping(s, "a history segment")) for s in history],
+            artifacts={_artifact_name(k): _artifact(_mapping(v, f"artifact {k}"), k) for k, v in artifacts.items()},
+            summary=None if data.get("summary") is None else _plain(_mapping(data["summary"], "summary"), "summary"),
+            eval=None if data.get("eval") is None else _evaluation(_mapping(data["eval"], "eval")),
+            suites=_plain(_mapping(data.get("suites") or {}, "suites"), "suites"),
+            extra={k: _plain(v, k) for k, v in data.items() if k not in _KNOWN},
+        )
+
+    def _check(self, path: Path) -> None:
+        """The run id, the status and the config agree with each other and with the folder."""
+        from ddrive.errors import ConfigError
+        from ddrive.store import check_run_id
+
+        if self.status not in STATUSES:
+            raise ValueError(f"unknown status {self.status!r}")
+        try:
+            check_run_id(self.run_id)
+        except ConfigError as error:
+            raise ValueError(str(error)) from None
+        if path.parent.name != self.run_id:
+            raise ValueError(f"its run id {self.run_id!r} is not the name of its folder {path.parent.name!r}")
+        config = self.train_config
+        if config.config_hash() != self.config_hash or config.run_id != self.run_id:
+            raise ValueError(f"its config is not the config of run {self.run_id} (its hash gives {config.run_id})")
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of run.json (its checksum and time stamp are added when it is written)."""
@@ -177,7 +206,7 @@ class RunRecord:
 
         try:
             return TrainConfig.from_dict(self.config)
-        except (KeyError, TypeError, ValueError, ConfigError) as error:
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError, ConfigError) as error:
             raise CorruptArtifactError(f"the run record of {self.run_id} holds an invalid config: {error}") from None
 
     @property
@@ -209,7 +238,7 @@ class RunRecord:
         entry = self.artifacts.get(relative)
         if entry is None:
             raise NotFoundError(f"run {self.run_id} has no {relative}")
-        return read_verified(folder / relative, entry.sha256)
+        return read_verified(folder / relative, entry.sha256, entry.bytes)
 
     def checked_files(self) -> dict[str, str]:
         """Every file the record vouches for, with its sha256: the artifacts and the checkpoint."""
@@ -236,7 +265,121 @@ _KNOWN = {
 }
 
 
-def _text(value: Any) -> str:
+MAX_HISTORY = 100_000
+MAX_REASON = 4_000
+MAX_TEXT = 10_000
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+_STAMP = re.compile(r"[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9:.]{8,15}(Z|[+-][0-9]{2}:[0-9]{2})?")
+_ARTIFACT = re.compile(r"actor\.safetensors|(train|eval)/[A-Za-z0-9][A-Za-z0-9._+-]{0,99}")
+_CHECKPOINT = re.compile(r"checkpoints/step-[0-9]{9,19}\.pt")
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+"""Characters that could move a terminal's cursor or forge a line when a field is printed."""
+
+
+def _text(value: Any, what: str = "a field", limit: int = 200) -> str:
     if not isinstance(value, str):
-        raise TypeError(f"expected text, got {value!r}")
+        raise TypeError(f"{what}: expected text, got {type(value).__name__}")
+    if len(value) > limit:
+        raise ValueError(f"{what} is longer than {limit} characters")
+    if _CONTROL.search(value):
+        raise ValueError(f"{what} holds control characters")
+    return value
+
+
+def _optional_text(value: Any, what: str, limit: int) -> str | None:
+    return None if value is None else _text(value, what, limit)
+
+
+def _mapping(value: Any, what: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise TypeError(f"{what}: expected an object, got {type(value).__name__}")
+    return value
+
+
+def _count(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= INT64_MAX:
+        raise ValueError(f"{what} must be a whole number from 0 to 2**63 - 1, got {value!r}")
+    return value
+
+
+def _seconds(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value < 1e12:
+        raise ValueError(f"{what} must be a number of seconds >= 0, got {value!r}")
+    return float(value)
+
+
+def _sha256(value: Any, what: str) -> str:
+    if not isinstance(value, str) or not _SHA256.fullmatch(value):
+        raise ValueError(f"{what} must be 64 lowercase hex digits")
+    return value
+
+
+def _stamp(value: Any, what: str) -> str:
+    if value == "":
+        return value
+    if not isinstance(value, str) or not _STAMP.fullmatch(value):
+        raise ValueError(f"{what} must be an ISO 8601 time, got {str(value)[:40]!r}")
+    return value
+
+
+def _checkpoint(data: dict[str, Any]) -> Checkpoint:
+    file = _text(data["file"], "checkpoint.file")
+    if not _CHECKPOINT.fullmatch(file):
+        raise ValueError(f"checkpoint.file {file!r} is not checkpoints/step-N.pt")
+    return Checkpoint(file, _sha256(data["sha256"], "checkpoint.sha256"), _count(data["step"], "checkpoint.step"))
+
+
+def _segment(data: dict[str, Any]) -> Segment:
+    return Segment(_count(data["from_step"], "history.from_step"), _count(data["pid"], "history.pid"), _text(data["host"], "history.host", 255), _stamp(data["started"], "history.started"))
+
+
+def _artifact_name(name: Any) -> str:
+    name = _text(name, "an artifact's name")
+    if not _ARTIFACT.fullmatch(name) or ".." in name:
+        raise ValueError(f"artifact name {name!r} is not one of ddrive's files (actor.safetensors, train/…, eval/…)")
+    return name
+
+
+def _artifact(data: dict[str, Any], name: str) -> Artifact:
+    return Artifact(_sha256(data["sha256"], f"artifact {name}"), _count(data["bytes"], f"the size of artifact {name}"))
+
+
+def _evaluation(data: dict[str, Any]) -> dict[str, Any]:
+    tests = data.get("tests")
+    if tests is not None and (isinstance(tests, bool) or not isinstance(tests, int) or not 1 <= tests <= INT64_MAX):
+        raise ValueError(f"eval.tests must be a positive whole number, got {tests!r}")
+    return _plain(data, "eval")
+
+
+def checked_plain_record(data: Any, path: Path) -> dict[str, Any]:
+    """A record of plain values beside a run's (``controller.json``): an object whose texts are
+    short and plain and whose ``artifacts`` are named as ddrive names them, each with its sha256
+    and size. Anything else is CorruptArtifactError."""
+    try:
+        record = _plain(_mapping(data, "the record"), path.name)
+        for name, entry in _mapping(record.get("artifacts") or {}, "artifacts").items():
+            if not isinstance(name, str) or not _CONTROLLER_ARTIFACT.fullmatch(name):
+                raise ValueError(f"artifact name {name!r} is not one of ddrive's files")
+            _artifact(_mapping(entry, f"artifact {name}"), name)
+    except (KeyError, TypeError, ValueError) as error:
+        raise CorruptArtifactError(f"{path} is not a valid ddrive record ({error})") from None
+    return record
+
+
+_CONTROLLER_ARTIFACT = re.compile(r"(eval/)?[A-Za-z0-9][A-Za-z0-9_+-]{0,99}\.parquet")
+
+
+def _plain(value: Any, what: str) -> Any:
+    """JSON made of plain values whose texts are short and free of control characters."""
+    stack = [value]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, dict):
+            for key, child in item.items():
+                _text(key, f"a key in {what}")
+                stack.append(child)
+        elif isinstance(item, list):
+            stack.extend(item)
+        elif isinstance(item, str):
+            _text(item, f"a text in {what}", MAX_TEXT)
     return value

@@ -160,9 +160,9 @@ def evaluate_controller_suite(
     results = [(scenario, run_scenario(setup.policy, scenario, [setup.spec], n_tests, 1, setup.params)[1][0]) for scenario in chosen]
     data = _table_bytes(setup.factors, results)
     relative = f"suite-{suite}.parquet"
-    atomic_write_bytes(folder / relative, data)
+    atomic_write_bytes(folder / relative, data, store.root)
     record = setup.record()
     record.setdefault("suites", {})[suite] = _record_summary(n_tests, results)
     record.setdefault("artifacts", {})[relative] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
-    atomic_write_json(folder / "controller.json", record)
+    atomic_write_json(folder / "controller.json", record, store.root)
     return SuiteResult(suite, [label], n_tests, _summaries(chosen, [label], {label: results}), [folder / relative])

@@ -38,7 +38,8 @@ from ddrive.runs.artifacts import (
     write_artifact,
 )
 from ddrive.runs.record import DONE, FAILED, RUNNING, Checkpoint, RunRecord, Segment
-from ddrive.store import RUN_FILE, Store, atomic_write_bytes, quarantine, read_verified, remove_temp_files, run_lock
+from ddrive.store import RUN_FILE, Store, atomic_write_bytes, planted_links, quarantine, read_verified, remove_temp_files, run_lock
+from ddrive.untrusted import check_inside
 
 if TYPE_CHECKING:
     from ddrive.ddpg.trainer import PopulationTrainer
@@ -144,7 +145,7 @@ def train_population(
     with ExitStack() as locks:
         members = []
         for config in configs:
-            folder = store.run_dir(config.run_id)
+            folder = _run_folder(store, config.run_id)
             try:
                 locks.enter_context(run_lock(folder))
             except BusyError:
@@ -162,6 +163,16 @@ def train_population(
     return [results[c.run_id] for c in configs]
 
 
+def _run_folder(store: Store, run_id: str) -> Path:
+    """The run's folder; a symlink planted in its place is moved to the quarantine (the link,
+    never what it points to), with a warning, so that training never writes through it."""
+    link = store.runs_dir / run_id
+    if link.is_symlink():
+        moved = quarantine(link)
+        log.warning("%s was a symbolic link; moved the link to %s and training run %s afresh", link, moved, run_id)
+    return store.run_dir(run_id)
+
+
 def _open_member(config: TrainConfig, folder: Path) -> _Member:
     """Read or create the run's record; decide whether it is done, failed or resumable.
 
@@ -171,7 +182,11 @@ def _open_member(config: TrainConfig, folder: Path) -> _Member:
     the run starts afresh. Each repair is logged as a warning that names the damaged file.
     """
     remove_temp_files(folder)
-    if (folder / RUN_FILE).exists():
+    links = planted_links(folder)
+    if links:
+        moved = quarantine(folder)
+        log.warning("%s is a symbolic link or special file; moved the run's files to %s and training run %s afresh", links[0], moved, config.run_id)
+    elif (folder / RUN_FILE).exists() or (folder / RUN_FILE).is_symlink():
         try:
             record = RunRecord.read(folder)
         except CorruptArtifactError as error:
@@ -290,13 +305,13 @@ def _write_checkpoint(member: _Member, step: int, state: dict) -> None:
     buffer = io.BytesIO()
     torch.save(state, buffer)
     relative = f"{CHECKPOINT_DIR}/step-{step:09d}.pt"
-    sha = atomic_write_bytes(member.folder / relative, buffer.getvalue())
+    sha = atomic_write_bytes(member.folder / relative, buffer.getvalue(), member.folder)
     member.record.step, member.record.checkpoint = step, Checkpoint(relative, sha, step)
     _add_train_seconds(member)
     member.record.write(member.folder)
     for old in (member.folder / CHECKPOINT_DIR).glob("step-*.pt"):
         if old.name != Path(relative).name:
-            old.unlink(missing_ok=True)
+            check_inside(member.folder, old).unlink(missing_ok=True)
 
 
 def _fail(member: _Member, reason: str) -> None:

@@ -9,7 +9,7 @@ validated in one batched rollout.
 from __future__ import annotations
 
 import hashlib
-import json
+import logging
 import time
 from collections.abc import Sequence
 from contextlib import ExitStack
@@ -21,13 +21,17 @@ from ddrive import faults
 from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
 from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, Validation, validate_many
-from ddrive.model import InputType
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType
 from ddrive.rollout import held_policy
 from ddrive.runs.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, tests_mcap, tests_parquet, trained_actor, warn_about_damage, write_artifact
 from ddrive.runs.record import RunRecord
 from ddrive.store import Store, atomic_write_bytes, atomic_write_json, run_lock
 
+log = logging.getLogger("ddrive")
+
 MAX_TESTS = 100_000
+"""The most tests of a validation on any robot; the robot's episode length bounds them further
+(``check_tests``): every test's steps go to eval/tests.mcap, built in memory."""
 
 
 @dataclass(frozen=True)
@@ -39,9 +43,22 @@ class EvalResult:
     validation: Validation
 
 
-def check_tests(n_tests: int) -> int:
-    if isinstance(n_tests, bool) or not isinstance(n_tests, int) or not 1 <= n_tests <= MAX_TESTS:
-        raise ConfigError(f"tests must be between 1 and {MAX_TESTS}, got {n_tests}")
+def max_tests(params: DiffDriveParams | None = DEFAULT_PARAMS) -> int:
+    """The most validation tests on this robot: those whose steps (an episode's each) fit the
+    in-memory MCAP log's budget, 1 GiB at 1 KiB a step (``ddrive.logs.mcap_log``): 1,309 tests
+    of the paper's 800-step episodes, 349 of the TurtleBot3 Burger's 3,000 (None: any robot's
+    ``MAX_TESTS``)."""
+    from ddrive.logs.mcap_log import max_tests_in_memory
+
+    return MAX_TESTS if params is None else min(MAX_TESTS, max_tests_in_memory(params.max_episode_steps))
+
+
+def check_tests(n_tests: int, params: DiffDriveParams | None = DEFAULT_PARAMS) -> int:
+    """``n_tests`` if a validation on this robot may run that many tests, else a ConfigError with the bound."""
+    bound = max_tests(params)
+    if isinstance(n_tests, bool) or not isinstance(n_tests, int) or not 1 <= n_tests <= bound:
+        why = "" if params is None else f" (each test's {params.max_episode_steps + 1} states take 1 KiB each in memory, for its log in eval/tests.mcap: at most 1 GiB)"
+        raise ConfigError(f"tests must be between 1 and {bound}, got {n_tests}{why}")
     return n_tests
 
 
@@ -68,7 +85,7 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
     """
     from ddrive.ddpg.policy import ActorPolicy
 
-    check_tests(n_tests)
+    check_tests(n_tests, None)  # and each run's robot's bound below, once the runs are read
     import torch
 
     torch.set_num_threads(1)
@@ -86,6 +103,8 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
             config, arrays = trained_actor(folder, record, "validation")
             warn_about_damage(folder, record, "validation")
             runs.append(_Run(i, folder, record, config, arrays))
+        for robot in dict.fromkeys(run.config.robot for run in runs):  # each robot's bound, before any test runs
+            check_tests(n_tests, robot)
         groups: dict[tuple, list[_Run]] = {}
         for run in runs:
             groups.setdefault((run.config.robot, run.config.actor_hidden, run.config.action_repeat, run.config.observation, run.config.last_actions), []).append(run)
@@ -136,12 +155,37 @@ class ControllerSetup:
 
     def record(self) -> dict[str, Any]:
         """``controller.json`` as it is (its validation and suites), with what the controller is."""
-        path = self.folder / "controller.json"
-        record: dict[str, Any] = json.loads(path.read_text()) if path.is_file() else {}
+        record = read_controller_record(self.folder)
         record |= {"controller": self.name, "input_type": self.spec.input_type.value, "delta": self.spec.delta}
         if self.robot != "paper":
             record["robot"] = self.robot
         return record
+
+
+def read_controller_record(folder: Path) -> dict[str, Any]:
+    """``controller.json`` checked like a run record (strict JSON, plain values, artifacts named
+    as ddrive names them); a missing one is ``{}``, a damaged one is logged and started afresh,
+    since the validation that reads it writes it again whole."""
+    try:
+        return controller_record(folder)
+    except NotFoundError:
+        return {}
+    except CorruptArtifactError as error:
+        log.warning("%s; it is written afresh", error)
+        return {}
+
+
+def controller_record(folder: Path) -> dict[str, Any]:
+    """The checked ``controller.json`` of a controller folder; NotFoundError or CorruptArtifactError."""
+    from ddrive.runs.record import checked_plain_record
+    from ddrive.untrusted import read_json
+
+    path = folder / "controller.json"
+    try:
+        data = read_json(path)
+    except FileNotFoundError:
+        raise NotFoundError(f"{path} does not exist") from None
+    return checked_plain_record(data, path)
 
 
 def controller_setup(name: str, input_type: str, delta: float, store: Store, robot: str = "paper") -> ControllerSetup:
@@ -163,16 +207,16 @@ def evaluate_controller(name: str, input_type: str, delta: float, store: Store, 
     """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
     from ddrive.logs.tables import TESTS_SCHEMA, build_table, table_bytes
 
-    check_tests(n_tests)
+    check_tests(n_tests, robot_params(robot))
     setup = controller_setup(name, input_type, delta, store, robot)
     validation = validate_many(setup.policy, [setup.spec], n_tests, setup.params)[0]
     rows = validation.rows()
     columns = {key: [row[key] for row in rows] for key in rows[0]}
     data = table_bytes(build_table(TESTS_SCHEMA, columns, setup.factors))
-    atomic_write_bytes(setup.folder / TESTS_PARQUET, data)
+    atomic_write_bytes(setup.folder / TESTS_PARQUET, data, store.root)
     record = setup.record() | {"eval": validation.means() | {"eval_seed": EVAL_SEED}}
     record.setdefault("artifacts", {})[TESTS_PARQUET] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
-    atomic_write_json(setup.folder / "controller.json", record)
+    atomic_write_json(setup.folder / "controller.json", record, store.root)
     return EvalResult(setup.label, setup.folder, rows, validation.means(), validation)
 
 

@@ -58,6 +58,14 @@ class SweepSpec:
         """The number of runs of the grid, without building it."""
         return len(self.recipes) * len(self.inputs) * len(self.costs) * len(self.noises) * len(self.deltas) * self.seeds
 
+    def robots(self) -> list[Any]:
+        """The robots (``DiffDriveParams``) of the grid's runs, each once: only a recipe or the overrides set one."""
+        return list(dict.fromkeys(
+            TrainConfig(input_type=self.inputs[0], cost=self.costs[0], noise=self.noises[0], delta=self.deltas[0], seed=0, steps=self.steps,
+                        profile=self.profile, **(recipe_fields(r) | self.overrides)).robot
+            for r in self.recipes
+        ))
+
     def configs(self) -> list[TrainConfig]:
         """Every run of the grid, ordered by recipe, input, cost, noise, δ, seed."""
         return [
@@ -101,6 +109,8 @@ def parse_shard(text: str | None) -> tuple[int, int]:
         raise ConfigError(f"--shard must be I/N with whole numbers, for example 0/4; got {text!r}") from None
     if count < 1 or not 0 <= index < count:
         raise ConfigError(f"--shard I/N needs 0 <= I < N, got {text!r}")
+    if count > MAX_RUNS:
+        raise ConfigError(f"--shard I/N needs N <= {MAX_RUNS:,} (the largest grid's runs), got {text!r}")
     return index, count
 
 

@@ -322,5 +322,6 @@ def _write_record(path, identity, spec, shard_index, shard_count, configs, store
                 "wall_seconds": wall_seconds,
                 "runs": runs,
             },
+            store.root,
         )
     return runs

@@ -48,7 +48,8 @@ STUBS = [
 
 NASTY = st.one_of(
     st.sampled_from(["nan", "-nan", "inf", "-inf", "-1", "0", "1e400", "-1e400", "1e30", "99999999999999999999999", "", " ", "..", "../..",
-                     "../../etc/passwd", "/", "./..", "a/../../b", "c0", "c9", "U,", ",", ",,", "0/0", "1/0", "3/2", "-1/2", "1.5", "0x10", "½", "∞", "c８"]),
+                     "../../etc/passwd", "/", "./..", "a/../../b", "c0", "c9", "U,", ",", ",,", "0/0", "1/0", "3/2", "-1/2", "1.5", "0x10", "½", "∞", "c８",
+                     "9223372036854775808", "1e9", "10000000", "0,1e200", "1e308,0,0", ",".join(["4096"] * 64), "U,c9,gaussian,nan", "0/1000000"]),
     st.text(max_size=12),
     st.integers(min_value=-(10**30), max_value=10**30).map(str),
     st.floats(allow_nan=True, allow_infinity=True, allow_subnormal=False).map(repr),  # torch flushes denormals process-wide
@@ -125,6 +126,51 @@ def test_bad_command_lines_get_one_line_errors(stubbed, argv):
         assert argv[0] in ("store", "env"), (argv, result.output)
     after = sorted(p.relative_to(stubbed) for p in stubbed.rglob("*"))
     assert after == before, (argv, "wrote files")
+
+
+BEYOND_BOUNDS = [
+    (["train", "--seed", str(2**63)], "--seed must be at most 9223372036854775807"),
+    (["train", "--latency-max", "1e9"], "--latency-max must be at most the episode's length, 4 s"),
+    (["train", "--last-actions", "10000000"], "--last-actions must be at most 800"),
+    (["train", "--last-actions", "30", "--engine", "native"], "--last-actions must be at most 29 with engine native"),
+    (["train", "--actor-hidden", ",".join(["4096"] * 64)], "--actor-hidden takes at most 8 layer sizes"),
+    (["train", "--critic-hidden", "4097"], "--critic-hidden sizes must be between 1 and 4096"),
+    (["train", "--actor-hidden", "64,64,64,64,64,64,64,64", "--engine", "native"], "the native engine needs 1 to 7 hidden layers"),
+    (["train", "--batch-size", "1000000000"], "--batch-size must be at most 100000 (the replay memory's size)"),
+    (["train", "--steps", "1000000001"], "--steps must be at most 1000000000"),
+    (["train", "--steps", "2000000", "--log-all"], "give --log-every 2 or more"),
+    (["train", "--log-every", "99999999999999999999"], "--log-every must be from 1 to 9223372036854775807"),
+    (["train", "--checkpoint-every", str(2**63)], "--checkpoint-every must be from 1 to 9223372036854775807"),
+    (["train", "--action-repeat", "801"], "--action-repeat must be at most 800"),
+    (["train", "--noise-sigma", "1e38"], "--noise-sigma must be at most 1e+06"),
+    (["train", "--reward-scale", "1e7"], "--reward-scale must be at most 1e+06"),
+    (["sweep", "--tests", "0"], "--tests must be between 1 and 1309, got 0"),
+    (["sweep", "--tests", "1310"], "--tests must be between 1 and 1309, got 1310"),
+    (["sweep", "--tests", "400", "--robot", "turtlebot3-burger"], "--tests must be between 1 and 349"),
+    (["sweep", "--seeds", str(2**63 + 1)], "runs, more than 100,000"),
+    (["sweep", "--jobs", "1000000"], "--jobs must be from 1 to 100000"),
+    (["sweep", "--shard", "0/1000000"], "N <= 100,000"),
+    (["sweep", "--batch-size", "1000000000"], "--batch-size must be at most 100000"),
+    (["eval", "--controller", "aicardi", "--tests", "100000"], "--tests must be between 1 and 1309"),
+    (["eval", "latest", "--suite", "robustness", "--tests", "40000"], "--tests of a suite must be at most 32,000"),
+    (["env", "rollout", "--profile", "paper", "--cost", "c1", "--action", "0,1e200", "--json"], "--action components must each be at most 1e+06"),
+    (["env", "rollout", "--seed", str(2**63)], "--seed must be from 0 to 9223372036854775807"),
+    (["report", "--focus", "U,c9,gaussian,nan"], "--focus: unknown cost 'c9'"),
+    (["report", "--focus", "U,c8,gaussian,nan"], "--focus: unknown delta 'nan'"),
+    (["report", "--focus", "X,c8,gaussian,0.8"], "--focus: unknown input type 'X'"),
+    (["report", "--focus", "U,c8,pink,0.8"], "--focus: unknown noise 'pink'"),
+]
+"""Numbers beyond their documented bound, each found to crash or to cost hours or gigabytes before
+it failed: each is refused before the library does any work, with the bound in one error line."""
+
+
+@pytest.mark.parametrize(("argv", "message"), BEYOND_BOUNDS, ids=lambda v: " ".join(v)[:60] if isinstance(v, list) else "")
+def test_numbers_beyond_their_bounds_are_refused_before_any_work(stubbed, argv, message):
+    result = CliRunner().invoke(app, argv)
+    assert result.exit_code == 2, (argv, result.output, repr(result.exception))  # 90: the stubbed library was reached
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], (argv, result.stderr)
+    assert "Traceback" not in result.output and not list(stubbed.rglob("*"))
 
 
 RUN_IDS = st.one_of(st.text(max_size=40), st.text(alphabet=string.ascii_letters + "./-_\\", max_size=40), st.sampled_from(["..", ".", "../x", "x/..", "/etc", "~", "a\x00b"]))
