@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from ddrive.cli import app
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.policy import ActorPolicy
-from ddrive.export.actor import parity_error, parity_states
+from ddrive.export.actor import DeployableActor, allowance_used, allowed_error, parity_error, parity_states, reference_float64
 from ddrive.export.c_format import CFLAGS, HARNESS
 from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
 from ddrive.runs.record import RunRecord
@@ -34,14 +34,28 @@ def exported(request, tmp_path_factory):
     record = RunRecord.read(result.path)
     config = record.train_config
     states = parity_states(2000, seed=1)
-    reference = ActorPolicy(config, load_actor(result.path, record))(states.astype(float))
-    return {"store": store, "run": result, "out": out, "report": json.loads(cli.stdout), "states": states, "reference": reference, "config": config}
+    actor = DeployableActor.from_arrays(result.run_id, config, load_actor(result.path, record))
+    exact = reference_float64(actor, states)  # the exact actor, and what each format may differ from it
+    return {
+        "store": store, "run": result, "out": out, "report": json.loads(cli.stdout), "states": states, "config": config,
+        "exact": exact, "allowed": allowed_error(actor, states, exact),
+    }
 
 
 def _fresh_process(code: str, states: np.ndarray) -> np.ndarray:
     """Run ``code`` in a new interpreter: it reads states from stdin and prints actions as JSON."""
     out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], input=json.dumps(states.tolist()), capture_output=True, text=True, check=True)
     return np.array(json.loads(out.stdout))
+
+
+def _within_the_allowance(actions: np.ndarray, exported) -> bool:
+    """What the export promises of every format: within ``allowed_error`` of the exact actor, on
+    every state and component. Not a fixed distance to the torch actor: where the network cancels
+    large terms, two correct float32 evaluations differ by more than 1e-5. (On an AVX2 CPU, MKL
+    computes torch's 16→2 output layer without fused multiply-adds and onnxruntime with them; on
+    the Ω run here the two are then 1.2e-5 apart, at a state whose float32 bound is 5.3e-4.)"""
+    assert actions.shape == exported["exact"].shape
+    return allowance_used(actions, exported["exact"], exported["allowed"]) <= 1
 
 
 def test_onnx_parity_in_a_fresh_process_without_torch(exported):
@@ -54,7 +68,7 @@ def test_onnx_parity_in_a_fresh_process_without_torch(exported):
         assert "torch" not in sys.modules
     """
     actions = _fresh_process(code, exported["states"])
-    assert parity_error(actions, exported["reference"]) <= 1e-5
+    assert _within_the_allowance(actions, exported)
 
 
 def test_torchscript_parity_in_a_fresh_process(exported):
@@ -67,7 +81,7 @@ def test_torchscript_parity_in_a_fresh_process(exported):
         print(json.dumps(module(states).tolist()))
     """
     actions = _fresh_process(code, exported["states"])
-    assert parity_error(actions, exported["reference"]) <= 1e-5
+    assert _within_the_allowance(actions, exported)
 
 
 def test_c_compiles_warning_free_and_matches(exported, tmp_path):
@@ -78,8 +92,7 @@ def test_c_compiles_warning_free_and_matches(exported, tmp_path):
     text = "\n".join(" ".join(f"{v:.9g}" for v in s) for s in exported["states"])
     out = subprocess.run([str(binary)], input=text, capture_output=True, text=True, check=True).stdout
     actions = np.array([[float(v) for v in line.split()] for line in out.splitlines()])
-    assert actions.shape == exported["reference"].shape
-    assert np.max(np.abs(actions - exported["reference"]) / np.maximum(1, np.abs(exported["reference"]))) <= 1e-4  # vs the float32 torch actor
+    assert _within_the_allowance(actions, exported)
     source = (c_dir / "ddrive_actor.c").read_text()
     assert "static const float W0[" in source and "malloc" not in source
     assert "void ddrive_actor(const float state[3], float action[2])" in (c_dir / "ddrive_actor.h").read_text()
@@ -119,7 +132,9 @@ def test_export_reports_parity_and_the_closed_loop_in_json_and_in_the_manifest(e
         loop = check["closed_loop"]
         assert loop["tests"] == 10 and len(loop["per_test"]) == 10 and loop["max_position_gap_m"] >= 0
         assert loop["same_outcome_tests"] + len(loop["outcome_differences"]) == 10
-    assert report["parity_max_error"]["torchscript"] <= 1e-5 and report["parity_max_error"]["onnx"] <= 1e-5
+    for fmt, check in report["checks"].items():  # the figure reported per format: the distance to torch on the set that used most of its allowance
+        worst = max(check["parity"].values(), key=lambda p: p["allowance_used"])
+        assert report["parity_max_error"][fmt] == worst["max_error_vs_torch"], fmt
     assert all(p["allowance_used"] <= 1 for p in report["torch_parity"].values())  # the torch actor obeys the bound itself
     manifest = json.loads((exported["out"] / "export.json").read_text())
     assert manifest["checks"] == report["checks"] and manifest["torch_one_ulp"] == report["torch_one_ulp"]
@@ -280,7 +295,8 @@ def test_a_policy_that_keeps_correcting_exports_though_its_closed_loop_amplifies
     assert old > 1e-4  # the old check's figure: far above its 1e-6, so it would have refused this model
     loop = report["checks"]["onnx"]["closed_loop"]
     assert loop["max_heading_gap_rad"] > 1e-3 and loop["max_position_gap_m"] > 1e-6 and loop["identical_tests"] < 10
-    assert report["checks"]["onnx"]["parity"]["own_closed_loop"]["max_error_vs_torch"] <= 1e-5
+    assert report["checks"]["onnx"]["parity"]["own_closed_loop"]["allowance_used"] <= 1  # every action that drove its loop is within the allowance ...
+    assert loop["outcome_differences_cause"] in (None, "amplification")  # ... so a different outcome is the amplification's
     assert report["torch_one_ulp"]["max_heading_gap_rad"] > 1e-3  # the torch actor itself, moved by one ulp, drifts as far
 
 
@@ -364,3 +380,33 @@ def test_the_c_check_gives_the_bits_of_the_compiled_export(exported, tmp_path):
         checked = policy(states)
     assert checked.dtype == np.float64 and np.array_equal(checked.astype(np.float32), harness)
     assert np.array_equal(checked, checked.astype(np.float32).astype(np.float64))
+
+
+@pytest.mark.parametrize("op", ["Tanh", "Sin", "Cos"])
+def test_onnxruntime_computes_tanh_sin_and_cos_within_the_bounds_assumption(op):
+    """The float32 bound takes tanh, sin and cos within ELEMENTARY_ULPS ulps (2u·|f| each) on the
+    CPU that runs the model. onnxruntime computes them with its own kernels (MLAS, chosen by the
+    CPU's instruction set), so the assumption is checked where the tests run: on AVX2,
+    onnxruntime 1.32's tanh is within 2.7 of the 8 (5.5 ulps of float32 near |z| = 8.5), sin and
+    cos within 1. Besides, an absolute 1e-33 is allowed, which an action limit below 1000 keeps
+    inside the bound's absolute 1e-30: that tanh is 0 at |z| < 2.4e-36 once torch has turned on
+    flush-to-zero for the process (ddrive's trainer and actor do), and up to 104 ulps (< 1e-42)
+    off at |z| < 2⁻¹²² without it."""
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    from ddrive.export.actor import ELEMENTARY_ULPS, UNIT_ROUNDOFF
+
+    vector = [helper.make_tensor_value_info(name, TensorProto.FLOAT, ["n"]) for name in ("z", "f")]
+    model = helper.make_model(helper.make_graph([helper.make_node(op, ["z"], ["f"])], op, vector[:1], vector[1:]), opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    session = ort.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
+    gen = np.random.default_rng(0)
+    reach = 12.0 if op == "Tanh" else np.pi  # tanh saturates beyond; sin and cos take wrapped headings
+    magnitudes = np.concatenate([gen.uniform(0, reach, 1_000_000), np.exp2(gen.uniform(-150, np.log2(reach), 1_000_000))])
+    z = (magnitudes * gen.choice([-1, 1], len(magnitudes))).astype(np.float32)
+    f = session.run(["f"], {"z": z})[0].astype(np.float64)
+    exact = getattr(np, op.lower())(z.astype(np.float64))
+    assert np.all(np.abs(f - exact) <= ELEMENTARY_ULPS * 2 * UNIT_ROUNDOFF * np.abs(exact) + 1e-33)

@@ -23,7 +23,8 @@ UNIT_ROUNDOFF = 2.0**-24
 """u of float32: a correctly rounded operation is within a relative u of the exact result."""
 ELEMENTARY_ULPS = 8
 """Assumed accuracy of float32 tanh, sin and cos in the runtimes (torch, onnxruntime, libm):
-within this many ulps; each is 1–4 ulps in practice."""
+within this many ulps, an ulp taken as 2u·|value|; each is 1–3 of them in practice (onnxruntime
+1.32's tanh on AVX2: 2.7, i.e. 5.5 ulps of float32; checked by tests/test_export.py)."""
 
 CONTRACT_VERSION = 2
 """The exported models' input/output contract (ONNX ``model_version``): 1 took θ as given;

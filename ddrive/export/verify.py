@@ -1,9 +1,12 @@
 """What an exported model must prove before it is written.
 
-1. **Per-state parity.** On every checked state the model's action equals the torch actor's
-   within ``PARITY_TOLERANCE``: a grid of states inside and beyond the world, the same states
-   with headings turned by whole turns (the model wraps θ itself), every state the run's
-   validation visited, and every state the model's own closed loop visited.
+1. **Per-state parity.** On every checked state the model's action is within ``allowed_error``
+   of the exact actor (its float32 weights in float64): the floor ``PARITY_TOLERANCE``, or the
+   proven float32 rounding bound of that state where it is larger. Not a fixed distance to the
+   torch actor, which is a float32 evaluation too and rounds differently from CPU to CPU. The
+   states: a grid inside and beyond the world, the same states with headings turned by whole
+   turns (the model wraps θ itself), every state the run's validation visited, and every state
+   the model's own closed loop visited.
 2. **Closed-loop agreement.** The model drives the run's validation tests, holding its actions
    for the run's control period as ``ddrive eval`` does; the report gives the largest position
    and heading gap to the torch actor's trajectories over time and each test's outcome.
@@ -11,12 +14,12 @@
 A policy that keeps correcting near the goal amplifies a float32 rounding of its action into
 a different trajectory, so trajectories of two correct models need not agree to the last
 digit. The export therefore refuses a model only for what would mislead its user: a parity
-error above the tolerance on any checked state. Because parity is also checked on every
-state of the model's own closed loop, its trajectory is one the torch actor itself would
-drive with its actions moved by at most the tolerance; an outcome that differs then comes
-from the amplification, and is reported as such. How large that amplification is, is
-measured every time: the torch actor against itself with every action moved by one float32
-ulp (``torch_one_ulp``).
+error above the allowance on any checked state. Because parity is also checked on every
+state of the model's own closed loop, its trajectory is one the exact actor would drive
+with its actions moved by at most the allowance, as the torch actor's is; an outcome that
+differs then comes from the amplification, and is reported as such. How large that
+amplification is, is measured every time: the torch actor against itself with every action
+moved by one float32 ulp (``torch_one_ulp``).
 """
 
 from __future__ import annotations
