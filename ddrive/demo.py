@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 
 from ddrive import rng
-from ddrive.env import RobotSpec
 from ddrive.errors import ConfigError
-from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, distance, start_states_from_uniforms, wrap_heading
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, distance, start_states_from_uniforms, wrap_heading
 from ddrive.rewards import in_goal
+from ddrive.robot_options import RobotOptions
 from ddrive.rollout import constant_policy, rollout
 
 ACTION_MAX = 1e6
@@ -60,16 +60,17 @@ def constant_action_rollout(
     and y lie in the world (on its wall at most) and its θ may be any finite number, wrapped to
     [−π, π); ``seed`` is from 0 to 2**63 − 1. Anything else is a ConfigError, before any step.
     """
-    spec = RobotSpec(input_type=InputType.parse(input_type), cost=cost, delta=delta, profile=Profile.parse(profile))
+    robot = RobotOptions.parse(params, input_type=input_type, cost=cost, delta=delta, profile=profile)
+    spec = robot.spec
     check_action(action)
     if start is None:
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= SEED_MAX:
             raise ConfigError(f"seed must be an integer from 0 to {SEED_MAX} (2**63−1), got {seed!r}")
         uniforms = rng.uniforms(rng.stream_keys([seed], "demo-start"), 0, 3)
-        start_state = start_states_from_uniforms(uniforms, spec.spawn, params)
+        start_state = start_states_from_uniforms(uniforms, spec.spawn, robot.params)
     else:
-        start_state = wrap_heading(check_start(start, params)[None, :])
-    traj = rollout(constant_policy(action), start_state, [spec], steps, params)
+        start_state = wrap_heading(check_start(start, robot.params)[None, :])
+    traj = rollout(constant_policy(action), start_state, [spec], steps, robot.params)
     n = int(traj.lengths[0])
     states = traj.states[0, : n + 1]
     d = distance(states)

@@ -14,10 +14,7 @@ from ddrive.model import (
     DEFAULT_PARAMS,
     DiffDriveParams,
     InputType,
-    Profile,
-    Spawn,
     distance,
-    effective_limits,
     euler_step,
     heading_error,
     outside_world,
@@ -25,7 +22,8 @@ from ddrive.model import (
     to_body,
     wrap_heading,
 )
-from ddrive.rewards import check_cost, check_delta, in_goal, reward
+from ddrive.rewards import in_goal, reward
+from ddrive.robot_options import RobotOptions
 
 ENV_ID = "ddrive/DiffDrive-v0"
 
@@ -99,7 +97,9 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
     ``"bounded"``), ``spawn`` (``"circle"`` or ``"disk"``; ``"circle"``), ``params``
     (a ``DiffDriveParams``), ``render_mode`` (None or ``"rgb_array"``: a top-down drawing of the
     world, the goal region, the robot and its trail, ``RENDER_SIZE`` pixels square, uint8;
-    ``render_fps`` is 1/ΔT, one frame per step), ``normalize_actions`` (False).
+    ``render_fps`` is 1/ΔT, one frame per step), ``normalize_actions`` (False). The robot's
+    options are checked once, into ``env.robot``: a ``ddrive.robot_options.RobotOptions``, its
+    ``spec`` (a ``RobotSpec``) and its ``params``.
 
     ``gym.make_vec("ddrive/DiffDrive-v0", num_envs=N)`` builds ``DiffDriveVectorEnv``, the batched
     NumPy environment the trainers use, with Gymnasium's same-step autoreset.
@@ -123,19 +123,13 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
         normalize_actions: bool = False,
     ) -> None:
-        self.input_type = InputType.parse(input_type)
-        self.cost = check_cost(cost)
-        self.delta = check_delta(delta)
-        self.profile = Profile.parse(profile)
-        self.spawn = Spawn.parse(spawn)
+        self.robot = RobotOptions.parse(params, input_type=input_type, cost=cost, delta=delta, profile=profile, spawn=spawn)
         self.params = params
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise choice_error("render mode", render_mode, [None, *self.metadata["render_modes"]])
         self.render_mode = render_mode
-        self._limits = effective_limits(self.input_type, self.profile, params)
-        self._action_scale = action_scale(self._limits, normalize_actions)
-        self.action_space = action_space(self._limits, normalize_actions)
-        self.observation_space = observation_space(self.input_type, self.profile, params)
+        self._limits = self.robot.limits
+        self._action_scale, self.action_space, self.observation_space = robot_spaces(self.robot, normalize_actions)
         self._state = np.zeros(3)
         self._steps = 0
         self._trail: list[tuple[float, float]] = []
@@ -148,7 +142,7 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ConfigError(f"options['state'] must be 3 finite numbers [θ, x, y], got {options['state']!r}")
             self._state = wrap_heading(state)  # a θ in [−π, π) keeps its bits
         else:
-            self._state = sample_start_states(self.np_random, 1, self.spawn, self.params)[0]
+            self._state = sample_start_states(self.np_random, 1, self.robot.spec.spawn, self.params)[0]
         self._steps = 0
         self._trail = [(float(self._state[1]), float(self._state[2]))]
         return self._observation(), self._info(np.zeros(2))
@@ -159,12 +153,12 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         action = real_actions(action, self.action_space.shape or (2,), "action")
         commanded = check_actions(np.reshape(action, (1, 2)), 1)[0] * self._action_scale
         applied = np.clip(commanded, -self._limits, self._limits)
-        omega_v = to_body(applied, self.input_type, self.params)
+        omega_v = to_body(applied, self.robot.spec.input_type, self.params)
         previous = self._state
         self._state = euler_step(previous, omega_v, self.params.dt)
         self._steps += 1
         self._trail.append((float(self._state[1]), float(self._state[2])))
-        r = float(reward(self.cost, self._state, previous, self.delta, self.params))
+        r = float(reward(self.robot.spec.cost, self._state, previous, self.robot.spec.delta, self.params))
         terminated = bool(outside_world(self._state, self.params))
         truncated = not terminated and self._steps >= self.params.max_episode_steps
         return self._observation(), r, terminated, truncated, self._info(omega_v)
@@ -175,7 +169,7 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
             return None
         from ddrive.render import draw
 
-        return draw(self._state, np.array(self._trail), self.delta, self.params)
+        return draw(self._state, np.array(self._trail), self.robot.spec.delta, self.params)
 
     @property
     def state(self) -> np.ndarray:
@@ -189,7 +183,7 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         return {
             "d": float(distance(self._state)),
             "alpha": float(heading_error(self._state)),
-            "in_goal": bool(in_goal(self._state, self.delta)),
+            "in_goal": bool(in_goal(self._state, self.robot.spec.delta)),
             "omega_v": np.asarray(omega_v, dtype=float),
         }
 
@@ -226,13 +220,19 @@ def action_space(limits: np.ndarray, normalize: bool) -> spaces.Box:
     return spaces.Box(-limits.astype(np.float32), limits.astype(np.float32), dtype=np.float32)
 
 
-def observation_space(input_type: InputType, profile: Profile, params: DiffDriveParams) -> spaces.Box:
+def observation_space(robot: RobotOptions) -> spaces.Box:
     """θ in [−π, π]; x and y within the world and the farthest one step can go past its edge."""
-    limits = effective_limits(input_type, profile, params)
-    speed = limits[1] if input_type is InputType.U else params.wheel_radius * limits[0]
+    limits, params = robot.limits, robot.params
+    speed = limits[1] if robot.spec.input_type is InputType.U else params.wheel_radius * limits[0]
     reach = params.dt * speed if np.isfinite(speed) else np.inf
     high = np.array([np.float32(np.pi), params.x_max + reach, params.y_max + reach], dtype=np.float32)
     return spaces.Box(-high, high, dtype=np.float32)
+
+
+def robot_spaces(robot: RobotOptions, normalize: bool) -> tuple[np.ndarray, spaces.Box, spaces.Box]:
+    """One robot's action scale (``action_scale``), action space and observation space."""
+    limits = robot.limits
+    return action_scale(limits, normalize), action_space(limits, normalize), observation_space(robot)
 
 
 def register_envs() -> None:

@@ -9,17 +9,18 @@ the masks ``info["_final_obs"]`` and ``info["_final_info"]`` (https://farama.org
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ddrive.env import BatchedDiffDrive, RobotSpec
+from ddrive.env import BatchedDiffDrive
 from ddrive.errors import ConfigError
-from ddrive.gym_env import action_scale, action_space, observation_space, real_actions
-from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, Spawn, distance, effective_limits, heading_error, wrap_heading
-from ddrive.rewards import check_cost, check_delta
+from ddrive.gym_env import real_actions, robot_spaces
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, distance, heading_error, wrap_heading
+from ddrive.robot_options import RobotOptions
 
 
 class DiffDriveVectorEnv(VectorEnv):
@@ -41,17 +42,13 @@ class DiffDriveVectorEnv(VectorEnv):
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        robot = RobotOptions.parse(params, input_type=input_type, cost=cost, delta=delta, profile=profile, spawn=spawn)
         if max_episode_steps is not None and max_episode_steps != params.max_episode_steps:
-            from dataclasses import replace
-
-            params = replace(params, max_episode_steps=int(max_episode_steps))
+            robot = replace(robot, params=replace(params, max_episode_steps=int(max_episode_steps)))
         self.num_envs = num_envs
-        self.params = params
-        self.spec_of_robots = RobotSpec(InputType.parse(input_type), check_cost(cost), check_delta(delta), Profile.parse(profile), Spawn.parse(spawn))
-        limits = effective_limits(self.spec_of_robots.input_type, self.spec_of_robots.profile, params)
-        self._scale = action_scale(limits, normalize_actions)
-        self.single_action_space = action_space(limits, normalize_actions)
-        self.single_observation_space = observation_space(self.spec_of_robots.input_type, self.spec_of_robots.profile, params)
+        self.robot = robot
+        self.params = robot.params
+        self._scale, self.single_action_space, self.single_observation_space = robot_spaces(self.robot, normalize_actions)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self._env: BatchedDiffDrive | None = None
@@ -64,7 +61,7 @@ class DiffDriveVectorEnv(VectorEnv):
         seeds = list(seed) if isinstance(seed, list) else [int(seed) + i for i in range(self.num_envs)]
         if len(seeds) != self.num_envs:
             raise ConfigError(f"reset needs one seed or {self.num_envs} seeds, got {len(seeds)}")
-        self._env = BatchedDiffDrive([self.spec_of_robots] * self.num_envs, seeds, self.params)
+        self._env = BatchedDiffDrive([self.robot.spec] * self.num_envs, seeds, self.params)
         given = options.get("state") if options else None
         if given is not None:  # θ outside [−π, π) wrapped into it, as DiffDriveEnv does; finite and shape: checked by reset
             given = np.asarray(given, dtype=float)
@@ -96,5 +93,5 @@ class DiffDriveVectorEnv(VectorEnv):
         every = np.ones(self.num_envs, dtype=bool)
         return {
             "d": distance(state), "_d": every, "alpha": heading_error(state), "_alpha": every,
-            "in_goal": in_goal(state, self.spec_of_robots.delta), "_in_goal": every.copy(), "omega_v": np.asarray(omega_v, dtype=float), "_omega_v": every.copy(),
+            "in_goal": in_goal(state, self.robot.spec.delta), "_in_goal": every.copy(), "omega_v": np.asarray(omega_v, dtype=float), "_omega_v": every.copy(),
         }

@@ -11,6 +11,7 @@ from typing import Any
 from ddrive.errors import BusyError, CorruptArtifactError, NotFoundError
 from ddrive.runs.record import DONE, FAILED, RunRecord
 from ddrive.store import RUN_FILE, TEMP_MARK, Store, planted_links, read_verified, remove_temp_files, run_lock, sha256_file
+from ddrive.untrusted import check_inside
 
 log = logging.getLogger("ddrive")
 
@@ -182,9 +183,17 @@ def run_problems(folder: Path, record: RunRecord) -> list[dict[str, str]]:
     """Every file the record vouches for (gc forgets a finished run's checkpoint when it deletes
     it) that is missing or does not match its checksum."""
     problems = []
+    sizes = {relative: a.bytes for relative, a in record.artifacts.items()}
     for relative, sha256 in sorted(record.checked_files().items()):
         path = folder / relative
-        if path.is_symlink() or (path.exists() and not path.is_file()):
+        try:
+            check_inside(folder, path)
+        except CorruptArtifactError as error:
+            problems.append({"run_id": record.run_id, "file": str(path), "problem": str(error)})
+            continue
+        if relative in sizes and path.is_file() and not path.is_symlink() and path.stat().st_size != sizes[relative]:
+            problems.append({"run_id": record.run_id, "file": str(path), "problem": "size differs from its record"})
+        elif path.is_symlink() or (path.exists() and not path.is_file()):
             problems.append({"run_id": record.run_id, "file": str(path), "problem": "not a regular file; refused"})
         elif not path.is_file():
             problems.append({"run_id": record.run_id, "file": str(path), "problem": "missing"})
@@ -251,7 +260,10 @@ def drop_checkpoints(folder: Path, record: RunRecord) -> int:
         checkpoints.unlink()
     elif checkpoints.is_dir():
         freed = _size(checkpoints)
-        shutil.rmtree(checkpoints, ignore_errors=True)
+        try:
+            shutil.rmtree(checkpoints, ignore_errors=True)
+        except RecursionError:
+            raise CorruptArtifactError(f"{checkpoints} nests deeper than ddrive ever makes; left alone") from None
     record.checkpoint = None
     record.write(folder)
     return freed

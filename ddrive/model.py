@@ -55,6 +55,10 @@ class Spawn(StrEnum):
             raise choice_error("spawn", value, [s.value for s in cls]) from None
 
 
+MAX_EPISODE_STEPS = 1_000_000
+"""An hour and a half of 5 ms steps: far beyond any parking episode, and what a rollout's arrays can hold."""
+
+
 @dataclass(frozen=True)
 class DiffDriveParams:
     """Physical and episode parameters (Mini Tracker MTV3, SPEC §1 and §3)."""
@@ -85,8 +89,8 @@ class DiffDriveParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be a finite number > 0, got {value!r}")
-        if self.max_episode_steps < 1:
-            raise ConfigError(f"max_episode_steps must be >= 1, got {self.max_episode_steps!r}")
+        if isinstance(self.max_episode_steps, bool) or not isinstance(self.max_episode_steps, int) or not 1 <= self.max_episode_steps <= MAX_EPISODE_STEPS:
+            raise ConfigError(f"max_episode_steps must be a whole number from 1 to {MAX_EPISODE_STEPS}, got {self.max_episode_steps!r}")
         if self.wheel_speed_max is not None and not (math.isfinite(self.wheel_speed_max) and self.wheel_speed_max > 0):
             raise ConfigError(f"wheel_speed_max must be a finite number > 0, got {self.wheel_speed_max!r}")
 

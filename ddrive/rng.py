@@ -10,7 +10,9 @@ draw alone, and lets a resumed run continue a stream without saving generator st
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 import numpy as np
 
@@ -69,39 +71,48 @@ def _box_muller(u: np.ndarray, n: int) -> np.ndarray:
 
 
 BlockFn = Callable[[np.ndarray, int, int, int], np.ndarray]
-_uniform_blocks_fn: BlockFn | None = None
-
-
-def use_uniform_blocks(fn: BlockFn | None) -> None:
-    """Compute ``uniform_blocks`` with ``fn`` (None: NumPy), which must give the same bits: the
-    native engine installs its C version this way, after checking it (``ddrive.ddpg.native.uniforms``)."""
-    global _uniform_blocks_fn
-    _uniform_blocks_fn = fn
-
-
-def uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarray:
-    """``uniforms(keys, c, n)`` for the counters c = first … first + count − 1 at once, shape (count, len(keys), n)."""
-    if _uniform_blocks_fn is not None:
-        return _uniform_blocks_fn(keys, first, count, n)
-    return numpy_uniform_blocks(keys, first, count, n)
+"""A function with ``numpy_uniform_blocks``'s arguments and bits (the native engine's is in C)."""
 
 
 def numpy_uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarray:
-    """``uniform_blocks`` in NumPy."""
+    """``uniforms(keys, c, n)`` for the counters c = first … first + count − 1 at once, shape (count, len(keys), n), in NumPy."""
     keys = np.asarray(keys, dtype=np.uint64)
     position = (np.uint64(int(first) * n) + np.arange(1, count * n + 1, dtype=np.uint64)).reshape(count, 1, n)
     with np.errstate(over="ignore"):
         return _unit_floats(_mix64(keys[None, :, None] + position * _GOLDEN))
 
 
+_blocks: ContextVar[BlockFn] = ContextVar("ddrive.rng.uniform_blocks", default=numpy_uniform_blocks)
+
+
+def uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarray:
+    """``numpy_uniform_blocks``, computed by NumPy or, inside ``drawing_with(fn)``, by ``fn``."""
+    return _blocks.get()(keys, first, count, n)
+
+
+@contextmanager
+def drawing_with(blocks: BlockFn) -> Iterator[None]:
+    """Compute ``uniform_blocks`` with ``blocks`` (which must give NumPy's bits) inside this
+    block, in this thread alone. A population trainer draws with its engine's function while it
+    runs (``ddrive.ddpg.engines.EngineParts.uniform_blocks``); every draw before, after or
+    beside it stays NumPy's, so training a population changes nothing for later code."""
+    token = _blocks.set(blocks)
+    try:
+        yield
+    finally:
+        _blocks.reset(token)
+
+
 class StepDraws:
     """The draws of width ``n`` of many streams at consecutive counters (one counter a training
     step), made ``block`` counters at a time: ``at(c)`` is exactly ``uniforms(keys, c, n)``, or
     ``normals(keys, c, n)`` with ``normal``, at a fraction of the per-call cost. A pure cache: it
-    holds no state that a resumed run would need. The arrays it returns are read-only views."""
+    holds no state that a resumed run would need. The arrays it returns are read-only views.
+    Its uniforms are computed by ``blocks`` (the same bits), else by ``uniform_blocks``."""
 
-    def __init__(self, keys: np.ndarray, n: int, normal: bool = False, block: int = 32) -> None:
+    def __init__(self, keys: np.ndarray, n: int, normal: bool = False, block: int = 32, blocks: BlockFn | None = None) -> None:
         self.keys, self.n, self.normal, self.block = np.asarray(keys, dtype=np.uint64), n, normal, block
+        self.blocks = blocks or uniform_blocks
         self._first, self._draws = 0, np.zeros((0, len(self.keys), n))
 
     def at(self, counter: int) -> np.ndarray:
@@ -110,8 +121,8 @@ class StepDraws:
         if not 0 <= offset < len(self._draws):
             self._first, offset = counter, 0
             if self.normal:
-                self._draws = _box_muller(uniform_blocks(self.keys, counter, self.block, 2 * ((self.n + 1) // 2)), self.n)
+                self._draws = _box_muller(self.blocks(self.keys, counter, self.block, 2 * ((self.n + 1) // 2)), self.n)
             else:
-                self._draws = uniform_blocks(self.keys, counter, self.block, self.n)
+                self._draws = self.blocks(self.keys, counter, self.block, self.n)
             self._draws.flags.writeable = False
         return self._draws[offset]

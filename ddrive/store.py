@@ -25,8 +25,8 @@ import os
 import re
 import stat
 import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ from ddrive.errors import (
     NotFoundError,
     WriteError,
 )
-from ddrive.untrusted import MAX_RECORD_BYTES, check_inside, read_json, read_regular
+from ddrive.untrusted import MAX_RECORD_BYTES, check_inside, read_json, read_regular, walk
 
 RUN_FILE = "run.json"
 LAYOUT_FILE = "foxglove-layout.json"
@@ -129,13 +129,14 @@ def remove_temp_files(folder: Path, pattern: str = "*") -> list[tuple[Path, int]
     removed: list[tuple[Path, int]] = []
     if folder.is_symlink() or not folder.is_dir():
         return removed  # never walk into a link: its target is not the store's
-    for parent, _, names in os.walk(folder, followlinks=False):
-        for name in fnmatch.filter(names, f".{pattern}{TEMP_MARK}*"):
-            temp = Path(parent) / name
-            info = temp.lstat()
-            if stat.S_ISREG(info.st_mode):
-                removed.append((temp, info.st_size))
+    try:
+        for parent, entry in walk(folder, MAX_WALK):
+            if fnmatch.fnmatch(entry.name, f".{pattern}{TEMP_MARK}*") and entry.is_file(follow_symlinks=False):
+                temp = parent / entry.name
+                removed.append((temp, entry.stat(follow_symlinks=False).st_size))
                 temp.unlink(missing_ok=True)
+    except CorruptArtifactError as error:
+        log.warning("%s; its temporary files are left alone", error)
     return removed
 
 
@@ -165,6 +166,11 @@ class Store:
         folder = self.runs_dir / check_run_id(run_id)
         check_inside(self.root, folder / RUN_FILE)
         return folder
+
+    def folder(self, name: str) -> Path:
+        """``<store>/<name>`` for ddrive's own folders (report, exports, sweeps, index); one that
+        is a symlink is CorruptArtifactError, so nothing is written through it."""
+        return check_inside(self.root, self.root / name / "x").parent
 
     def run_folders(self) -> tuple[list[Path], list[Path]]:
         """The real folders under ``runs/`` (whatever their state), and the entries that are
@@ -235,6 +241,8 @@ class Store:
             except (CorruptArtifactError, NotFoundError):
                 continue
             key = record.get("updated", "")
+            if not isinstance(key, str):
+                continue  # not a record ddrive wrote; RunRecord.read says why
             if best is None or key > best[0]:
                 best = (key, folder)
         if best is None:
@@ -281,7 +289,7 @@ def read_verified(path: Path, sha256: str, limit: int = MAX_ARTIFACT_BYTES) -> b
     """The file's bytes if they match ``sha256``; a missing or different file, or one that is no
     regular file or is larger than ``limit``, is CorruptArtifactError."""
     try:
-        data = read_regular(path, limit)
+        data = read_regular(path, limit, exact=limit != MAX_ARTIFACT_BYTES)
     except FileNotFoundError:
         raise CorruptArtifactError(f"{path} is missing") from None
     if hashlib.sha256(data).hexdigest() != sha256:
@@ -299,17 +307,14 @@ def planted_links(folder: Path) -> list[Path]:
     if it is a link; the search stops after MAX_WALK entries."""
     if folder.is_symlink():
         return [folder]
-    found, seen = [], 0
-    for parent, dirs, names in os.walk(folder, followlinks=False):
-        for name in [*dirs, *names]:
-            seen += 1
-            entry = Path(parent) / name
-            mode = entry.lstat().st_mode
+    found = []
+    try:
+        for parent, entry in walk(folder, MAX_WALK):
+            mode = entry.stat(follow_symlinks=False).st_mode
             if stat.S_ISLNK(mode) or not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
-                found.append(entry)
-        if seen > MAX_WALK:
-            found.append(Path(parent) / f"(more than {MAX_WALK} entries)")
-            break
+                found.append(parent / entry.name)
+    except CorruptArtifactError:
+        found.append(folder)  # more entries or deeper folders than ddrive ever makes
     return found
 
 
@@ -337,6 +342,25 @@ def run_lock(folder: Path, wait: bool = False) -> Iterator[None]:
     """Hold the run's lock; if another process holds it, raise BusyError (or, with ``wait``, wait for it)."""
     with file_lock(folder / LOCK_FILE, wait, f"run {folder.name}"):
         yield
+
+
+@contextmanager
+def lock_runs(folders: Sequence[Path], skip_busy: bool = False) -> Iterator[list[bool]]:
+    """Hold the lock of every run of ``folders`` until the block ends, and yield, folder by
+    folder, whether it is held. A run another process holds raises BusyError (no lock is kept),
+    or with ``skip_busy`` is left to that process: False in its place."""
+    with ExitStack() as locks:
+        held = []
+        for folder in folders:
+            try:
+                locks.enter_context(run_lock(folder))
+            except BusyError:
+                if not skip_busy:
+                    raise
+                held.append(False)
+            else:
+                held.append(True)
+        yield held
 
 
 @contextmanager

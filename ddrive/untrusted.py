@@ -18,6 +18,7 @@ import json
 import math
 import os
 import stat
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -32,11 +33,13 @@ MAX_INT_DIGITS = 19
 INT64_MAX = 2**63 - 1
 
 
-def read_regular(path: Path, limit: int) -> bytes:
-    """The bytes of ``path`` if it is a regular file (not a symlink) of at most ``limit`` bytes.
+def read_regular(path: Path, limit: int, exact: bool = False) -> bytes:
+    """The bytes of ``path`` if it is a regular file (not a symlink) of at most ``limit`` bytes
+    (with ``exact``, of exactly ``limit``: an artifact's recorded size).
 
     A missing file raises FileNotFoundError (the caller knows whether that is damage); a symlink,
-    FIFO, device or folder, or a file over the limit, is CorruptArtifactError. Opening never blocks.
+    FIFO, device or folder, or a file of another size, is CorruptArtifactError. Opening never
+    blocks, and the file is read into one buffer of its size, never more than ``limit``.
     """
     flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
     try:
@@ -53,21 +56,23 @@ def read_regular(path: Path, limit: int) -> bytes:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             raise CorruptArtifactError(f"{path} is not a regular file; refused")
-        if info.st_size > limit:
-            raise CorruptArtifactError(f"{path} holds {info.st_size} bytes, more than the {limit} it may; refused")
-        chunks, left = [], limit + 1
-        while left > 0:
-            chunk = os.read(fd, min(left, 1 << 20))
-            if not chunk:
+        if info.st_size > limit or (exact and info.st_size != limit):
+            expected = f"the {limit} its record gives" if exact else f"more than the {limit} it may"
+            raise CorruptArtifactError(f"{path} holds {info.st_size} bytes, {expected}; refused")
+        buffer = bytearray(info.st_size + 1)
+        view, filled = memoryview(buffer), 0
+        while filled < len(buffer):
+            got = os.readv(fd, [view[filled:]])
+            if not got:
                 break
-            chunks.append(chunk)
-            left -= len(chunk)
-        data = b"".join(chunks)
+            filled += got
     finally:
         os.close(fd)
-    if len(data) > limit:
-        raise CorruptArtifactError(f"{path} grew past the {limit} bytes it may hold while it was read; refused")
-    return data
+    if filled != info.st_size:
+        raise CorruptArtifactError(f"{path} changed size while it was read; refused")
+    del view
+    del buffer[filled:]
+    return bytes(buffer)
 
 
 def parse_json(data: bytes, path: Path | str) -> Any:
@@ -110,6 +115,30 @@ def check_inside(root: Path, path: Path) -> Path:
         if current.is_symlink():
             raise CorruptArtifactError(f"{current} is a symbolic link; ddrive never writes or deletes through one")
     return path
+
+
+MAX_DEPTH = 64
+"""Folders below a run folder: ddrive makes one level (train/, eval/, checkpoints/)."""
+
+
+def walk(folder: Path, limit: int) -> Iterator[tuple[Path, os.DirEntry[str]]]:
+    """(parent, entry) of every entry below ``folder``, without following links or recursing in
+    Python: at most ``limit`` entries and MAX_DEPTH levels, past which it is CorruptArtifactError."""
+    pending, seen = [(folder, 0)], 0
+    while pending:
+        parent, depth = pending.pop()
+        try:
+            listing = os.scandir(parent)
+        except (FileNotFoundError, NotADirectoryError):
+            continue  # not there (yet), or gone meanwhile: nothing below it
+        with listing as entries:
+            for entry in entries:
+                seen += 1
+                if seen > limit or depth >= MAX_DEPTH:
+                    raise CorruptArtifactError(f"{folder} holds more than {limit} entries or {MAX_DEPTH} levels of folders, which ddrive never makes; refused")
+                yield parent, entry
+                if entry.is_dir(follow_symlinks=False):
+                    pending.append((Path(entry.path), depth + 1))
 
 
 class _Refused(ValueError):

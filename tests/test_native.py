@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 from ddrive.cli import app
 from ddrive.ddpg import native
 from ddrive.ddpg.config import TrainConfig
+from ddrive.ddpg.native import build, update
 from ddrive.ddpg.policy import features
 from ddrive.ddpg.recipes import recipe_fields
 from ddrive.ddpg.trainer import PopulationTrainer
@@ -119,13 +120,13 @@ def test_a_forced_path_must_be_one_this_cpu_runs(tmp_path, monkeypatch):
         assert result.exit_code == 2 and "Traceback" not in result.output
         assert "DDRIVE_NATIVE_ISA='sse9' is not a path of the native engine; use one of avx512, avx2, generic" in result.output
         # A CPU without AVX2 or AVX-512 (an ARM64 one, or an old x86): only the generic path, chosen by itself.
-        monkeypatch.setattr(native, "_cpu_bits", functools.cache(lambda: 0))
+        monkeypatch.setattr(build, "_cpu_bits", functools.cache(lambda: 0))
         monkeypatch.setenv(native.ISA_VARIABLE, "avx512")
         with pytest.raises(native.NativeEngineError, match="this CPU cannot run the avx512 path; it runs generic"):
             native.library()
         monkeypatch.delenv(native.ISA_VARIABLE)
         assert native.runnable_isas() == ("generic",) and native.selected_isa() == "generic"
-        assert native.isa_flags("generic") == ()  # plain C: the C library's fmaf, no FMA instructions assumed
+        assert build.isa_flags("generic") == ()  # plain C: the C library's fmaf, no FMA instructions assumed
     finally:
         native.clear_caches()
 
@@ -172,13 +173,13 @@ def test_the_paper_tables_warn_when_a_store_mixes_engines(tmp_path, caplog):
 @requires_native
 def test_a_damaged_cached_kernel_is_built_again(tmp_path, monkeypatch):
     monkeypatch.setenv("DDRIVE_NATIVE_CACHE", str(tmp_path))
-    path = native.library_path(native._compiler())
+    path = update.library_path(build.compiler())
     path.write_bytes(b"not a shared library")
-    native._library.cache_clear()
+    update._library.cache_clear()
     try:
         assert native.library().ddpg_update is not None
     finally:
-        native._library.cache_clear()
+        update._library.cache_clear()
     assert path.read_bytes()[:4] == b"\x7fELF" and path.name in [p.name for p in tmp_path.iterdir()]
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file left
 
@@ -222,11 +223,11 @@ def _arm64_compiler() -> list[str] | None:
 def test_the_generic_path_and_the_step_helpers_compile_for_arm64(tmp_path):
     compiler = _arm64_compiler()
     assert compiler is not None
-    for name, flags in (("ddpg_update-generic", native._kernel_flags("generic")), ("held_steps", ()), ("act", ()), ("uniforms", ())):
-        source = native.HERE / ("ddpg_update.c" if name.startswith("ddpg") else f"{name}.c")
+    for name, flags in (("ddpg_update-generic", update.kernel_flags("generic")), ("held_steps", ()), ("act", ()), ("uniforms", ())):
+        source = build.HERE / ("ddpg_update.c" if name.startswith("ddpg") else f"{name}.c")
         flags = tuple(f for f in flags if f != "-mfma")  # ARM64 has fused multiply-add in its base instruction set
         out = tmp_path / f"{name}.so"
-        done = subprocess.run([*compiler, *native.BASE_FLAGS, *flags, "-Wall", "-Werror", "-o", str(out), str(source), "-lm"], capture_output=True, text=True)
+        done = subprocess.run([*compiler, *build.BASE_FLAGS, *flags, "-Wall", "-Werror", "-o", str(out), str(source), "-lm"], capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
         header = out.read_bytes()[:20]
         assert header[:4] == b"\x7fELF" and int.from_bytes(header[18:20], "little") == 183  # EM_AARCH64

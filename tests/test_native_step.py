@@ -63,7 +63,7 @@ def test_the_c_actor_is_used_only_where_torch_sums_in_order():
     from ddrive.ddpg.native.act import actor_for
 
     def native_actor(**fields):
-        return PopulationTrainer([TrainConfig(steps=200, engine="native", **fields)])._native_actor
+        return PopulationTrainer([TrainConfig(steps=200, engine="native", **fields)]).parts.act
 
     assert native_actor(**recipe_fields("parking+relnoise+td3")) is not None
     assert native_actor(**recipe_fields("recommended")) is not None  # the last actions widen the input to 7
@@ -81,7 +81,7 @@ def test_where_the_c_actor_would_differ_from_torch_the_engine_keeps_torchs(monke
     monkeypatch.setattr(act.NativeActor, "linear", lambda self, obs: torch.nextafter(exact(self, obs), torch.tensor(np.inf)))
     with caplog.at_level(logging.WARNING, logger="ddrive"):
         trainer = PopulationTrainer([TrainConfig(**recipe_fields("parking"), steps=300, engine="native")])
-    assert trainer._native_actor is None
+    assert trainer.parts.act is None
     assert "acts with torch: its C actor gave another linear output than torch in round 0 of the probe" in caplog.text
     trainer.run()  # and trains with torch's actor
 
@@ -116,17 +116,18 @@ def test_the_update_reading_the_replay_in_place_equals_the_update_on_copied_rows
     assert not torch.equal(in_place.nets.critic, _filled(configs).nets.critic)  # the updates did something
 
 
-def test_c_uniform_blocks_are_numpys(monkeypatch):
+def test_c_uniform_blocks_are_numpys():
     from ddrive.ddpg.native import uniforms
 
     gen = np.random.default_rng(5)
     keys = gen.integers(0, 2**63, 9, dtype=np.uint64) * np.uint64(2) + np.uint64(1)
     for first, count, n in ((0, 1, 1), (3, 32, 64), (2**45 + 11, 5, 3), (999, 64, 2)):
         assert uniforms.uniform_blocks(keys, first, count, n).tobytes() == rng.numpy_uniform_blocks(keys, first, count, n).tobytes()
-    monkeypatch.setattr(rng, "_uniform_blocks_fn", None)
-    assert uniforms.install() and rng._uniform_blocks_fn is uniforms.uniform_blocks
-    draws = rng.StepDraws(keys, 6, normal=True)
+    assert uniforms.checked_uniform_blocks() is uniforms.uniform_blocks
+    draws = rng.StepDraws(keys, 6, normal=True, blocks=uniforms.uniform_blocks)
     assert draws.at(70).tobytes() == rng.normals(keys, 70, 6).tobytes()  # the C uniforms under NumPy's normals
+    with rng.drawing_with(uniforms.uniform_blocks):
+        assert rng.StepDraws(keys, 5).at(3).tobytes() == rng.uniforms(keys, 3, 5).tobytes()
 
 
 def test_annealed_sigma_in_blocks_equals_each_step_alone():

@@ -174,6 +174,7 @@ def test_sincos_features_are_continuous_where_theta_wraps():
 
 def test_a_sincos_run_trains_and_exports_in_every_format_taking_the_raw_state(tmp_path):
     from ddrive.ddpg.policy import ActorPolicy
+    from ddrive.export.actor import DeployableActor, allowance_used, allowed_error, reference_float64
     from ddrive.export.exporter import export_run
     from ddrive.export.onnx_format import OnnxPolicy
     from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
@@ -191,11 +192,13 @@ def test_a_sincos_run_trains_and_exports_in_every_format_taking_the_raw_state(tm
     assert stored == direct  # the store validates the sincos actor exactly as the actor validates itself
     exported = export_run(result.run_id, store, ["onnx", "torchscript", "c"], tmp_path / "export")
     assert set(exported.checks) == {"onnx", "torchscript", "c"} and all(check.passed for check in exported.checks.values())
-    assert exported.parity["onnx"] <= 1e-5 and exported.parity["torchscript"] <= 1e-5
     onnx = OnnxPolicy((tmp_path / "export" / "actor.onnx").read_bytes())
     states = np.array([[math.pi, 0.4, -0.2], [-math.pi, 0.4, -0.2], [0.5, -1.0, 0.3]])
-    torch_actions = ActorPolicy(config, load_actor(result.path, RunRecord.read(result.path)))(states)
-    np.testing.assert_allclose(onnx(states), torch_actions, rtol=1e-5, atol=1e-5)
+    arrays = load_actor(result.path, RunRecord.read(result.path))
+    actor = DeployableActor.from_arrays(result.run_id, config, arrays)
+    exact = reference_float64(actor, states)  # the float32 weights in float64; any float32 evaluation is within the proven bound
+    assert allowance_used(onnx(states), exact, allowed_error(actor, states, exact)) <= 1
+    assert allowance_used(ActorPolicy(config, arrays)(states), exact, allowed_error(actor, states, exact)) <= 1
     np.testing.assert_allclose(onnx(states[:1]), onnx(states[1:2]), rtol=1e-5, atol=1e-5)  # continuous through ±π
 
 
@@ -247,18 +250,19 @@ def test_td3_members_learn_alone_what_they_learn_together_and_resume_exactly():
 
 
 def test_the_recipe_report_groups_older_spellings_with_their_recipe_and_keeps_budgets_apart():
-    from pathlib import Path
-
-    from ddrive.report.recipes import _key, _Run, curve_rows
+    from ddrive.report.recipes import curve_rows, group_key, recipe_label
+    from ddrive.runs.record import RunRecord
 
     def run(recipe, steps, seed=0, **more):
         config = {"recipe": recipe, "input_type": "U", "cost": "c8", "noise": "gaussian", "delta": 1.0, "steps": steps, "seed": seed, **more}
-        return _Run(f"{recipe}-{steps}-{seed}", Path("."), config, {}, 0.0)
+        return RunRecord(f"{recipe}-{steps}-{seed}", "0" * 64, config, {})
 
-    assert _key(run("paper+floor+anneal+repeat+scale", 160_000)) == _key(run("parking", 160_000))
-    assert _key(run("parking", 160_000, engine="torch")) == _key(run("parking", 160_000))
-    assert _key(run("parking", 160_000, engine="native"))[0] == "parking@native"
-    assert _key(run("paper+floor+relnoise+anneal+repeat+scale+td3", 1))[0] == "parking+relnoise+td3"
-    assert _key(run("parking", 160_000)) != _key(run("parking", 320_000))
+    assert group_key(run("paper+floor+anneal+repeat+scale", 160_000)) == group_key(run("parking", 160_000))
+    assert group_key(run("parking", 160_000, engine="torch")) == group_key(run("parking", 160_000))
+    assert group_key(run("parking", 160_000, engine="native"))[0] == "parking@native"
+    assert group_key(run("paper+floor+relnoise+anneal+repeat+scale+td3", 1))[0] == "parking+relnoise+td3"
+    assert group_key(run("parking", 160_000)) != group_key(run("parking", 320_000))
+    burger = run("parking", 1, engine="native", robot_preset="turtlebot3-burger")
+    assert recipe_label(burger) == "parking@native [turtlebot3-burger]" and recipe_label(burger, robot=False) == "parking@native"
     rows = [{"input_type": "U", "recipe": f"r{i}", "success_rate": i / 10} for i in range(9)] + [{"input_type": "U", "recipe": "paper", "success_rate": 0.0}]
     assert [r["recipe"] for r in curve_rows(rows, "U")] == ["r8", "r7", "r6", "r5", "r4", "r3", "paper"]

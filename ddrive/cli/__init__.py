@@ -7,6 +7,7 @@ stays fast. ``ErrorBoundaryGroup`` is the one place where library errors become 
 from __future__ import annotations
 
 import errno
+import logging
 from typing import cast
 
 import typer
@@ -15,9 +16,20 @@ from typer.core import TyperGroup
 from ddrive.errors import DDriveError
 
 
+def printable(text: str) -> str:
+    """``text`` with every control character (C0, DEL, C1: what moves a terminal's cursor or
+    forges a line) shown as ``\\xNN``: messages may quote a store's files, which are untrusted."""
+    return "".join(ch if ch == "\n" or not (ord(ch) < 32 or 127 <= ord(ch) < 160) else f"\\x{ord(ch):02x}" for ch in text)
+
+
+class _PrintableFormatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return printable(super().format(record)).replace("\n", " ")
+
+
 def _fail(message: str, code: int) -> typer.Exit:
     """Print a one-line error to stderr and return the Exit to raise."""
-    first_line = " ".join(message.split())
+    first_line = printable(" ".join(message.split()))
     typer.echo(f"error: {first_line}", err=True)
     return typer.Exit(code)
 
@@ -103,10 +115,8 @@ _register_commands()
 
 def main() -> None:
     """Console-script entry point: library warnings go to stderr as ``warning: …`` lines."""
-    import logging
-
     handler = logging.StreamHandler()
-    handler.setFormatter(logging.Formatter("warning: %(message)s"))
+    handler.setFormatter(_PrintableFormatter("warning: %(message)s"))
     logger = logging.getLogger("ddrive")
     logger.addHandler(handler)
     logger.setLevel(logging.WARNING)

@@ -32,7 +32,7 @@ def report(
         from ddrive.report.rewards import build_reward_report
 
         root = Store(store)
-        target = out or root.root / "report"
+        target = out or root.folder("report")
         study = build_reward_report(root, target)
         if json_output:
             print_json(study)
@@ -44,7 +44,7 @@ def report(
         from ddrive.report.recipes import build_recipe_report
 
         root = Store(store)
-        target = out or root.root / "report"
+        target = out or root.folder("report")
         summary = build_recipe_report(root, target, controller)
         if json_output:
             print_json(summary)
@@ -53,7 +53,7 @@ def report(
         return
     focus_config = parse_focus(focus)
     root = Store(store)
-    result = build_report(root, out or root.root / "report", where or [], focus_config, controller)
+    result = build_report(root, out or root.folder("report"), where or [], focus_config, controller)
     if json_output:
         print_json(result.to_dict())
         return

@@ -61,6 +61,7 @@ def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption =
     """Check every run record and every checksum; exit 4 if anything is damaged."""
     from rich.markup import escape
 
+    from ddrive.cli import printable
     from ddrive.cli.common import print_json, stderr_console
     from ddrive.errors import CorruptArtifactError
     from ddrive.inventory import verify_store
@@ -71,7 +72,7 @@ def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption =
         print_json(report.to_dict())
     else:
         for p in report.problems:
-            stderr_console.print(escape(f"{p['file']}: {p['problem']}"))
+            stderr_console.print(escape(printable(f"{p['file']}: {p['problem']}")))
         skipped = f"; {len(report.busy)} runs in use by another process skipped" if report.busy else ""
         making = f"; {len(report.in_progress)} runs being created" if report.in_progress else ""
         stderr_console.print(escape(f"{report.runs} runs, {report.files} files checked, {len(report.problems)} problems{skipped}{making}"))

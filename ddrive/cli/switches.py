@@ -12,13 +12,13 @@ from __future__ import annotations
 import functools
 import inspect
 from collections.abc import Callable
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import dataclass
 from enum import Enum
 from typing import Annotated, Any
 
 import typer
 
-from ddrive.ddpg.config import ENGINES, HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX, OBSERVATIONS, STEPS_MAX, TrainConfig, last_actions_bounds
+from ddrive.ddpg.config import ENGINES, FIELD_DEFAULTS, HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX, OBSERVATIONS, STEPS_MAX, TrainConfig, last_actions_bounds
 from ddrive.ddpg.engines import ENGINES as ENGINE_DECLARATIONS
 from ddrive.ddpg.recipes import NAMED, RECOMMENDED, RECOMMENDED_COST, SWITCHES
 from ddrive.errors import ConfigError
@@ -94,8 +94,7 @@ def _shown(value: Any) -> str:
     return ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
 
 
-_PAPER = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
-_PAPER["noise_sigma"] = "1 for gaussian, 0.5 for ou"
+_PAPER = FIELD_DEFAULTS | {"noise_sigma": "1 for gaussian, 0.5 for ou"}
 
 FLOAT_SWITCH_MAX = 1e6
 """The bound of the σs, noise clips and reward scale, which TrainConfig leaves unbounded (a library run

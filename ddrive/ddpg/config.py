@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from typing import Any
 
 from ddrive.ddpg.engines import ENGINES as ENGINE_DECLARATIONS
@@ -34,7 +34,7 @@ HIDDEN_WIDTH_MAX = 4096
 network, of which a run holds four (the network, its target and two Adam moments)."""
 REPLAY_BYTES_MAX = 2**31
 """The most bytes of one run's replay memory, ``memory_size`` rows of float32 transitions."""
-NATIVE_INPUT_MAX = 64
+NATIVE_INPUT_MAX = ENGINE_DECLARATIONS["native"].input_max
 """The native kernel's widest layer, its inputs included (``MAXW`` in ``native/ddpg_update.c``):
 the critic's input, the features and the action, must fit in it."""
 _OBS_DIM, _ACTION_DIM = 3, 2  # as ddrive.ddpg.replay (imported by it, so not imported here)
@@ -49,19 +49,21 @@ def replay_row_floats(last_actions: int) -> int:
 
 def last_actions_bounds(memory_size: int, max_episode_steps: int, observation: str = "raw") -> dict[str, int]:
     """What bounds the last actions a run may observe: an episode's steps (older ones are always
-    zeros), a replay memory of ``memory_size`` rows within ``REPLAY_BYTES_MAX``, and for the native
-    engine a critic input (features and action) within ``NATIVE_INPUT_MAX``."""
+    zeros), a replay memory of ``memory_size`` rows within ``REPLAY_BYTES_MAX``, and, under the name
+    of each engine with an ``input_max`` (``native``), a critic input (features, last actions and
+    action) within it."""
+    features = _FEATURES.get(observation, _OBS_DIM + 1)
     return {
         "episode": max_episode_steps,
         "replay": max(0, (REPLAY_BYTES_MAX // (4 * max(memory_size, 1)) - replay_row_floats(0)) // (2 * _ACTION_DIM)),
-        "native": (NATIVE_INPUT_MAX - _FEATURES.get(observation, _OBS_DIM + 1) - _ACTION_DIM) // _ACTION_DIM,
+        **{name: (e.input_max - features - _ACTION_DIM) // _ACTION_DIM for name, e in ENGINE_DECLARATIONS.items() if e.input_max is not None},
     }
 
 
 def last_actions_max(memory_size: int, max_episode_steps: int, engine: str = "torch", observation: str = "raw") -> int:
     """The most last actions a run of this engine may observe (``last_actions_bounds``)."""
     bounds = last_actions_bounds(memory_size, max_episode_steps, observation)
-    return min(bounds["episode"], bounds["replay"], *([bounds["native"]] if engine == "native" else []))
+    return min(bounds["episode"], bounds["replay"], bounds.get(engine, bounds["episode"]))
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,8 @@ class TrainConfig:
     noise_anneal_steps: int = 800
     """σ anneals linearly to 0 (or to the noise floor) over this many global steps."""
     robot: DiffDriveParams = field(default_factory=lambda: DEFAULT_PARAMS)
+    # Every field from here on (ADDED_FROM) was added after the first runs: at its default it is
+    # left out of the config hash (PAPER_DEFAULTS), so a new field goes at the end, with a default.
     recipe: str = "paper"
     """The recipe the run was made with (a label; ``ddrive.ddpg.recipes`` sets the switches)."""
     noise_floor: float = 0.0
@@ -299,17 +303,7 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict of every field (enums as their values)."""
-        out = {}
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, DiffDriveParams):
-                value = asdict(value)
-            elif hasattr(value, "value"):
-                value = value.value
-            elif isinstance(value, tuple):
-                value = list(value)
-            out[f.name] = value
-        return out
+        return {f.name: _json_value(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
@@ -330,7 +324,7 @@ class TrainConfig:
     def run_id(self) -> str:
         """Readable and unique: the factors, the seed and a short hash of the full config."""
         recipe = "" if self.recipe == "paper" else self.recipe.replace("+", "_") + "-"
-        engine = "" if self.engine == "torch" else f"{self.engine}-"
+        engine = ENGINE_DECLARATIONS[self.engine].run_id_prefix
         robot = "" if self.robot_preset == "paper" else self.robot_preset.replace("-", "_") + "-"
         return f"{engine}{robot}{recipe}{self.input_type.value}-{self.cost}-{self.noise.value}-d{self.delta}-s{self.seed}-{self.config_hash()[:8]}"
 
@@ -345,13 +339,26 @@ class TrainConfig:
         )
 
 
-PAPER_DEFAULTS = {
-    "recipe": "paper", "noise_floor": 0.0, "action_repeat": 1, "reward_scale": 1.0, "noise_relative": False, "observation": "raw",
-    "twin_critics": False, "policy_delay": 1, "target_noise": 0.0, "target_noise_clip": 0.5, "engine": "torch",
-    "robot_preset": "paper", "obs_noise_xy": 0.0, "obs_noise_theta": 0.0, "latency_min": 0.0, "latency_max": 0.0, "last_actions": 0,
-    "wheel_radius_spread": 0.0, "half_track_spread": 0.0, "spawn_radius_min": None, "spawn_radius_max": None,
-}
-"""Fields added after the first runs (for recipes, and the engine), at the values that make a run the paper's."""
+def _json_value(value: Any) -> Any:
+    """A field's value as ``to_dict`` writes it: the robot as a dict, an enum as its value, a tuple as a list."""
+    if isinstance(value, DiffDriveParams):
+        return asdict(value)
+    if hasattr(value, "value"):
+        return value.value
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+FIELD_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
+"""Every field's default as declared, except ``robot``'s, which a factory makes (``DEFAULT_PARAMS``)."""
+ADDED_FROM = "recipe"
+"""The first field added after the first runs; it and every field declared after it are in ``PAPER_DEFAULTS``."""
+_NAMES = [f.name for f in fields(TrainConfig)]
+PAPER_DEFAULTS: dict[str, Any] = {name: _json_value(FIELD_DEFAULTS[name]) for name in _NAMES[_NAMES.index(ADDED_FROM) :]}
+"""Fields added after the first runs (for recipes, the engine, the robot and the randomisation),
+at the values that make a run the paper's, as ``to_dict`` writes them: ``config_hash`` leaves
+each out at this value, so runs made before the field existed keep their ids."""
 
 
 def _int_at_least(name: str, value: Any, low: int) -> None:

@@ -8,7 +8,9 @@ minibatch (the actor against the freshly updated critic), then soft target updat
 With the TD3 switches (``twin_critics``, ``policy_delay``, ``target_noise``) the same loop
 trains two critics against the smaller of their target values of a smoothed target action,
 and the actor and the targets every ``policy_delay``-th update; DDPG is the special case.
-The gradient step itself is the engine's ``Update`` (``ddrive.ddpg.update``), chosen once.
+What the engine computes (the gradient step, ``ddrive.ddpg.update``, and in the native engine
+the actor's action, the held control periods and the uniform draws) it builds once for the
+population (``ddrive.ddpg.engines``); the trainer never asks which engine it has.
 """
 
 from __future__ import annotations
@@ -20,13 +22,14 @@ import torch
 
 from ddrive import rng
 from ddrive.ddpg.config import TrainConfig
+from ddrive.ddpg.engines import ENGINES
 from ddrive.ddpg.networks import forward
 from ddrive.ddpg.observer import Observer
 from ddrive.ddpg.optim import AdamState
 from ddrive.ddpg.policy import ActorHead, actor_layout, critic_layout, feature_dim, features, observation_dim
 from ddrive.ddpg.recorder import EpisodeRecorder
 from ddrive.ddpg.replay import ACTION_DIM, ReplayMemory
-from ddrive.ddpg.update import Networks, UpdateSettings, make_update
+from ddrive.ddpg.update import Networks, UpdateSettings
 from ddrive.domain import DomainSpec
 from ddrive.env import BatchedDiffDrive
 from ddrive.errors import ConfigError
@@ -81,24 +84,21 @@ class PopulationTrainer:
         self.not_timeout_terminal = np.array([not c.timeout_terminal for c in configs])
         self.policy_delay = first.policy_delay
         self.settings = UpdateSettings.of(self.configs, self.feature_dim)
-        self._smoothing_draws = rng.StepDraws(rng.stream_keys(seeds, SMOOTHING_STREAM), first.batch_size * ACTION_DIM, normal=True)
+        self.parts = ENGINES[first.engine].build(self.nets, self.head, self.settings, self.env, self.observation)
+        """Everything the engine computes for this population, built once (``ddrive.ddpg.engines``)."""
+        self.update = self.parts.update
+        self._act = self.parts.act
+        if self.parts.held_period_loop is not None:
+            self.env.held_period_loop = self.parts.held_period_loop
+        self._smoothing_draws = rng.StepDraws(
+            rng.stream_keys(seeds, SMOOTHING_STREAM), first.batch_size * ACTION_DIM, normal=True, blocks=self.parts.uniform_blocks
+        )
         self.warmup = first.warmup_steps
         self.batch_size = first.batch_size
         self.step = 0
         self.failed: list[str | None] = [None] * self.n_members
         self._nonfinite = torch.zeros(self.n_members, dtype=torch.bool)
         self.last_losses = (torch.zeros(self.n_members), torch.zeros(self.n_members))
-        self.update = make_update(first.engine, self.nets, self.head, self.settings)
-        """The engine's gradient step, chosen once (``ddrive.ddpg.update``)."""
-        self._native_actor = None
-        if first.engine == "native":  # its control periods and actions in C, with NumPy's and torch's bits
-            from ddrive.ddpg.native import uniforms
-            from ddrive.ddpg.native.act import actor_for
-            from ddrive.ddpg.native.held import loop_for
-
-            uniforms.install()
-            self.env.held_period_loop = loop_for(self.env)
-            self._native_actor = actor_for(self.nets.actor, self.nets.actor_layers, self.actor_layout.sizes, self.head, self.observation)
         self._restart_noise(np.arange(self.n_members))
 
     # --- acting and learning -------------------------------------------------------------
@@ -106,15 +106,16 @@ class PopulationTrainer:
     def act(self, states: np.ndarray) -> np.ndarray:
         """The actor's action for each member's observation (P, 3 + 2·last_actions; the state
         itself by default) → (P, 2), without noise."""
-        if self._native_actor is not None:
-            return self._native_actor.action(states)
+        if self._act is not None:  # the engine's, with torch's bits
+            return self._act(states)
         with torch.no_grad():
             x = torch.from_numpy(states.astype(np.float32))[:, None, :]
             z, _ = forward(self.nets.actor_layers, features(x, self.observation))
             return self.head(z)[:, 0, :].double().numpy()
 
     def train_step(self) -> None:
-        """One environment step of every member, then one gradient step once past the warm-up."""
+        """One environment step of every member, then one gradient step once past the warm-up
+        (with the engine's uniform draws inside ``run``, NumPy's outside: the same bits)."""
         state = self.env.state
         seen = state if self.observer is None else self.observer.observe(state, self.step)
         action = self.act(seen) + self.noise.sample(self.step)
@@ -154,10 +155,11 @@ class PopulationTrainer:
     def run(self, until: int | None = None, on_progress: ProgressFn | None = None, progress_every: int = 250) -> None:
         """Train until global step ``until`` (default: the configured steps)."""
         until = self.total_steps if until is None else min(until, self.total_steps)
-        while self.step < until and not self.all_failed:
-            self.train_step()
-            if on_progress is not None and (self.step % progress_every == 0 or self.step == until):
-                on_progress(self)
+        with rng.drawing_with(self.parts.uniform_blocks):  # this population's draws, and only while it trains
+            while self.step < until and not self.all_failed:
+                self.train_step()
+                if on_progress is not None and (self.step % progress_every == 0 or self.step == until):
+                    on_progress(self)
 
     @property
     def done(self) -> bool:

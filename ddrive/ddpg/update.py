@@ -9,9 +9,10 @@ features, draws TD3's smoothing noise and decides whether this is an actor step 
     on actor steps: maximise mean Q_1(s, μ(s)) under the updated first critic, norm clip,
     Keras Adam, then θ' ← θ' + τ·(θ − θ') for the actor and every critic
 
-Each engine is chosen once, at construction (``make_update``): ``TorchUpdate`` here, batched
-over the member axis, and ``ddrive.ddpg.native.NativeUpdate``, each member's whole step in C.
-``ddrive.ddpg.engines`` declares what each supports and what "the same" means between them.
+Each engine builds one for a population, once (``ddrive.ddpg.engines``): ``TorchUpdate`` here,
+batched over the member axis, or ``ddrive.ddpg.native.update.NativeUpdate``, each member's
+whole step in C. ``ddrive.ddpg.engines`` also declares what each supports and what "the same"
+means between them.
 """
 
 from __future__ import annotations
@@ -197,12 +198,3 @@ class TorchUpdate:
         if not self.head.any_bounded:
             return noisy
         return torch.where(self.head.bounded, torch.maximum(torch.minimum(noisy, scale), -scale), noisy)
-
-
-def make_update(engine: str, nets: Networks, head: ActorHead, settings: UpdateSettings) -> Update:
-    """The update of ``engine`` (``ddrive.ddpg.engines.ENGINES``), bound to these networks."""
-    if engine == "native":
-        from ddrive.ddpg.native import NativeUpdate
-
-        return NativeUpdate(nets, head, settings)
-    return TorchUpdate(nets, head, settings)

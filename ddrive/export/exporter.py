@@ -92,7 +92,7 @@ def parse_formats(values: Sequence[str]) -> list[str]:
 def default_out(store: Store, run_id: str) -> Path:
     """``<store>/exports/<run_id>``: a run id that is no single safe name, or one whose folder
     leads outside ``<store>/exports`` (a symlink), is ConfigError."""
-    exports = store.root / EXPORTS_DIR
+    exports = store.folder(EXPORTS_DIR)
     target = exports / check_run_id(run_id)
     real_exports, real = exports.resolve(), target.resolve()
     if real.parent != real_exports:
@@ -149,7 +149,7 @@ def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None 
     stored_eval = record.eval or {}
     result = ExportResult(record.run_id, target)
     with _staged(target) as staging:
-        verifier = Verifier(actor, ActorPolicy(config, arrays).observe_physical, int(stored_eval.get("tests", 10)))
+        verifier = Verifier(actor, ActorPolicy(config, arrays).observe_physical, _validation_tests(record, config))
         result.summary = verifier.summary() | {"matches_ddrive_eval": verifier.matches_means(stored_eval)}
         for fmt in formats:
             check, written = _WRITERS[fmt](actor, verifier, staging)
@@ -157,6 +157,17 @@ def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None 
             result.files[fmt] = [str(target / p.relative_to(staging)) for p in written]
         atomic_write_json(staging / MANIFEST, _manifest(actor, result, staging))
     return result
+
+
+def _validation_tests(record: Any, config: Any) -> int:
+    """The tests the run was validated on, which the closed-loop replay repeats; more than any
+    validation of its robot may hold is a damaged record (CorruptArtifactError)."""
+    from ddrive.runs.validation import max_tests
+
+    tests = int((record.eval or {}).get("tests", 10))
+    if tests > max_tests(config.robot):
+        raise CorruptArtifactError(f"the run record of {record.run_id} claims {tests} validation tests, more than {max_tests(config.robot)} on its robot; refused")
+    return tests
 
 
 def _refuse(check: FormatCheck, run_id: str) -> ExportRefusedError:

@@ -221,7 +221,12 @@ def step_points(data: bytes, path: object) -> list[dict[str, float]]:
     points = []
     try:
         _check_chunk_sizes(data, path)
-        for _, _, _, message in read_messages(data, topics=["/ddrive/step"]):
+        from mcap.reader import NonSeekingReader
+
+        # in file order, as ddrive writes them (log-time order); never through the summary's
+        # chunk index, which could name chunks the check above did not see
+        for _, _channel, message_record in NonSeekingReader(io.BytesIO(data)).iter_messages(topics=["/ddrive/step"]):
+            message = json.loads(message_record.data)
             points.append({"test": int(message["test"]), "x": float(message["x"]), "y": float(message["y"]), "theta": float(message["theta"])})
     except CorruptArtifactError:
         raise
@@ -248,6 +253,8 @@ def _check_chunk_sizes(data: bytes, path: object) -> None:
         if not isinstance(record, Chunk):
             continue
         claimed = record.uncompressed_size
+        if record.compression not in ("", "zstd"):
+            raise CorruptArtifactError(f"{path} has a chunk compressed with {record.compression[:20]!r}; ddrive writes zstd only, refused")
         if record.compression == "zstd":
             framed = zstandard.frame_content_size(record.data)
             claimed = max(claimed, framed if framed >= 0 else 0)

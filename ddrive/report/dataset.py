@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -31,9 +32,14 @@ def parse_where(items: list[str]) -> dict[str, list]:
         if not sep or key not in FILTERABLE:
             raise ConfigError(f"--where needs KEY=VALUE with KEY one of {', '.join(['input', *FILTERABLE])}; got {item!r}")
         try:
-            where.setdefault(key, []).append(FILTERABLE[key](value.strip()))
+            parsed = FILTERABLE[key](value.strip())
+            if key == "seed" and not 0 <= parsed < 2**63:
+                raise ValueError
+            if key == "delta" and not math.isfinite(parsed):
+                raise ValueError
+            where.setdefault(key, []).append(parsed)
         except ValueError:
-            raise ConfigError(f"--where {key} needs a {FILTERABLE[key].__name__}, got {value!r}") from None
+            raise ConfigError(f"--where {key} needs a {'whole number from 0 to 2**63 - 1' if key == 'seed' else FILTERABLE[key].__name__}, got {value[:40]!r}") from None
     return where
 
 

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from ddrive.controllers import make_controller
+from ddrive.ddpg.engines import label_suffix
 from ddrive.ddpg.recipes import canonical_name
 from ddrive.env import RobotSpec
 from ddrive.errors import CorruptArtifactError, NotFoundError
@@ -26,62 +27,53 @@ log = logging.getLogger("ddrive")
 INDICATOR_KEYS = ("mean_J_xy", "mean_J_q", "mean_J_qk", "mean_J_a")
 
 
-@dataclass
-class _Run:
-    run_id: str
-    folder: Path
-    config: dict[str, Any]
-    eval: dict[str, Any]
-    train_seconds: float
+def validated_runs(store: Store) -> list[tuple[Path, RunRecord, dict[str, Any]]]:
+    """(folder, record, its ``eval``) of every run of the store that is done and validated."""
+    return [(folder, record, record.eval) for folder, record in readable_records(store) if record.done and record.eval]
 
 
-def _runs(store: Store) -> list[_Run]:
-    runs = []
-    for folder, record in readable_records(store):
-        if record.done and record.eval:
-            runs.append(_Run(folder.name, folder, record.config, record.eval, record.train_seconds))
-    return runs
+def group_key(record: RunRecord) -> tuple:
+    """A row of the report: recipes by their canonical name (runs labeled before a name existed
+    join it), engine and robot (``recipe_label``), then input, cost, noise, δ and budget."""
+    c = record.config
+    return (recipe_label(record), c["input_type"], c["cost"], c["noise"], c["delta"], c["steps"])
 
 
-def _key(run: _Run) -> tuple:
-    """Recipes by their canonical name (runs labeled before a name existed join it) and engine
-    (a native run is labeled ``recipe@native``), and budget."""
-    c = run.config
-    return (_label(c), c["input_type"], c["cost"], c["noise"], c["delta"], c["steps"])
-
-
-def _label(c: dict[str, Any]) -> str:
-    """A recipe's label in the report: its canonical name, ``@engine`` for a native run, ``[robot]`` for a named robot."""
-    engine, robot = c.get("engine", "torch"), c.get("robot_preset", "paper")
-    return canonical_name(c.get("recipe", "paper")) + ("" if engine == "torch" else f"@{engine}") + ("" if robot == "paper" else f" [{robot}]")
+def recipe_label(record: RunRecord, robot: bool = True) -> str:
+    """A run's recipe in the reports: its canonical name, ``@engine`` for a native run, and
+    ``[robot]`` for a named robot (left out with ``robot=False``)."""
+    preset = record.config.get("robot_preset", "paper")
+    named = robot and preset != "paper"
+    return canonical_name(record.recipe) + label_suffix(record.engine) + (f" [{preset}]" if named else "")
 
 
 def recipe_rows(store: Store) -> list[dict[str, Any]]:
     """One row per (recipe, input, cost, noise, δ): the mean over seeds of every indicator,
     success and escape rates, and the training cost in transitions, ΔT steps and seconds."""
-    groups: dict[tuple, list[_Run]] = {}
-    for run in _runs(store):
-        group = groups.setdefault(_key(run), [])
-        if all(other.config["seed"] != run.config["seed"] for other in group):  # one run per seed
-            group.append(run)
+    groups: dict[tuple, list[tuple[Path, RunRecord, dict[str, Any]]]] = {}
+    for folder, record, evaluated in validated_runs(store):
+        group = groups.setdefault(group_key(record), [])
+        if all(other.config["seed"] != record.config["seed"] for _, other, _ in group):  # one run per seed
+            group.append((folder, record, evaluated))
     if not groups:
         raise NotFoundError(f"no validated runs in store {store.root}")
     rows = []
     for key, runs in sorted(groups.items()):
-        c = runs[0].config
-        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5], strict=True)) | {"robot": runs[0].config.get("robot_preset", "paper")}
-        row |= {"seeds": len(runs), "tests": sum(r.eval["tests"] for r in runs)}
-        tests = [t for r in runs if (t := _tests(r)) is not None]
+        records, evals = [record for _, record, _ in runs], [evaluated for _, _, evaluated in runs]
+        c = records[0].config
+        row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5], strict=True)) | {"robot": c.get("robot_preset", "paper")}
+        row |= {"seeds": len(runs), "tests": sum(e["tests"] for e in evals)}
+        tests = [t for folder, record, _ in runs if (t := _tests(folder, record)) is not None]
         if tests:  # every figure from the tests themselves, with 95 % intervals over seeds, then tests
             row |= {k: v for k, v in summary(tests).items() if k not in ("tests", "runs")}
         else:
             for name in ("success_rate", "escape_rate", *INDICATOR_KEYS):
-                row[name] = float(np.mean([r.eval[name] for r in runs]))
+                row[name] = float(np.mean([e[name] for e in evals]))
         row |= {
             "transitions": c["steps"],
             "dt_steps": c["steps"] * c.get("action_repeat", 1),
-            "train_seconds_per_run": float(np.mean([r.train_seconds for r in runs])),
-            "run_ids": [r.run_id for r in runs],
+            "train_seconds_per_run": float(np.mean([r.train_seconds for r in records])),
+            "run_ids": [r.run_id for r in records],
         }
         rows.append(row)
     return rows
@@ -94,16 +86,19 @@ class _RunTests:
     escaped: np.ndarray
 
 
-def _tests(run: _Run) -> _RunTests | None:
+def _tests(folder: Path, record: RunRecord) -> _RunTests | None:
     """A run's validation tests from its verified table (None, with a warning, if it is damaged)."""
     try:
-        record = RunRecord.read(run.folder)
-        table = read_table(run.folder, record, "eval/tests.parquet", [*INDICATORS, "success", "escaped"])
+        table = read_table(folder, record, "eval/tests.parquet", [*INDICATORS, "success", "escaped"])
     except (CorruptArtifactError, NotFoundError) as error:
         log.warning("%s; its row uses the means in its record", error)
         return None
     column = lambda name: table[name].to_numpy(zero_copy_only=False)  # noqa: E731
-    return _RunTests({name: column(name).astype(float) for name in INDICATORS}, column("success").astype(bool), column("escaped").astype(bool))
+    try:
+        return _RunTests({name: column(name).astype(float) for name in INDICATORS}, column("success").astype(bool), column("escaped").astype(bool))
+    except (ValueError, TypeError):
+        log.warning("%s holds columns that are not ddrive's numbers; its row uses the means in its record", folder / "eval/tests.parquet")
+        return None
 
 
 def controller_rows(combos: set[tuple], n_tests: int, controller: str = "aicardi") -> list[dict[str, Any]]:
@@ -233,7 +228,7 @@ def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") ->
 def _section_group(record: RunRecord) -> dict[str, Any]:
     c = record.config
     robot = c.get("robot_preset", "paper")
-    return {"recipe": _label(c), "input_type": c["input_type"], "cost": c["cost"], "delta": c["delta"]} | ({"robot": robot} if robot != "paper" else {})
+    return {"recipe": recipe_label(record), "input_type": c["input_type"], "cost": c["cost"], "delta": c["delta"]} | ({"robot": robot} if robot != "paper" else {})
 
 
 def _markdown(rows: list[dict], references: list[dict], sections: list[dict], figures: dict[str, Path], out: Path) -> str:

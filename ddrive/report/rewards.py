@@ -24,9 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from ddrive.ddpg.recipes import canonical_name
 from ddrive.errors import NotFoundError
-from ddrive.runs.record import readable_records
+from ddrive.report.recipes import recipe_label, validated_runs
 from ddrive.store import Store, atomic_write_bytes
 
 SCENARIO = "nominal"
@@ -52,14 +51,9 @@ class RunScore:
 def run_scores(store: Store) -> list[RunScore]:
     """Every validated run's score; each recipe's runs from the suite if all of them have it."""
     found: list[tuple[str, dict, dict, dict | None]] = []
-    for _, record in readable_records(store):
-        if not (record.done and record.eval):
-            continue
-        c = record.config
-        engine = c.get("engine", "torch")
-        label = canonical_name(c.get("recipe", "paper")) + ("" if engine == "torch" else f"@{engine}")
+    for _, record, evaluated in validated_runs(store):
         nominal = next((s for s in record.suites.get(SUITE, {}).get("scenarios", []) if s["scenario"] == SCENARIO), None)
-        found.append((label, c, record.eval, nominal))
+        found.append((recipe_label(record, robot=False), record.config, evaluated, nominal))
     if not found:
         raise NotFoundError(f"no validated runs in store {store.root}")
     with_suite = {label for label, *_ in found} - {label for label, _, _, nominal in found if nominal is None}
@@ -155,13 +149,9 @@ def build_reward_report(store: Store, out: Path) -> dict[str, Any]:
 
 
 def _figure(section: dict[str, Any], out: Path) -> Path:
-    import matplotlib
+    from ddrive.report.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ddrive.report.figures import save_figure
-
+    plt = pyplot()
     rows = section["rows"]
     fig, ax = plt.subplots(figsize=(6, 0.45 * len(rows) + 1.2), dpi=110)
     y = np.arange(len(rows))[::-1]

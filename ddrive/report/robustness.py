@@ -47,12 +47,16 @@ def _read(folder: Path, record: RunRecord, suite: str) -> dict[str, _Tests] | No
         return None
     columns = {name: table[name].to_numpy(zero_copy_only=False) for name in table.column_names}
     out = {}
-    for name in dict.fromkeys(columns["scenario"].tolist()):
-        keep = columns["scenario"] == name
-        out[name] = _Tests(
-            {i: columns[i][keep].astype(float) for i in INDICATORS}, columns["success"][keep].astype(bool), columns["escaped"][keep].astype(bool),
-            np.column_stack([columns[k][keep] for k in ("start_theta", "start_x", "start_y")]),
-        )
+    try:
+        for name in dict.fromkeys(columns["scenario"].tolist()):
+            keep = columns["scenario"] == name
+            out[name] = _Tests(
+                {i: columns[i][keep].astype(float) for i in INDICATORS}, columns["success"][keep].astype(bool), columns["escaped"][keep].astype(bool),
+                np.column_stack([columns[k][keep] for k in ("start_theta", "start_x", "start_y")]).astype(float),
+            )
+    except (ValueError, TypeError):
+        log.warning("%s holds columns that are not ddrive's numbers; left out of the robustness section", folder / suite_file(suite))
+        return None
     return out
 
 

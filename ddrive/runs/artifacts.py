@@ -120,8 +120,8 @@ def load_actor(folder: Path, record: RunRecord) -> dict[str, np.ndarray]:
         raise CorruptArtifactError(f"{path} is not a valid safetensors file: its header length {header} does not fit the file")
     try:
         arrays = load(data)
-    except (SafetensorError, ValueError) as error:
-        raise CorruptArtifactError(f"{path} is not a valid safetensors file: {error}") from None
+    except (SafetensorError, ValueError, KeyError, TypeError) as error:  # KeyError: a dtype NumPy lacks (BF16, F8)
+        raise CorruptArtifactError(f"{path} is not a valid safetensors file: {error!r}"[:400]) from None
     check_actor_layout(arrays, record.train_config, path)
     return arrays
 
@@ -161,6 +161,12 @@ def trained_actor(folder: Path, record: RunRecord, doing: str) -> tuple[TrainCon
 # --- tables ------------------------------------------------------------------------------------
 
 
+MAX_TABLE_ROWS = 2_000_000
+"""A run's largest table: a suite of 11 scenarios × 100,000 tests."""
+MAX_TABLE_COLUMNS = 200
+MAX_TABLE_BYTES = 1 << 30
+
+
 def read_table(folder: Path, record: RunRecord, relative: str, columns: Sequence[str] = ()) -> Any:
     """A Parquet artifact of the run as a pyarrow Table, verified against its checksum, with the
     ``columns`` a reader needs. A file that is not such a table (damaged, or another program's
@@ -170,6 +176,13 @@ def read_table(folder: Path, record: RunRecord, relative: str, columns: Sequence
 
     data = record.verified_bytes(folder, relative)
     try:
+        meta = pq.ParquetFile(io.BytesIO(data)).metadata
+        unpacked = sum(meta.row_group(i).total_byte_size for i in range(meta.num_row_groups))
+        if meta.num_rows > MAX_TABLE_ROWS or meta.num_columns > MAX_TABLE_COLUMNS or unpacked > MAX_TABLE_BYTES:
+            raise CorruptArtifactError(
+                f"{folder / relative} holds {meta.num_rows} rows of {meta.num_columns} columns ({unpacked} bytes unpacked), "
+                f"more than a ddrive table ({MAX_TABLE_ROWS} rows, {MAX_TABLE_COLUMNS} columns, {MAX_TABLE_BYTES} bytes); refused"
+            )
         table = pq.read_table(io.BytesIO(data))
     except (pa.ArrowException, OSError, ValueError) as error:
         raise CorruptArtifactError(f"{folder / relative} is not a Parquet table ({str(error).splitlines()[0][:200]})") from None

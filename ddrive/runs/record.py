@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.store import RECORD_CHECKSUM, RUN_FILE, RUN_FORMAT, Store, now_iso, read_run_json, read_verified, write_run_json
-from ddrive.untrusted import INT64_MAX
+from ddrive.untrusted import INT64_MAX, check_inside
 
 if TYPE_CHECKING:
     from ddrive.ddpg.config import TrainConfig
@@ -146,7 +146,7 @@ class RunRecord:
             artifacts={_artifact_name(k): _artifact(_mapping(v, f"artifact {k}"), k) for k, v in artifacts.items()},
             summary=None if data.get("summary") is None else _plain(_mapping(data["summary"], "summary"), "summary"),
             eval=None if data.get("eval") is None else _evaluation(_mapping(data["eval"], "eval")),
-            suites=_plain(_mapping(data.get("suites") or {}, "suites"), "suites"),
+            suites=_suites(_mapping(data.get("suites") or {}, "suites")),
             extra={k: _plain(v, k) for k, v in data.items() if k not in _KNOWN},
         )
 
@@ -163,9 +163,11 @@ class RunRecord:
             raise ValueError(str(error)) from None
         if path.parent.name != self.run_id:
             raise ValueError(f"its run id {self.run_id!r} is not the name of its folder {path.parent.name!r}")
+        _plain(self.config, "config")
         config = self.train_config
         if config.config_hash() != self.config_hash or config.run_id != self.run_id:
             raise ValueError(f"its config is not the config of run {self.run_id} (its hash gives {config.run_id})")
+        self.config = config.to_dict()  # every field, typed as the run trained it: readers need no defaults
 
     def to_json(self) -> dict[str, Any]:
         """The JSON object of run.json (its checksum and time stamp are added when it is written)."""
@@ -238,7 +240,7 @@ class RunRecord:
         entry = self.artifacts.get(relative)
         if entry is None:
             raise NotFoundError(f"run {self.run_id} has no {relative}")
-        return read_verified(folder / relative, entry.sha256, entry.bytes)
+        return read_verified(check_inside(folder, folder / relative), entry.sha256, entry.bytes)
 
     def checked_files(self) -> dict[str, str]:
         """Every file the record vouches for, with its sha256: the artifacts and the checkpoint."""
@@ -341,14 +343,57 @@ def _artifact_name(name: Any) -> str:
 
 
 def _artifact(data: dict[str, Any], name: str) -> Artifact:
-    return Artifact(_sha256(data["sha256"], f"artifact {name}"), _count(data["bytes"], f"the size of artifact {name}"))
+    size = _count(data["bytes"], f"the size of artifact {name}")
+    limit = MAX_ACTOR_BYTES if name.endswith(".safetensors") else MAX_ARTIFACT_BYTES
+    if size > limit:
+        raise ValueError(f"artifact {name} claims {size} bytes, more than the {limit} a ddrive artifact may hold")
+    return Artifact(_sha256(data["sha256"], f"artifact {name}"), size)
+
+
+MAX_ARTIFACT_BYTES = 2 << 30
+"""A table or log of one run: the largest validation log (1,309 tests) is about 1 GiB."""
+MAX_ACTOR_BYTES = 1 << 30
+"""An actor's weights: 8 hidden layers of 4,096 are 0.5 GB."""
+
+
+MAX_TESTS = 100_000
+"""Tests of one validation (``ddrive eval --tests`` allows far fewer)."""
 
 
 def _evaluation(data: dict[str, Any]) -> dict[str, Any]:
+    """A validation summary: ``tests`` (1 to MAX_TESTS), rates in [0, 1], means and intervals
+    as numbers, their intervals as pairs; other keys plain values."""
     tests = data.get("tests")
-    if tests is not None and (isinstance(tests, bool) or not isinstance(tests, int) or not 1 <= tests <= INT64_MAX):
-        raise ValueError(f"eval.tests must be a positive whole number, got {tests!r}")
+    if isinstance(tests, bool) or not isinstance(tests, int) or not 1 <= tests <= MAX_TESTS:
+        raise ValueError(f"eval.tests must be a whole number from 1 to {MAX_TESTS}, got {str(tests)[:40]}")
+    for key, value in data.items():
+        if value is None:
+            continue
+        if key.endswith("_ci95"):
+            if not isinstance(value, list) or len(value) != 2 or not all(_number(v) for v in value):
+                raise ValueError(f"eval.{key[:40]} must be a pair of numbers")
+        elif key.endswith("_rate") and not (_number(value) and 0 <= value <= 1):
+            raise ValueError(f"eval.{key[:40]} must be a number in [0, 1], got {str(value)[:40]}")
+        elif key.startswith("mean_") and not _number(value):
+            raise ValueError(f"eval.{key[:40]} must be a number, got {str(value)[:40]}")
     return _plain(data, "eval")
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _suites(data: dict[str, Any]) -> dict[str, Any]:
+    """Per suite: ``tests_per_scenario`` and a list of scenario summaries (objects)."""
+    for name, suite in data.items():
+        suite = _mapping(suite, f"suites.{str(name)[:40]}")
+        tests = suite.get("tests_per_scenario")
+        if isinstance(tests, bool) or not isinstance(tests, int) or not 1 <= tests <= MAX_TESTS:
+            raise ValueError(f"suites.{name}.tests_per_scenario must be a whole number from 1 to {MAX_TESTS}")
+        scenarios = suite.get("scenarios")
+        if not isinstance(scenarios, list) or not all(isinstance(s, dict) for s in scenarios):
+            raise ValueError(f"suites.{name}.scenarios must be a list of objects")
+    return _plain(data, "suites")
 
 
 def checked_plain_record(data: Any, path: Path) -> dict[str, Any]:
@@ -357,6 +402,9 @@ def checked_plain_record(data: Any, path: Path) -> dict[str, Any]:
     and size. Anything else is CorruptArtifactError."""
     try:
         record = _plain(_mapping(data, "the record"), path.name)
+        _suites(_mapping(record.get("suites") or {}, "suites"))
+        if record.get("eval") is not None:
+            _evaluation(_mapping(record["eval"], "eval"))
         for name, entry in _mapping(record.get("artifacts") or {}, "artifacts").items():
             if not isinstance(name, str) or not _CONTROLLER_ARTIFACT.fullmatch(name):
                 raise ValueError(f"artifact name {name!r} is not one of ddrive's files")

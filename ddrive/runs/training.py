@@ -14,7 +14,6 @@ import platform
 import time
 import zipfile
 from collections.abc import Callable, Sequence
-from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,7 +22,7 @@ import numpy as np
 
 import ddrive
 from ddrive.ddpg.config import TrainConfig
-from ddrive.errors import BusyError, ConfigError, CorruptArtifactError
+from ddrive.errors import ConfigError, CorruptArtifactError
 from ddrive.runs.artifacts import (
     ACTOR_FILE,
     CHECKPOINT_DIR,
@@ -38,7 +37,7 @@ from ddrive.runs.artifacts import (
     write_artifact,
 )
 from ddrive.runs.record import DONE, FAILED, RUNNING, Checkpoint, RunRecord, Segment
-from ddrive.store import RUN_FILE, Store, atomic_write_bytes, planted_links, quarantine, read_verified, remove_temp_files, run_lock
+from ddrive.store import RUN_FILE, Store, atomic_write_bytes, lock_runs, planted_links, quarantine, read_verified, remove_temp_files
 from ddrive.untrusted import check_inside
 
 if TYPE_CHECKING:
@@ -127,8 +126,8 @@ def train_population(
 ) -> list[RunResult]:
     """Train every config that is not done yet, as populations of runs at the same step.
 
-    A run locked by another process raises BusyError, or with ``skip_busy`` is left to that
-    process and reported with status ``busy``.
+    A run locked by another process raises BusyError before any run is opened, or with
+    ``skip_busy`` is left to that process and reported with status ``busy``.
     """
     if len({c.run_id for c in configs}) != len(configs):
         raise ConfigError("the same run appears twice in one population")
@@ -137,23 +136,18 @@ def train_population(
 
     if options.threads is not None:
         torch.set_num_threads(options.threads)
-    if any(c.engine == "native" for c in configs):
-        from ddrive.ddpg.native import prepare
+    from ddrive.ddpg.engines import prepare_engines
 
-        prepare()  # fails now, before any run is opened, if it cannot run here
+    prepare_engines(c.engine for c in configs)  # fails now, before any run is opened, if an engine cannot run here
     results: dict[str, RunResult] = {}
-    with ExitStack() as locks:
+    folders = [_run_folder(store, config.run_id) for config in configs]
+    with lock_runs(folders, skip_busy) as held:
         members = []
-        for config in configs:
-            folder = _run_folder(store, config.run_id)
-            try:
-                locks.enter_context(run_lock(folder))
-            except BusyError:
-                if not skip_busy:
-                    raise
+        for config, folder, locked in zip(configs, folders, held, strict=True):
+            if locked:
+                members.append(_open_member(config, folder))
+            else:
                 results[config.run_id] = RunResult(config.run_id, folder, "busy")
-                continue
-            members.append(_open_member(config, folder))
         pending = [m for m in members if m.result is None]
         for step in sorted({m.resumed_from or 0 for m in pending}):
             _train_group([m for m in pending if (m.resumed_from or 0) == step], options, on_progress)
@@ -262,7 +256,15 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
 
     trainer = PopulationTrainer([m.config for m in members], log_every=options.log_every)
     if members[0].resume_state is not None:
-        trainer.load_member_states([m.resume_state for m in members if m.resume_state is not None])
+        try:
+            trainer.load_member_states([m.resume_state for m in members if m.resume_state is not None])
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, OverflowError, IndexError) as error:
+            # a checkpoint that matches its checksum but not its run (written by something else)
+            log.warning("a checkpoint of runs %s does not fit its run (%s); training them again from step 0", ", ".join(m.config.run_id for m in members), repr(error)[:200])
+            for m in members:
+                m.resume_state, m.resumed_from = None, None
+            _train_group(members, options, on_progress)
+            return
     for m in members:
         m.segment_start = time.perf_counter()
     started, start_step = time.perf_counter(), trainer.step

@@ -12,20 +12,19 @@ import hashlib
 import logging
 import time
 from collections.abc import Sequence
-from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from ddrive import faults
 from ddrive.ddpg.config import TrainConfig
-from ddrive.errors import BusyError, ConfigError, CorruptArtifactError, NotFoundError
+from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
 from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, Validation, validate_many
 from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType
 from ddrive.rollout import held_policy
 from ddrive.runs.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, tests_mcap, tests_parquet, trained_actor, warn_about_damage, write_artifact
 from ddrive.runs.record import RunRecord
-from ddrive.store import Store, atomic_write_bytes, atomic_write_json, run_lock
+from ddrive.store import Store, atomic_write_bytes, atomic_write_json, lock_runs
 
 log = logging.getLogger("ddrive")
 
@@ -90,14 +89,10 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
 
     torch.set_num_threads(1)
     results: list[EvalResult | None] = [None] * len(folders)
-    with ExitStack() as locks:
+    with lock_runs(folders, skip_busy) as held:
         runs = []
         for i, folder in enumerate(folders):
-            try:
-                locks.enter_context(run_lock(folder))
-            except BusyError:
-                if not skip_busy:
-                    raise
+            if not held[i]:
                 continue
             record = RunRecord.read(folder)
             config, arrays = trained_actor(folder, record, "validation")

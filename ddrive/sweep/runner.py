@@ -94,12 +94,11 @@ def run_sweep(
     options = TrainOptions(options.checkpoint_every, options.log_every, threads=max(1, cores // jobs))
     store.ensure_writable()
     configs = shard(spec.configs(), shard_index, shard_count)
-    if any(c.engine == "native" for c in configs):
-        from ddrive.ddpg.native import prepare
+    from ddrive.ddpg.engines import prepare_engines
 
-        prepare()  # fails now, before any worker starts, if it cannot run here; builds it once
+    prepare_engines(c.engine for c in configs)  # fails now, before any worker starts, if an engine cannot run here; builds it once
     identity = sweep_id(spec, shard_index, shard_count)
-    record_path = store.root / "sweeps" / f"{identity}.json"
+    record_path = store.folder("sweeps") / f"{identity}.json"
     started_at, started = now_iso(), time.perf_counter()
     _write_record(record_path, identity, spec, shard_index, shard_count, configs, store, started_at, None)
     pending = [c for c in configs if not _finished(store, c, n_tests)]

@@ -153,6 +153,12 @@ def corpus(tmp_path_factory):
         "r-status": {"status": "[/x] done; rm -rf /"},
     }.items():
         _fake_run(store, name, record=base | change)
+    _fake_run(store, "r-eval", record=base | {"eval": base["eval"] | {"success_rate": "x"}})
+    _fake_run(store, "r-rate", record=base | {"eval": base["eval"] | {"success_rate": 1e308}})
+    _fake_run(store, "r-suites", record=base | {"suites": {"robustness": [1, 2]}})
+    _fake_run(store, "r-updated", record=base | {"updated": 5})
+    default = TrainConfig()
+    _fake_run(store, default.run_id, record=base | {"run_id": default.run_id, "config": {}, "config_hash": default.config_hash(), "artifacts": {}})
     _fake_run(store, "r-fifo")
     os.mkfifo(store.runs_dir / "r-fifo" / "run.json")
     _fake_run(store, "r-link")
@@ -161,6 +167,16 @@ def corpus(tmp_path_factory):
     shutil.copytree(good, outside / "copy")
     (outside / "copy" / ".episodes.parquet.tmp-1").write_bytes(b"not a leftover of ours")
     os.symlink(outside / "copy", store.runs_dir / "linked")
+    # a run whose train/ is /proc/self (a "regular" file there streams without end), and folders nested past any limit
+    shutil.rmtree(tables / "train")
+    os.symlink("/proc/self", tables / "train")
+    record = _record(tables)
+    record["artifacts"]["train/pagemap"] = {"sha256": "0" * 64, "bytes": 1}
+    _rewrite(tables, record)
+    deep = transposed / "checkpoints"
+    for _ in range(200):  # past MAX_DEPTH; a path of 1,300 levels would pass PATH_MAX here
+        deep = deep / "a"
+        deep.mkdir()
     # the store's index and a controller record, damaged
     (store.root / "index").mkdir()
     (store.root / "index" / "index.json").write_text('{"format": "ddrive-index-1", "files": []}')
@@ -203,6 +219,7 @@ def test_verify_names_each_damaged_record_with_its_reason(corpus):
         "r-payload": "invalid run id", "r-traversal": "invalid run id", "r-absolute": "invalid run id", "r-newline": "control characters", "r-long": "longer than",
         "r-ansi": "control characters", "r-markup": "is not the name of its folder", "r-artifact": "artifact name", "r-checkpoint": "checkpoint.file",
         "r-negative": "from 0", "r-fifo": "special file", "r-link": "symbolic link", "r-status": "unknown status",
+        "r-eval": "success_rate must be a number", "r-rate": "in [0, 1]", "r-suites": "expected an object",
     }
     for name, reason in expect.items():
         message = problems.get(str(runs / name / "run.json"), "")
@@ -233,3 +250,24 @@ def test_every_command_on_a_malicious_store_fails_cleanly_and_stays_inside(corpu
     for run_id in corpus["runs"][1:6]:  # eval/ a link, the actor /dev/zero, a huge header, a transposed and a missing layer
         assert answers[f"eval {run_id} --tests"] == 4, run_id
     assert answers["store verify --store"] == 4
+
+
+def test_folders_of_the_store_planted_as_links_are_never_written_through(corpus, tmp_path):
+    """``report/``, ``exports/`` and ``sweeps/`` of a store, planted as links to folders outside:
+    the commands that would write there refuse (exit 4) and write nothing outside."""
+    store = tmp_path / "store"
+    shutil.copytree(corpus["store"].runs_dir / corpus["good"], store / "runs" / corpus["good"], symlinks=True)
+    outside = tmp_path / "outside"
+    for name in ("report", "exports", "sweeps"):
+        (outside / name).mkdir(parents=True)
+        os.symlink(outside / name, store / name)
+    commands = [
+        ["report"], ["report", "--recipes"], ["export", corpus["good"], "--format", "onnx"],
+        ["sweep", "--inputs", "U", "--costs", "c8", "--noises", "gaussian", "--deltas", "0.8", "--seeds", "1", "--steps", "300", "--tests", "2"],
+    ]
+    for i, command in enumerate(commands):
+        log = tmp_path / f"command-{i}.log"
+        code = run_commands([[*command, "--store", str(store)]], log, timeout=240)
+        text = log.read_text(errors="replace")
+        assert code == 4 and "symbolic link" in text and "Traceback" not in text, (command, code, text[-2000:])
+    assert [p for p in outside.rglob("*")] == [outside / n for n in ("report", "exports", "sweeps")] or sorted(outside.rglob("*")) == sorted(outside / n for n in ("report", "exports", "sweeps"))

@@ -17,7 +17,7 @@ import logging
 import numpy as np
 import torch
 
-from ddrive.ddpg.native import HERE, build_and_load
+from ddrive.ddpg.native.build import HERE, build_and_load
 from ddrive.ddpg.networks import Layers, forward
 from ddrive.ddpg.policy import ActorHead
 
@@ -29,7 +29,8 @@ PROBE_ROUNDS = 24
 
 
 @functools.cache
-def _library() -> ctypes.CDLL:
+def library() -> ctypes.CDLL:
+    """The compiled action step."""
     lib = build_and_load("act", (SOURCE,), ())
     lib.ddrive_act.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.c_void_p, ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p]
     lib.ddrive_act.restype = ctypes.c_int
@@ -42,7 +43,7 @@ class NativeActor:
 
     def __init__(self, actor: torch.Tensor, sizes: tuple[int, ...], head: ActorHead) -> None:
         assert actor.dtype == torch.float32 and actor.is_contiguous()
-        self.lib, self.actor, self.head = _library(), actor, head
+        self.lib, self.actor, self.head = library(), actor, head
         self.n_members, self.layers = actor.shape[0], len(sizes) - 1
         self.sizes = (ctypes.c_int * len(sizes))(*sizes)
         self.z, self.tanh_z = torch.empty(self.n_members, 1, sizes[-1]), torch.empty(self.n_members, 1, sizes[-1])

@@ -26,6 +26,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "layout.h"
 #include "simd.h"
 
 #define MAXW 64    /* widest layer */
@@ -351,38 +352,71 @@ static void clip_adam_soft_update(int n, const float *restrict g, float max_norm
 
 /* ---- the update -------------------------------------------------------------------------- */
 
-/* The kernel's one argument; ddrive.ddpg.native.UpdateArgs declares the same fields in the
-   same order. Networks hold one member per row, *_stride floats apart (TD3's second critic
-   of member p is row P + p of the critic arrays); per-member settings are [P] (scale [P, A]);
-   the gradient outputs may be NULL. */
+/* The kernel's one argument, as one list of fields: layout.h makes the struct and the table of
+   its layout (ddrive_update_args_layout) from it, and ddrive.ddpg.native.structs.UpdateArgs
+   declares the same fields in the same order (checked when the library is loaded). Networks
+   hold one member per row, *_stride floats apart (TD3's second critic of member p is row P + p
+   of the critic arrays); per-member settings are [P] (scale [P, A]); the gradient outputs may
+   be NULL. */
+#define UPDATE_ARGS_FIELDS(X)                                                                                   \
+    X(int, members)                  /* P */                                                                    \
+    X(int, batch)                    /* B, the minibatch */                                                     \
+    X(int, features)                 /* F, the networks' input features */                                      \
+    X(int, actions)                  /* A, the action's width */                                                \
+    X(int, actor_layers)                                                                                        \
+    X(const int *, actor_sizes)      /* actor_layers + 1 widths */                                              \
+    X(int, critic_layers)                                                                                       \
+    X(const int *, critic_sizes)                                                                                \
+    X(int, critics)                  /* 1 (DDPG) or 2 (TD3's twins) */                                          \
+    X(int, actor_update)             /* 1: the actor and every target step too */                               \
+    X(const float *, obs)            /* sample (p, r) at (p B + r) stride, or see index */                      \
+    X(const float *, action)                                                                                    \
+    X(const float *, reward)                                                                                    \
+    X(const float *, next_obs)                                                                                  \
+    X(const float *, done)                                                                                      \
+    X(long, obs_stride)                                                                                         \
+    X(long, action_stride)                                                                                      \
+    X(long, reward_stride)                                                                                      \
+    X(long, next_obs_stride)                                                                                    \
+    X(long, done_stride)                                                                                        \
+    X(const float *, smoothing)      /* [P, B, A] standard normal draws, or NULL: no smoothing */               \
+    X(float *, actor)                                                                                           \
+    X(float *, actor_target)                                                                                    \
+    X(float *, actor_m)                                                                                         \
+    X(float *, actor_v)                                                                                         \
+    X(long, actor_stride)                                                                                       \
+    X(float *, critic)                                                                                          \
+    X(float *, critic_target)                                                                                   \
+    X(float *, critic_m)                                                                                        \
+    X(float *, critic_v)                                                                                        \
+    X(long, critic_stride)                                                                                      \
+    X(const float *, gamma)                                                                                     \
+    X(const float *, tau)                                                                                       \
+    X(const float *, clip)                                                                                      \
+    X(const float *, scale)                                                                                     \
+    X(const float *, target_noise)                                                                              \
+    X(const float *, target_noise_clip)                                                                         \
+    X(const unsigned char *, bounded)                                                                           \
+    X(float, beta1)                                                                                             \
+    X(float, beta2)                                                                                             \
+    X(float, actor_step)             /* lr sqrt(1 - b2^t) / (1 - b1^t) of each network */                       \
+    X(float, critic_step)                                                                                       \
+    X(float, eps)                                                                                               \
+    X(float *, critic_loss)          /* [P] */                                                                  \
+    X(float *, actor_loss)           /* [P], written on actor steps only */                                     \
+    X(float *, critic_grad_out)      /* unclipped gradients, rows as the networks, or NULL */                   \
+    X(float *, actor_grad_out)                                                                                  \
+    X(float *, scratch)              /* working memory of ddpg_scratch_floats floats, or NULL: allocated per call */ \
+    X(long, scratch_floats)                                                                                     \
+    X(const long *, index)           /* [P, B]: sample (p, r) at index[p B + r] stride (the replay's rows), or NULL */ \
+    X(const double *, smoothing64)   /* as smoothing, in float64 (each rounded to float32 as it is read), or NULL */
+
 typedef struct {
-    int P, B, F, A;                            /* members, minibatch, feature and action widths */
-    int actor_layers;
-    const int *actor_sizes;                    /* actor_layers + 1 widths */
-    int critic_layers;
-    const int *critic_sizes;
-    int critics;                               /* 1 (DDPG) or 2 (TD3's twins) */
-    int actor_update;                          /* 1: the actor and every target step too */
-    const float *obs, *action, *reward, *next_obs, *done;   /* sample (p, r) at (p B + r) stride, or see index */
-    long obs_stride, action_stride, reward_stride, next_obs_stride, done_stride;
-    const float *smoothing;                    /* [P, B, A] standard normal draws, or NULL: no smoothing */
-    float *actor, *actor_target, *actor_m, *actor_v;
-    long actor_stride;
-    float *critic, *critic_target, *critic_m, *critic_v;
-    long critic_stride;
-    const float *gamma, *tau, *clip, *scale, *target_noise, *target_noise_clip;
-    const unsigned char *bounded;
-    float beta1, beta2;
-    float actor_step, critic_step;             /* lr sqrt(1 - b2^t) / (1 - b1^t) of each network */
-    float eps;
-    float *critic_loss, *actor_loss;           /* [P]; actor_loss is written on actor steps only */
-    float *critic_grad_out, *actor_grad_out;   /* unclipped gradients, rows as the networks, or NULL */
-    float *scratch;                            /* working memory of ddpg_scratch_floats floats, or NULL: allocated per call */
-    long scratch_floats;
-    const long *index;                         /* [P, B] row numbers: sample (p, r) at index[p B + r] stride (the
-                                                  replay's rows where they lie), or NULL */
-    const double *smoothing64;                 /* as smoothing, in float64 (each rounded to float32 as it is read), or NULL */
+    UPDATE_ARGS_FIELDS(DECLARE_FIELD)
 } UpdateArgs;
+
+#define UPDATE_ARGS_ENTRY(type, name) FIELD_LAYOUT(UpdateArgs, name)
+DEFINE_LAYOUT(ddrive_update_args_layout, UpdateArgs, UPDATE_ARGS_FIELDS, UPDATE_ARGS_ENTRY)
 
 static size_t scratch_floats(int B, int actor_weights, int critic_weights) {
     return (size_t)(2 * MAXL + 8) * B * MAXW + 2 * B * MAXW + MAXW * MAXW + actor_weights + critic_weights + 16;
@@ -393,7 +427,7 @@ long ddpg_scratch_floats(const UpdateArgs *args) {
     Net an, cn;
     net_init(&an, args->actor_layers, args->actor_sizes);
     net_init(&cn, args->critic_layers, args->critic_sizes);
-    return (long)scratch_floats(args->B, an.n_weights, cn.n_weights);
+    return (long)scratch_floats(args->batch, an.n_weights, cn.n_weights);
 }
 
 static float head(float z, float scale, int bounded) { return bounded ? scale * tanhf(z) : z; }
@@ -414,7 +448,7 @@ static float smaller(float a, float b) { return isnan(a) || isnan(b) ? a + b : (
 
 /* Returns 0, or -1 if a scratch buffer could not be allocated. */
 int ddpg_update(const UpdateArgs *args) {
-    const int P = args->P, B = args->B, F = args->F, A = args->A, critics = args->critics, actor_update = args->actor_update;
+    const int P = args->members, B = args->batch, F = args->features, A = args->actions, critics = args->critics, actor_update = args->actor_update;
     const float *obs = args->obs, *action = args->action, *reward = args->reward, *next_obs = args->next_obs, *done = args->done;
     const float *smoothing = args->smoothing;
     float *actor = args->actor, *actor_target = args->actor_target, *actor_m = args->actor_m, *actor_v = args->actor_v;

@@ -21,7 +21,8 @@ import logging
 
 import numpy as np
 
-from ddrive.ddpg.native import HERE, build_and_load
+from ddrive.ddpg.native.build import HERE, LAYOUT_HEADER, build_and_load
+from ddrive.ddpg.native.structs import HeldArgs, check_layout
 from ddrive.env import BatchedDiffDrive, NumpyHeldLoop, RobotSpec
 from ddrive.model import InputType, Profile
 
@@ -30,24 +31,11 @@ SOURCE = HERE / "held_steps.c"
 PROBE_PERIODS = 40
 
 
-class HeldArgs(ctypes.Structure):
-    """``HeldArgs`` of ``held_steps.c``, field for field."""
-
-    _fields_ = [
-        ("P", ctypes.c_int), ("state", ctypes.c_void_p), ("omega_v", ctypes.c_void_p), ("first", ctypes.c_void_p), ("switch_step", ctypes.c_void_p),
-        ("repeat", ctypes.c_void_p),
-        ("episode_step", ctypes.c_void_p), ("max_episode_steps", ctypes.c_long), ("cost", ctypes.c_void_p),
-        ("d_s", ctypes.c_void_p), ("alpha_s", ctypes.c_void_p), ("x_max", ctypes.c_double), ("y_max", ctypes.c_double), ("dt", ctypes.c_double),
-        ("reward", ctypes.c_void_p), ("final_state", ctypes.c_void_p), ("terminated", ctypes.c_void_p), ("truncated", ctypes.c_void_p),
-        ("episode_step_out", ctypes.c_void_p),
-        ("actions", ctypes.c_void_p), ("limits", ctypes.c_void_p), ("is_omega", ctypes.c_void_p), ("r_over_b", ctypes.c_double), ("r_half", ctypes.c_double),
-        ("applied", ctypes.c_void_p), ("omega_v_out", ctypes.c_void_p), ("in_goal", ctypes.c_void_p),
-    ]
-
-
 @functools.cache
-def _library() -> ctypes.CDLL:
-    lib = build_and_load("held_steps", (SOURCE,), ())
+def library() -> ctypes.CDLL:
+    """The compiled loop, its ``HeldArgs`` checked against ours (``ddrive.ddpg.native.structs``)."""
+    lib = build_and_load("held_steps", (SOURCE, LAYOUT_HEADER), ())
+    check_layout(HeldArgs, lib, "ddrive_held_args_layout", SOURCE.name)
     lib.held_steps.argtypes = [ctypes.POINTER(HeldArgs)]
     lib.held_steps.restype = None
     return lib
@@ -58,7 +46,7 @@ class NativeHeldLoop:
     to the C arguments once; each call copies the inputs in and the outputs out."""
 
     def __init__(self, env: BatchedDiffDrive) -> None:
-        self.lib = _library()
+        self.lib = library()
         settings = env.loop_settings()
         p = self.n = env.n_robots
         self._keep = [np.ascontiguousarray(settings[k]) for k in ("cost", "d_s", "alpha_s")]

@@ -15,33 +15,50 @@
 
 #include <math.h>
 
+#include "layout.h"
+
+/* The loop's one argument, as one list of fields: layout.h makes the struct and the table of
+   its layout (ddrive_held_args_layout) from it, and ddrive.ddpg.native.structs.HeldArgs
+   declares the same fields in the same order (checked when the library is loaded). */
+#define HELD_ARGS_FIELDS(X)                                                                                     \
+    X(int, robots)                       /* P */                                                                \
+    X(const double *, state)             /* [P, 3] θ, x, y at the period's start */                             \
+    X(const double *, omega_v)           /* [P, 2] the held body velocities ω, v */                             \
+    X(const double *, first)             /* [P, 2] under a latency, the velocities of the first switch_step[p] steps, or NULL */ \
+    X(const long *, switch_step)         /* [P] the steps that run first (0: omega_v throughout), or NULL */    \
+    X(const long *, repeat)              /* [P] steps of the period */                                          \
+    X(const long *, episode_step)        /* [P] steps of the episode so far */                                  \
+    X(long, max_episode_steps)                                                                                  \
+    X(const int *, cost)                 /* [P] 1 … 8 */                                                        \
+    X(const double *, d_s)               /* [P] the goal region's thresholds */                                 \
+    X(const double *, alpha_s)                                                                                  \
+    X(double, x_max)                                                                                            \
+    X(double, y_max)                                                                                            \
+    X(double, dt)                                                                                               \
+    X(double *, reward)                  /* [P] out: the period's summed reward */                              \
+    X(double *, final_state)             /* [P, 3] out: the state the period reached */                         \
+    X(unsigned char *, terminated)       /* [P] out */                                                          \
+    X(unsigned char *, truncated)        /* [P] out */                                                          \
+    X(long *, episode_step_out)          /* [P] out: the episode's step count at the period's end */            \
+    /* A whole period from the actions (ddrive.env's _step_held_with), when actions is not NULL:                \
+       clipped to ±limits (if not NULL), wheel speeds turned into [ω, v] where is_omega[p]                      \
+       (ω = r/b·(ω_R − ω_L), v = r/2·(ω_R + ω_L)), written to applied and omega_v_out, which                    \
+       are then held; omega_v and first are not read. */                                                        \
+    X(const double *, actions)           /* [P, 2] in each robot's own units, or NULL */                        \
+    X(const double *, limits)            /* [P, 2] bounds of |action| (inf: none), or NULL: no clipping */      \
+    X(const unsigned char *, is_omega)   /* [P] */                                                              \
+    X(double, r_over_b)                  /* r/b and r/2, as Python computes them */                             \
+    X(double, r_half)                                                                                           \
+    X(double *, applied)                 /* [P, 2] out with actions */                                          \
+    X(double *, omega_v_out)             /* [P, 2] out with actions */                                          \
+    X(unsigned char *, in_goal)          /* [P] out, or NULL: the final state is inside Q_s (rewards.in_goal) */
+
 typedef struct {
-    int P;
-    const double *state;           /* [P, 3] θ, x, y at the period's start */
-    const double *omega_v;         /* [P, 2] the held body velocities ω, v */
-    const double *first;           /* [P, 2] under a latency, the velocities of the period's first switch[p] steps, or NULL */
-    const long *switch_step;       /* [P] the steps that run first (0: omega_v throughout), or NULL */
-    const long *repeat;            /* [P] steps of the period */
-    const long *episode_step;      /* [P] steps of the episode so far */
-    long max_episode_steps;
-    const int *cost;               /* [P] 1 … 8 */
-    const double *d_s, *alpha_s;   /* [P] the goal region's thresholds */
-    double x_max, y_max, dt;
-    double *reward;                /* [P] out: the period's summed reward */
-    double *final_state;           /* [P, 3] out: the state the period reached */
-    unsigned char *terminated, *truncated;  /* [P] out */
-    long *episode_step_out;        /* [P] out: the episode's step count at the period's end */
-    /* A whole period from the actions (ddrive.env's _step_held_with), when actions is not NULL:
-       clipped to ±limits (if not NULL), wheel speeds turned into [ω, v] where is_omega[p]
-       (ω = r/b·(ω_R − ω_L), v = r/2·(ω_R + ω_L)), written to applied and omega_v_out, which
-       are then held; omega_v and first are not read. */
-    const double *actions;         /* [P, 2] in each robot's own units, or NULL */
-    const double *limits;          /* [P, 2] bounds of |action| (inf: none), or NULL: no clipping */
-    const unsigned char *is_omega; /* [P] */
-    double r_over_b, r_half;       /* r/b and r/2, as Python computes them */
-    double *applied, *omega_v_out; /* [P, 2] out with actions */
-    unsigned char *in_goal;        /* [P] out, or NULL: the final state is inside Q_s (rewards.in_goal) */
+    HELD_ARGS_FIELDS(DECLARE_FIELD)
 } HeldArgs;
+
+#define HELD_ARGS_ENTRY(type, name) FIELD_LAYOUT(HeldArgs, name)
+DEFINE_LAYOUT(ddrive_held_args_layout, HeldArgs, HELD_ARGS_FIELDS, HELD_ARGS_ENTRY)
 
 static const double PI = 3.141592653589793;
 static const double TWO_PI = 6.283185307179586;  /* 2 * np.pi */
@@ -96,7 +113,7 @@ static double cost_of(int cost, const double *q, const double *q_prev, double d_
 }
 
 void held_steps(const HeldArgs *args) {
-    for (int p = 0; p < args->P; p++) {
+    for (int p = 0; p < args->robots; p++) {
         double q[3] = {args->state[3 * p], args->state[3 * p + 1], args->state[3 * p + 2]}, next[3];
         const double dt = args->dt;
         const long switch_at = args->switch_step ? args->switch_step[p] : 0;

@@ -1,8 +1,9 @@
-"""The native engine's random draws: ``ddrive.rng.uniform_blocks`` in C (``uniforms.c``).
+"""The native engine's random draws: ``ddrive.rng.numpy_uniform_blocks`` in C (``uniforms.c``).
 
 The draws are integer arithmetic and one exact conversion, so C computes NumPy's bits; that
-is still checked on a probe before ``install`` hands the C function to ``ddrive.rng``. The
-normals built on them stay in NumPy (its log1p is its own).
+is still checked on a probe before ``checked_uniform_blocks`` hands the C function to a
+population (``ddrive.ddpg.engines.EngineParts``), which draws with it while it trains
+(``ddrive.rng.drawing_with``). The normals built on them stay in NumPy (its log1p is its own).
 """
 
 from __future__ import annotations
@@ -14,14 +15,15 @@ import logging
 import numpy as np
 
 from ddrive import rng
-from ddrive.ddpg.native import HERE, build_and_load
+from ddrive.ddpg.native.build import HERE, build_and_load
 
 log = logging.getLogger("ddrive")
 SOURCE = HERE / "uniforms.c"
 
 
 @functools.cache
-def _library() -> ctypes.CDLL:
+def library() -> ctypes.CDLL:
+    """The compiled draws."""
     lib = build_and_load("uniforms", (SOURCE,), ())
     lib.ddrive_uniform_blocks.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_uint64, ctypes.c_int, ctypes.c_int, ctypes.c_void_p]
     lib.ddrive_uniform_blocks.restype = None
@@ -29,19 +31,16 @@ def _library() -> ctypes.CDLL:
 
 
 def uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarray:
-    """``ddrive.rng.uniform_blocks``, computed in C."""
+    """``ddrive.rng.numpy_uniform_blocks``, computed in C."""
     keys = np.ascontiguousarray(keys, dtype=np.uint64)
     out = np.empty((count, len(keys), n))
-    _library().ddrive_uniform_blocks(keys.ctypes.data, len(keys), int(first), count, n, out.ctypes.data)
+    library().ddrive_uniform_blocks(keys.ctypes.data, len(keys), int(first), count, n, out.ctypes.data)
     return out
 
 
-def install() -> bool:
-    """Let ``ddrive.rng`` draw with C from now on if C gives NumPy's bits here (logged if not)."""
-    if _agrees_with_numpy():
-        rng.use_uniform_blocks(uniform_blocks)
-        return True
-    return False
+def checked_uniform_blocks() -> rng.BlockFn:
+    """The C draws if they give NumPy's bits here, else NumPy's (and a warning, once)."""
+    return uniform_blocks if _agrees_with_numpy() else rng.numpy_uniform_blocks
 
 
 @functools.cache
