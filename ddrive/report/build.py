@@ -23,6 +23,7 @@ from ddrive.report.render import render_html, render_markdown
 from ddrive.report.robustness import suite_sections
 from ddrive.report.tables import Claim, StoreTests, Table, check_claims, paper_tables
 from ddrive.runs.record import RunRecord, readable_records
+from ddrive.runs.validation import max_tests
 from ddrive.store import Store, atomic_write_bytes
 
 log = logging.getLogger("ddrive")
@@ -76,6 +77,8 @@ def build_report(store: Store, out: Path, where_items: list[str] | None = None, 
     tables = paper_tables(data)
     claims = check_claims(data)
     n_tests = int(pc.max(tests["test"]).as_py()) + 1 if tests.num_rows else 0
+    if not 0 < n_tests <= max_tests():  # the controller's reference is validated on as many tests
+        raise CorruptArtifactError(f"the store's test tables number a test {n_tests - 1}, beyond the {max_tests()} tests a validation holds; check them with ddrive store verify")
     references = reference_rows(tests, controller, n_tests)
     focus = focus or DEFAULT_FOCUS
     trajectories = {"label": _label(focus), "tests": focus_trajectories(store, tests, focus)}
