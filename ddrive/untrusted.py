@@ -56,9 +56,10 @@ def read_regular(path: Path, limit: int, exact: bool = False) -> bytes:
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             raise CorruptArtifactError(f"{path} is not a regular file; refused")
-        if info.st_size > limit or (exact and info.st_size != limit):
-            expected = f"the {limit} its record gives" if exact else f"more than the {limit} it may"
-            raise CorruptArtifactError(f"{path} holds {info.st_size} bytes, {expected}; refused")
+        if exact and info.st_size != limit:
+            raise CorruptArtifactError(f"{path} does not match its checksum in its record: it holds {info.st_size} bytes, not {limit}; the file is corrupt")
+        if info.st_size > limit:
+            raise CorruptArtifactError(f"{path} holds {info.st_size} bytes, more than the {limit} it may; refused")
         buffer = bytearray(info.st_size + 1)
         view, filled = memoryview(buffer), 0
         while filled < len(buffer):
