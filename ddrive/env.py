@@ -1,5 +1,9 @@
 """The batched environment: P independent robots stepped at once with NumPy.
 
+``BatchedDiffDrive`` is the ``kinematic`` implementation of ``ddrive.simulator.Simulator``;
+rollouts, validation and the suites make it by its kind through ``ddrive.simulator``
+(``make_simulator``, ``simulator_factory``) and use nothing but that interface.
+
 Each robot has its own input type, cost, δ, profile, spawn, start states and episode
 counter. A robot whose episode ends (it left the world: terminated; or it reached the time
 limit: truncated) is reset in the same call, and its final state is returned beside the
@@ -11,19 +15,17 @@ sees the same episodes whatever other robots share its batch.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from ddrive import rng
-from ddrive.domain import DomainSpec, EpisodeDomains
+from ddrive.domain import DomainSpec
 from ddrive.errors import ConfigError
 from ddrive.model import (
     DEFAULT_PARAMS,
     DiffDriveParams,
     InputType,
-    Profile,
     Spawn,
     effective_limits,
     euler_step,
@@ -31,68 +33,13 @@ from ddrive.model import (
     start_states_from_uniforms,
     wheels_to_body,
 )
-from ddrive.rewards import COSTS, c_out, check_cost, check_delta, in_goal, thresholds
+from ddrive.perturbations import EpisodePerturbations, Perturbations
+from ddrive.rewards import COSTS, c_out, in_goal, thresholds
+from ddrive.simulator import BatchStep, RobotSpec, SimulatorFactory, check_actions
+
+__all__ = ["SPAWN_STREAM", "BatchStep", "BatchedDiffDrive", "HeldPeriodLoop", "NumpyHeldLoop", "RobotSpec", "check_actions"]
 
 SPAWN_STREAM = "spawn"
-
-
-@dataclass(frozen=True)
-class RobotSpec:
-    """What one robot of a batch is: its input type, cost, δ, profile and spawn."""
-
-    input_type: InputType = InputType.U
-    cost: str = "c8"
-    delta: float = 0.8
-    profile: Profile = Profile.BOUNDED
-    spawn: Spawn = Spawn.CIRCLE
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "input_type", InputType.parse(self.input_type))
-        object.__setattr__(self, "cost", check_cost(self.cost))
-        object.__setattr__(self, "delta", check_delta(self.delta))
-        object.__setattr__(self, "profile", Profile.parse(self.profile))
-        object.__setattr__(self, "spawn", Spawn.parse(self.spawn))
-
-
-def check_actions(actions: np.ndarray, n_robots: int) -> np.ndarray:
-    """Actions as a float array (P, 2); a NaN or infinite action is a ConfigError."""
-    actions = np.asarray(actions, dtype=float)
-    if actions.shape != (n_robots, 2):
-        raise ConfigError(f"actions must have shape ({n_robots}, 2), got {actions.shape}")
-    finite = np.isfinite(actions)
-    if not finite.all():
-        robot, component = np.argwhere(~finite)[0]
-        raise ConfigError(
-            f"action {actions[robot, component]!r} of robot {robot} is not a finite number; "
-            "allowed: finite values (bounded actions are clipped to the limits)"
-        )
-    return actions
-
-
-@dataclass(frozen=True)
-class BatchStep:
-    """The result of one step of every robot. Arrays have a leading axis of length P."""
-
-    state: np.ndarray
-    """(P, 3) the state to act on next: the new start state where an episode ended."""
-    final_state: np.ndarray
-    """(P, 3) the state the step reached, before any reset (q_n for the reward and replay)."""
-    reward: np.ndarray
-    """(P,) r_n = −c_i − c_out."""
-    terminated: np.ndarray
-    """(P,) the robot reached or crossed the world boundary."""
-    truncated: np.ndarray
-    """(P,) the episode reached the time limit without terminating."""
-    applied_action: np.ndarray
-    """(P, 2) the action after clipping, in each robot's own units."""
-    omega_v: np.ndarray
-    """(P, 2) the applied action as [ω, v]."""
-    in_goal: np.ndarray
-    """(P,) final_state ∈ Q_s."""
-    episode_index: np.ndarray
-    """(P,) the index of the episode this step belonged to."""
-    episode_step: np.ndarray
-    """(P,) the step's index within that episode, from 1."""
 
 
 class HeldPeriodLoop(Protocol):
@@ -121,7 +68,9 @@ class HeldPeriodLoop(Protocol):
 
 
 class BatchedDiffDrive:
-    """P robots stepped together; see the module docstring."""
+    """P robots stepped together; see the module docstring. ``domains``: each robot's
+    perturbations (``ddrive.perturbations.Perturbations``, or training's ``DomainSpec``), or
+    None for the nominal robot."""
 
     held_period_loop: HeldPeriodLoop | None = None
     """If set, ``step_held`` runs its periods there instead of NumPy step by step (same bits)."""
@@ -131,7 +80,7 @@ class BatchedDiffDrive:
         specs: Sequence[RobotSpec],
         seeds: Sequence[int],
         params: DiffDriveParams = DEFAULT_PARAMS,
-        domains: Sequence[DomainSpec] | None = None,
+        domains: Sequence[Perturbations | DomainSpec] | None = None,
     ) -> None:
         if len(specs) == 0 or len(specs) != len(seeds):
             raise ConfigError(f"need one seed per robot and at least one robot; got {len(specs)} specs, {len(seeds)} seeds")
@@ -148,16 +97,47 @@ class BatchedDiffDrive:
         self._delta_arg: float | np.ndarray = float(self._delta[0]) if homogeneous else self._delta
         self._cost_groups = self._group_by_cost()
         self._spawn_keys = rng.stream_keys(seeds, SPAWN_STREAM)
-        self._spawn_kind = [s.spawn for s in specs]
         self.episode_index = np.zeros(self.n_robots, dtype=np.int64)
         self.episode_step = np.zeros(self.n_robots, dtype=np.int64)
         if domains is not None and len(domains) != self.n_robots:
             raise ConfigError(f"need one domain per robot; got {len(domains)} for {self.n_robots} robots")
-        self.domain = EpisodeDomains(domains, seeds, params, self._is_omega) if domains is not None and any(d.active for d in domains) else None
-        """Training-time randomisation (``ddrive.domain``), or None: the nominal robot, the paper's."""
-        self._mismatch = self.domain is not None and any(d.wheel_radius_spread or d.half_track_spread for d in domains or ())
+        perturbations = None if domains is None else [d.perturbations() if isinstance(d, DomainSpec) else d for d in domains]
+        self.perturbations: tuple[Perturbations, ...] | None = None if perturbations is None else tuple(perturbations)
+        """Each robot's perturbations as given, or None."""
+        active = perturbations is not None and any(p.simulated for p in perturbations)
+        self._spawn_kind = [s.spawn if perturbations is None else perturbations[i].starts.spawn(s.spawn) for i, s in enumerate(specs)]
+        self._is_circle = np.array([kind is Spawn.CIRCLE for kind in self._spawn_kind], dtype=bool)
+        self.domain = EpisodePerturbations(perturbations, seeds, params, self._is_omega) if active and perturbations is not None else None
+        """Each episode's perturbed robot (``ddrive.perturbations``), or None: the nominal robot, the paper's."""
+        self._mismatch = self.domain is not None and any(p.mismatch.active for p in perturbations or ())
+        self._perturbed_steps = self.domain is not None and any(p.steps_differ for p in perturbations or ())
+        """A latency or a mismatch: ``step`` runs a period of one step as ``step_held`` does."""
+        self._delayed = self.domain is not None and any(p.latency.active for p in perturbations or ())
+        self._reach = self._reach_limits(perturbations or (), specs, params) if self._mismatch else None
         self.state = self.start_states(np.arange(self.n_robots), self.episode_index)
         self._begin(np.arange(self.n_robots))
+
+    @staticmethod
+    def _reach_limits(perturbations: Sequence[Perturbations], specs: Sequence[RobotSpec], params: DiffDriveParams) -> np.ndarray | None:
+        """The true robot's U limits (``ModelMismatch.true_params``) of each bounded U robot with a
+        fixed mismatch, which its true [ω, v] are clipped to; infinite for the others. The clip
+        changes nothing but a rounding at the limits, and the suites have always made it; a
+        drawn mismatch (training's) is never clipped again. None if no robot has one."""
+        limits = np.full((len(specs), 2), np.inf)
+        for i, (p, spec) in enumerate(zip(perturbations, specs, strict=True)):
+            if p.mismatch.active and p.mismatch.fixed and spec.input_type is InputType.U:
+                limits[i] = effective_limits(InputType.U, spec.profile, p.mismatch.true_params(params))
+        return limits if np.isfinite(limits).any() else None
+
+    @property
+    def limits(self) -> np.ndarray:
+        """(P, 2) each robot's action bound in its own units (infinite: unbounded)."""
+        return self._limits
+
+    @property
+    def goal_delta(self) -> float | np.ndarray:
+        """δ of the goal region Q_s: one float when every robot shares it, else one per robot."""
+        return self._delta_arg
 
     def _group_by_cost(self) -> list[tuple[str, slice | np.ndarray, float | np.ndarray]]:
         groups = []
@@ -174,12 +154,12 @@ class BatchedDiffDrive:
         """The start states of the given episodes of the given robots, (len(robots), 3)."""
         u = rng.uniforms(self._spawn_keys[robots], episodes, 3)
         out = np.empty((len(robots), 3))
-        for kind in (Spawn.CIRCLE, Spawn.DISK):
-            mask = np.array([self._spawn_kind[r] is kind for r in robots], dtype=bool)
+        circle = self._is_circle[robots]
+        for kind, mask in ((Spawn.CIRCLE, circle), (Spawn.DISK, ~circle)):
             if mask.any():
                 out[mask] = start_states_from_uniforms(u[mask], kind, self.params)
         if self.domain is not None:
-            out = self.domain.start_positions(np.asarray(robots), out, u, self._spawn_kind)
+            out = self.domain.start_positions(np.asarray(robots), out, u, circle)
         return out
 
     def _begin(self, robots: np.ndarray) -> None:
@@ -224,20 +204,31 @@ class BatchedDiffDrive:
         return applied
 
     def step(self, actions: np.ndarray) -> BatchStep:
-        """Apply one action per robot, (P, 2) in each robot's own units."""
+        """Apply one action per robot, (P, 2) in each robot's own units. Under a latency the robot
+        moves with the command that has arrived (``BatchStep.executed``), as ``step_held`` of one step."""
         actions = check_actions(actions, self.n_robots)
         applied = self.clipped(actions)
-        omega_v = self.to_body(applied)
+        if self._perturbed_steps:
+            assert self.domain is not None
+            omega_v = self._command(applied)
+            moved = self.domain.step(omega_v) if self._delayed else omega_v
+        else:
+            omega_v = moved = self.to_body(applied)
         q_prev = self.state
-        q_next = euler_step(q_prev, omega_v, self.params.dt)
-        reward = self._reward(q_next, q_prev)
+        q_next = euler_step(q_prev, moved, self.params.dt)
+        reward = self.rewards(q_next, q_prev)
         terminated = outside_world(q_next, self.params)
         self.episode_step += 1
         episode_index, episode_step = self.episode_index.copy(), self.episode_step.copy()
         truncated = (self.episode_step >= self.params.max_episode_steps) & ~terminated
         goal = in_goal(q_next, self._delta_arg)
         state = self.state = self._restarted(q_next, terminated | truncated)
-        return BatchStep(state, q_next, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
+        return BatchStep(state, q_next, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step, moved)
+
+    def _command(self, applied: np.ndarray) -> np.ndarray:
+        """The [ω, v] of the clipped actions as the perturbed robot's wheels execute them."""
+        command = self.domain.body_velocity(applied) if self._mismatch and self.domain is not None else self.to_body(applied)
+        return command if self._reach is None else np.clip(command, -self._reach, self._reach)
 
     def _restarted(self, reached: np.ndarray, ended: np.ndarray) -> np.ndarray:
         """The states to act on next: ``reached``, with the ended robots' next episodes started."""
@@ -276,7 +267,7 @@ class BatchedDiffDrive:
             truncated |= now_truncated
             active &= ~(now_terminated | now_truncated) & (repeat > k + 1)
         goal = in_goal(final_state, self._delta_arg)
-        return BatchStep(self.state, final_state, reward, terminated, truncated, first.applied_action, first.omega_v, goal, first.episode_index, episode_step)
+        return BatchStep(self.state, final_state, reward, terminated, truncated, first.applied_action, first.omega_v, goal, first.episode_index, episode_step, first.omega_v)
 
     def _step_held_with(self, loop: HeldPeriodLoop, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
         """``step_held`` with the held steps run by ``loop``; the restarts as ``step`` does them."""
@@ -285,15 +276,15 @@ class BatchedDiffDrive:
         applied, omega_v, reward, final_state, terminated, truncated, episode_step, goal = loop.period(self.state, actions, repeat, self.episode_step)
         self.episode_step = episode_step.copy()
         state = self.state = self._restarted(final_state, terminated | truncated)
-        return BatchStep(state, final_state, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step)
+        return BatchStep(state, final_state, reward, terminated, truncated, applied, omega_v, goal, episode_index, episode_step, omega_v)
 
     def _step_held_randomised(self, actions: np.ndarray, repeat: np.ndarray) -> BatchStep:
-        """``step_held`` for a randomised robot: the true wheels execute the commands, which
-        reach them after the episode's latency (``ddrive.domain``)."""
+        """``step_held`` for a perturbed robot: the true wheels execute the commands, which
+        reach them after the episode's latency (``ddrive.perturbations``)."""
         assert self.domain is not None
         actions = check_actions(actions, self.n_robots)
         applied = self.clipped(actions)
-        command = self.domain.body_velocity(applied) if self._mismatch else self.to_body(applied)
+        command = self._command(applied)
         first, switch, second = self.domain.schedule(command, repeat)
         loop = self.held_period_loop or NumpyHeldLoop(self)
         episode_index = self.episode_index.copy()
@@ -301,7 +292,7 @@ class BatchedDiffDrive:
         self.episode_step = episode_step.copy()
         state = self.state = self._restarted(final_state, terminated | truncated)
         goal = in_goal(final_state, self._delta_arg)
-        return BatchStep(state, final_state, reward, terminated, truncated, applied, command, goal, episode_index, episode_step)
+        return BatchStep(state, final_state, reward, terminated, truncated, applied, command, goal, episode_index, episode_step, second)
 
     def loop_settings(self) -> dict[str, np.ndarray | float | int]:
         """What a ``HeldPeriodLoop`` needs of the robots: cost numbers 1…8, d_s and α_s per
@@ -324,7 +315,7 @@ class BatchedDiffDrive:
         the same Euler step, cost and world limits."""
         q_prev = self.state
         q_next = euler_step(q_prev, omega_v, self.params.dt)
-        step_reward = self._reward(q_next, q_prev)
+        step_reward = self.rewards(q_next, q_prev)
         terminated = outside_world(q_next, self.params) & active
         self.episode_step[active] += 1
         truncated = (self.episode_step >= self.params.max_episode_steps) & ~terminated & active
@@ -341,7 +332,8 @@ class BatchedDiffDrive:
         self.state = state
         return terminated, truncated
 
-    def _reward(self, q_next: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
+    def rewards(self, q_next: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
+        """r = −c_i − c_out of every robot's step from ``q_prev`` to ``q_next`` (both (P, 3))."""
         if len(self._cost_groups) == 1:
             name, _, delta = self._cost_groups[0]
             return -COSTS[name](q_next, q_prev, delta) - c_out(q_next, self.params)
@@ -374,7 +366,7 @@ class NumpyHeldLoop:
             u = np.where((k < switch)[:, None], first, omega_v)
             q_next = euler_step(q, u, params.dt)
             out = outside_world(q_next, params)
-            reward = env._reward(q_next, q)
+            reward = env.rewards(q_next, q)
             total = np.where(active, reward if k == 0 else total + reward, total)
             steps = np.where(active, steps + 1, steps)
             terminated = np.where(active, out, terminated)
@@ -388,4 +380,8 @@ class NumpyHeldLoop:
         applied = env.clipped(actions)
         omega_v = env.to_body(applied)
         reward, final_state, terminated, truncated, steps = self(state, omega_v, repeat, episode_step)
-        return applied, omega_v, reward, final_state, terminated, truncated, steps, in_goal(final_state, env._delta_arg)
+        return applied, omega_v, reward, final_state, terminated, truncated, steps, in_goal(final_state, env.goal_delta)
+
+
+if TYPE_CHECKING:  # the batched environment is a ``Simulator`` and its class a ``SimulatorFactory`` (checked by mypy)
+    _KINEMATIC: SimulatorFactory = BatchedDiffDrive

@@ -8,7 +8,9 @@ types). With k the step index:
 
 A test that leaves the world ends there (N is the steps it took) and is marked escaped; it
 succeeds when its final state is in Q_s. Start states come from a fixed evaluation seed, so
-every run of a store is validated on the same start states.
+every run of a store is validated on the same start states. The tests run on a
+``ddrive.simulator.Simulator`` (the kinematic one unless another factory is given); the suites
+run them on a perturbed robot (``ddrive.perturbations``).
 """
 
 from __future__ import annotations
@@ -20,10 +22,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from ddrive import rng
-from ddrive.env import RobotSpec
 from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, Spawn, distance, heading_error, start_states_from_uniforms
+from ddrive.perturbations import Perturbations
 from ddrive.rewards import in_goal
 from ddrive.rollout import Policy, Trajectories, rollout
+from ddrive.simulator import RobotSpec, SimulatorFactory
 
 EVAL_SEED = 20220531
 """The seed of the validation start states, the same for every run."""
@@ -108,24 +111,32 @@ def summary(validations: Sequence[TestResults]) -> dict[str, Any]:
     return out | {"tests": int(sum(len(v.success) for v in validations)), "runs": len(validations)}
 
 
-def validate(policy: Policy, spec: RobotSpec, n_tests: int = DEFAULT_TESTS, params: DiffDriveParams = DEFAULT_PARAMS) -> Validation:
+def validate(
+    policy: Policy, spec: RobotSpec, n_tests: int = DEFAULT_TESTS, params: DiffDriveParams = DEFAULT_PARAMS, simulator: SimulatorFactory | None = None
+) -> Validation:
     """Run ``n_tests`` noise-free tests of ``policy`` from the evaluation start states."""
-    return validate_many(policy, [spec], n_tests, params)[0]
+    return validate_many(policy, [spec], n_tests, params, simulator)[0]
 
 
-def validate_many(policy: Policy, specs: Sequence[RobotSpec], n_tests: int = DEFAULT_TESTS, params: DiffDriveParams = DEFAULT_PARAMS) -> list[Validation]:
+def validate_many(
+    policy: Policy, specs: Sequence[RobotSpec], n_tests: int = DEFAULT_TESTS, params: DiffDriveParams = DEFAULT_PARAMS, simulator: SimulatorFactory | None = None
+) -> list[Validation]:
     """Validate R policies at once: ``policy`` maps the states of all R·n tests, run-major
     (R·n, 3), to their actions; ``specs[r]`` is run r's robot."""
     starts = np.concatenate([evaluation_start_states(n_tests, spec.spawn, params) for spec in specs])
-    return validate_starts(policy, specs, starts, params)
+    return validate_starts(policy, specs, starts, params, simulator=simulator)
 
 
-def validate_starts(policy: Policy, specs: Sequence[RobotSpec], starts: np.ndarray, params: DiffDriveParams = DEFAULT_PARAMS) -> list[Validation]:
+def validate_starts(
+    policy: Policy, specs: Sequence[RobotSpec], starts: np.ndarray, params: DiffDriveParams = DEFAULT_PARAMS,
+    perturbations: Perturbations | None = None, simulator: SimulatorFactory | None = None,
+) -> list[Validation]:
     """Validate R policies from given start states (R·n, 3), run-major, n per run; the robot is
-    simulated with ``params`` (which a suite may give other wheels than the policy assumes)."""
+    ``params`` (what the policies assume) with ``perturbations`` (a suite's latency and wheel
+    mismatch; None: the nominal robot)."""
     n_tests = len(starts) // len(specs)
     robots = [spec for spec in specs for _ in range(n_tests)]
-    traj = rollout(policy, starts, robots, params.max_episode_steps, params)
+    traj = rollout(policy, starts, robots, params.max_episode_steps, params, perturbations, simulator)
     out = []
     for r, spec in enumerate(specs):
         part = slice(r * n_tests, (r + 1) * n_tests)

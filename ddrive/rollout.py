@@ -1,20 +1,22 @@
 """Closed-loop rollouts of a policy from given start states, without auto-reset.
 
-One rollout function serves the ``ddrive env rollout`` demo, validation tests and the
-reference controllers: each test starts at its own state and runs until it leaves the
-world (escaped) or reaches ``max_steps``.
+One rollout function serves the ``ddrive env rollout`` demo, validation tests, the scenario
+suites and the reference controllers: each test starts at its own state and runs until it
+leaves the world (escaped) or reaches ``max_steps``. It steps a ``ddrive.simulator.Simulator``
+(the kinematic one unless another factory is given), the robot perturbed or not.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ddrive.env import BatchedDiffDrive, RobotSpec
 from ddrive.errors import ConfigError
 from ddrive.model import DEFAULT_PARAMS, DiffDriveParams
+from ddrive.perturbations import Perturbations, StartDistribution
+from ddrive.simulator import RobotSpec, SimulatorFactory, simulator_factory
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """Maps states (n, 3) to actions (n, 2) in each robot's own units."""
@@ -27,9 +29,11 @@ class Trajectories:
     states: np.ndarray
     """(n, T + 1, 3): q_0 … q_N of each test."""
     actions: np.ndarray
-    """(n, T, 2): the applied actions u_0 … u_{N−1} in the input type's own units."""
+    """(n, T, 2): the applied actions u_0 … u_{N−1} in the input type's own units (as the policy
+    commanded them, clipped to the limits)."""
     omega_v: np.ndarray
-    """(n, T, 2): the same actions as [ω, v]."""
+    """(n, T, 2): the [ω, v] the robot moved with: the same actions, unless a latency or a wheel
+    mismatch stands between the command and the wheels (``BatchStep.executed``)."""
     rewards: np.ndarray
     """(n, T): r_1 … r_N."""
     lengths: np.ndarray
@@ -44,13 +48,18 @@ def rollout(
     specs: Sequence[RobotSpec],
     max_steps: int,
     params: DiffDriveParams = DEFAULT_PARAMS,
+    perturbations: Perturbations | None = None,
+    simulator: SimulatorFactory | None = None,
 ) -> Trajectories:
-    """Run ``policy`` from each start state (n, 3) under its spec for at most ``max_steps`` steps."""
+    """Run ``policy`` from each start state (n, 3) under its spec for at most ``max_steps`` steps,
+    on the robot ``params`` with ``perturbations`` (its latency and mismatch; the tests start
+    where they are given; observation noise is the policy's to see), simulated by ``simulator``."""
     start_states = np.asarray(start_states, dtype=float)
     n = len(start_states)
     if not 1 <= max_steps <= params.max_episode_steps:
         raise ConfigError(f"steps must be between 1 and {params.max_episode_steps}, got {max_steps}")
-    env = BatchedDiffDrive(specs, seeds=[0] * n, params=params)
+    robot = None if perturbations is None or not perturbations.steps_differ else [replace(perturbations, starts=StartDistribution())] * n
+    env = (simulator or simulator_factory())(specs, [0] * n, params, robot)
     state = env.reset(start_states)
     reset = getattr(policy, "reset", None)
     if reset is not None:  # a policy with memory (the last actions) starts every test afresh
@@ -68,7 +77,7 @@ def rollout(
         live = running
         states[live, k + 1] = out.final_state[live]
         actions[live, k] = out.applied_action[live]
-        omega_v[live, k] = out.omega_v[live]
+        omega_v[live, k] = out.executed[live]
         rewards[live, k] = out.reward[live]
         ended = live & (out.terminated | out.truncated)
         lengths[ended] = k + 1

@@ -12,28 +12,32 @@ its sensing differ from the ideal one the policy was trained on (docs/evaluation
 - latency: the action applied at time t was computed from the observation at t − latency,
   and the robot stands still until the first action arrives.
 
-Policies act at their own control period (held actions), as in validation; success and escape
-mean what they mean there. Start states come from the suite's own seed, and every test index
-gets the same start and the same noise sequence whichever policy drives it (common random
-numbers), so policies are compared on equal terms. Pure NumPy over a policy callable: the
-store side is ``ddrive.runs.suites``.
+Each of these is a ``ddrive.perturbations`` object (``Scenario.perturbations``), the one a
+training switch of the same values builds, applied by the same code as in training: the
+simulator runs the latency and the mismatch, ``ObservedPolicy`` the noise. Policies act at
+their own control period (held actions), as in validation; success and escape mean what they
+mean there. Start states come from the suite's own seed, and every test index gets the same
+start and the same noise sequence whichever policy drives it (common random numbers), so
+policies are compared on equal terms. Pure NumPy over a policy callable: the store side is
+``ddrive.runs.suites``.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
 from ddrive import rng
-from ddrive.env import RobotSpec
 from ddrive.errors import choice_error
 from ddrive.evaluate import TestResults, Validation, summary, validate_starts
-from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType, Profile, body_to_wheels, wheels_to_body
-from ddrive.rollout import Policy
+from ddrive.model import DEFAULT_PARAMS, DiffDriveParams
+from ddrive.perturbations import Latency, ModelMismatch, NoiseDraws, ObservationNoise, Perturbations, StartDistribution
+from ddrive.rollout import Policy, held_policy
+from ddrive.simulator import RobotSpec
 
 SUITE_SEED = 20261216
 """The seed of every suite's start states and noise: never the validation's (``EVAL_SEED``)."""
@@ -72,14 +76,24 @@ class Scenario:
         """Scenarios that start alike share their start states (a perturbation against nominal)."""
         return {"circle": f"suite-circle-r{self.radius:g}", "disk": "suite-disk", "grid": "suite-grid"}[self.starts]
 
+    def perturbations(self, params: DiffDriveParams = DEFAULT_PARAMS) -> Perturbations:
+        """What this scenario changes, as the objects training uses too (latency in steps of ``params.dt``)."""
+        starts = {"circle": StartDistribution("circle", self.radius, self.radius), "disk": StartDistribution("disk", 0.0, self.radius), "grid": StartDistribution("grid")}
+        return Perturbations(
+            Latency.of_seconds(self.latency, self.latency, params.dt),
+            ModelMismatch(self.wheel_radius_scale, self.half_track_scale),
+            ObservationNoise(self.obs_noise_xy, self.obs_noise_theta),
+            starts[self.starts],
+        )
+
     def start_states(self, n_tests: int) -> np.ndarray:
+        """The tests' start states (n, 3), or the grid's: the suite's radii are in metres, drawn
+        at the paper robot's unit spawn radius whichever robot drives."""
         if self.starts == "grid":
             return region_grid()
         keys = np.repeat(rng.stream_keys([SUITE_SEED], self.start_stream), n_tests)
         u = rng.uniforms(keys, np.arange(n_tests), 3)
-        theta, bearing = -math.pi + 2 * math.pi * u[:, 0], 2 * math.pi * u[:, 1]
-        radius = np.full(n_tests, self.radius) if self.starts == "circle" else self.radius * np.sqrt(u[:, 2])
-        return np.column_stack([theta, radius * np.cos(bearing), radius * np.sin(bearing)])
+        return self.perturbations().starts.states(u, DEFAULT_PARAMS)
 
 
 ROBUSTNESS = (
@@ -125,68 +139,45 @@ def scenarios(suite: str, names: Sequence[str] | None = None) -> tuple[Scenario,
 
 
 def plant(scenario: Scenario, params: DiffDriveParams) -> DiffDriveParams:
-    """The robot the environment simulates: the true wheels, and the nominal limits (a U command
-    is converted before the environment sees it, so its limits are widened to what the true
-    wheels can reach and never clip twice)."""
-    if scenario.wheel_radius_scale == 1.0 and scenario.half_track_scale == 1.0:
-        return params
-    r, b = params.wheel_radius * scenario.wheel_radius_scale, params.half_track * scenario.half_track_scale
-    wheel_limit = params.action_limits(InputType.OMEGA)[0]
-    reach = max(1.0, scenario.wheel_radius_scale, scenario.wheel_radius_scale / scenario.half_track_scale)
-    return replace(params, wheel_radius=r, half_track=b, wheel_speed_max=float(wheel_limit), v_max=params.v_max * reach, omega_max=params.omega_max * reach)
+    """The true robot of a scenario's wheel mismatch (``ModelMismatch.true_params``)."""
+    return scenario.perturbations(params).mismatch.true_params(params)
 
 
-class PerturbedPolicy:
-    """``policy`` as a scenario's robot sees and executes it, called once per ΔT step of a rollout
-    of R·n tests (R runs of the n test indices): it is asked every ``repeat`` steps, on noisy
-    observations, and its action takes effect ``latency`` later (zero until the first arrives).
-    U commands reach the true wheels through the nominal J."""
+def scenario_noise(scenario: Scenario, n_tests: int, n_runs: int) -> NoiseDraws:
+    """The scenario's observation noise draws: test i's normals at each query, the same for every
+    run (common random numbers), from the suite's own stream."""
+    keys = rng.stream_keys(np.arange(n_tests), f"suite-noise/{scenario.name}/{SUITE_SEED}")
+    return lambda query: np.tile(rng.normals(keys, query, 3), (n_runs, 1))
 
-    def __init__(self, policy: Policy, scenario: Scenario, specs: Sequence[RobotSpec], n_tests: int, repeat: int, params: DiffDriveParams) -> None:
-        self.policy, self.scenario, self.repeat, self.params = policy, scenario, repeat, params
-        self.n_tests, self.n_runs = n_tests, len(specs)
-        self.delay = int(round(scenario.latency / params.dt))
-        self.noisy = scenario.obs_noise_xy > 0 or scenario.obs_noise_theta > 0
-        self._noise_keys = rng.stream_keys(np.arange(n_tests), f"suite-noise/{scenario.name}/{SUITE_SEED}")
-        self._sigma = np.array([scenario.obs_noise_theta, scenario.obs_noise_xy, scenario.obs_noise_xy])
-        limits = np.stack([params.action_limits(s.input_type) if s.profile is Profile.BOUNDED else np.full(2, np.inf) for s in specs])
-        self._limits = np.repeat(limits, n_tests, axis=0)
-        self._convert_u = scenario.wheel_radius_scale != 1.0 or scenario.half_track_scale != 1.0
-        self._is_u = np.repeat([s.input_type is InputType.U for s in specs], n_tests)
-        self._true = plant(scenario, params)
-        self.reset()
+
+class ObservedPolicy:
+    """``policy`` on observations with ``noise`` (``ddrive.perturbations.ObservationNoise``), the
+    normals of its c-th call ``draws(c)``: a scenario's policy as its robot senses the state."""
+
+    def __init__(self, policy: Policy, noise: ObservationNoise, draws: NoiseDraws) -> None:
+        self.policy, self.noise, self.draws = policy, noise, draws
+        self.queries = 0
 
     def reset(self) -> None:
-        """Start the rollout afresh: nothing pending, and the policy's own memory cleared."""
-        self.step = 0
+        """Start the rollout afresh: the noise from its first draw, and the policy's own memory cleared."""
         self.queries = 0
-        self._pending: list[tuple[int, np.ndarray]] = []
-        self._applied: np.ndarray | None = None
         reset = getattr(self.policy, "reset", None)
         if reset is not None:
             reset()
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
-        if self.step % self.repeat == 0:
-            observed = states
-            if self.noisy:
-                z = rng.normals(self._noise_keys, self.queries, 3)  # test i's draws, the same for every run
-                observed = states + np.tile(z, (self.n_runs, 1)) * self._sigma
-            self._pending.append((self.step + self.delay, self._executed(self.policy(observed))))
-            self.queries += 1
-        while self._pending and self._pending[0][0] <= self.step:
-            self._applied = self._pending.pop(0)[1]
-        self.step += 1
-        return self._applied if self._applied is not None else np.zeros((len(states), 2))
+        observed = self.noise.observe(states, self.draws(self.queries))
+        self.queries += 1
+        return self.policy(observed)
 
-    def _executed(self, action: np.ndarray) -> np.ndarray:
-        """What reaches the environment: for U under a wheel mismatch, the command clipped to its
-        limits, turned into wheel speeds through the nominal J and back through the true one."""
-        if not self._convert_u or not self._is_u.any():
-            return action
-        command = np.clip(action, -self._limits, self._limits)
-        true_u = wheels_to_body(body_to_wheels(command, self.params), self._true)
-        return np.where(self._is_u[:, None], true_u, action)
+
+def scenario_policy(policy: Policy, scenario: Scenario, n_tests: int, n_runs: int, repeat: int, params: DiffDriveParams = DEFAULT_PARAMS) -> Policy:
+    """``policy`` as a scenario's robot runs it, once per ΔT step of a rollout of R·n tests (R
+    runs of the n test indices): asked every ``repeat`` steps, on noisy observations if the
+    scenario has noise. Its latency and mismatch are the simulator's (``validate_starts``)."""
+    noise = scenario.perturbations(params).noise
+    seen = ObservedPolicy(policy, noise, scenario_noise(scenario, n_tests, n_runs)) if noise.active else policy
+    return held_policy(seen, repeat)
 
 
 def run_scenario(
@@ -195,8 +186,8 @@ def run_scenario(
     """One batched rollout of every run (``specs[r]``, run-major in ``policy``) through one
     scenario; returns the start states and each run's tests."""
     starts = scenario.start_states(n_tests)
-    perturbed = PerturbedPolicy(policy, scenario, specs, len(starts), repeat, params)
-    return starts, validate_starts(perturbed, specs, np.tile(starts, (len(specs), 1)), plant(scenario, params))
+    seen = scenario_policy(policy, scenario, len(starts), len(specs), repeat, params)
+    return starts, validate_starts(seen, specs, np.tile(starts, (len(specs), 1)), params, scenario.perturbations(params))
 
 
 def scenario_summary(scenario: Scenario, validations: Sequence[TestResults]) -> dict[str, Any]:

@@ -179,3 +179,19 @@ def test_numpys_held_loop_runs_whole_periods_as_step_held_does():
         ended += int((a.terminated | a.truncated).sum())
         clipped += int((a.applied_action != actions).any(axis=1)[:2].sum())  # the bounded robots
     assert ended > 0 and clipped > 0
+
+
+def test_the_public_view_of_the_environment_and_a_start_kind_of_its_perturbations():
+    """What other modules read of the environment is public: limits, δ, rewards."""
+    from ddrive.model import DEFAULT_PARAMS, euler_step
+    from ddrive.perturbations import Perturbations, StartDistribution
+
+    env = BatchedDiffDrive([RobotSpec("U", "c8", 0.8), RobotSpec("Omega", "c3", 1.2, "paper")], seeds=[0, 1])
+    assert np.array_equal(env.limits[0], DEFAULT_PARAMS.action_limits("U")) and np.isinf(env.limits[1]).all()
+    assert np.array_equal(env.goal_delta, [0.8, 1.2]) and env.perturbations is None and env.domain is None
+    start, actions = env.state.copy(), np.array([[0.4, 0.3], [6.0, 4.0]])
+    out = env.step(actions)
+    assert np.array_equal(out.reward, env.rewards(euler_step(start, out.omega_v), start)) and out.executed is out.omega_v
+    disk = BatchedDiffDrive([RobotSpec()] * 300, seeds=list(range(300)), domains=[Perturbations(starts=StartDistribution("disk"))] * 300)
+    radius = np.hypot(disk.state[:, 1], disk.state[:, 2])
+    assert disk.domain is None and radius.max() <= 1.0 and radius.min() < 0.5  # the robots' circle spawn overridden by the disc

@@ -23,7 +23,7 @@ from ddrive.rollout import constant_policy, held_policy
 from ddrive.runs.record import RunRecord
 from ddrive.stats import bootstrap_means, difference_interval, mean_with_interval, verdict, wilson_interval
 from ddrive.store import Store, read_run_json
-from ddrive.suites import ROBUSTNESS, SUITES, Scenario, region_grid, run_scenario, scenarios
+from ddrive.suites import ROBUSTNESS, SUITES, Scenario, plant, region_grid, run_scenario, scenarios
 
 runner = CliRunner()
 Z = 1.959963984540054  # the 97.5 % quantile of the standard normal
@@ -118,15 +118,16 @@ def test_model_mismatch_has_the_physics_of_the_true_wheels(input_type):
     start = np.array([[0.3, 0.5, -0.2]])
 
     def first_step(scenario: Scenario) -> np.ndarray:
-        from ddrive.suites import PerturbedPolicy, plant
-
-        policy = PerturbedPolicy(constant_policy(command), scenario, [spec], 1, 1, DEFAULT_PARAMS)
-        traj = validate_starts(policy, [spec], start, plant(scenario, DEFAULT_PARAMS))[0].trajectories
+        traj = validate_starts(constant_policy(command), [spec], start, DEFAULT_PARAMS, scenario.perturbations())[0].trajectories
         return traj.omega_v[0, 0]
 
     nominal = first_step(ROBUSTNESS[0])
     np.testing.assert_allclose(first_step(Scenario("r", wheel_radius_scale=1.05)), nominal * 1.05, rtol=1e-12)
     np.testing.assert_allclose(first_step(Scenario("b", half_track_scale=1.05)), [nominal[0] / 1.05, nominal[1]], rtol=1e-12)
+    # the true robot of a fixed mismatch (its wheels, and U limits widened to what they reach)
+    true = plant(Scenario("r", wheel_radius_scale=1.05, half_track_scale=0.95), DEFAULT_PARAMS)
+    assert (true.wheel_radius, true.half_track) == (DEFAULT_PARAMS.wheel_radius * 1.05, DEFAULT_PARAMS.half_track * 0.95)
+    assert true.v_max == DEFAULT_PARAMS.v_max * 1.05 / 0.95 and true.action_limits("Omega")[0] == DEFAULT_PARAMS.action_limits("Omega")[0]
 
 
 def test_latency_holds_still_until_the_first_action_arrives_and_noise_touches_only_observations():

@@ -1,8 +1,10 @@
 """What the networks observe in training when it is more than the exact state.
 
 With ``obs_noise_xy``/``obs_noise_theta`` each observation carries Gaussian noise, drawn per
-control period from the member's own stream (``obs-noise``, counter = the training step), as
-the robustness suite's ``obs-noise`` scenario adds it. With ``last_actions`` = N the
+control period from the member's own stream (``obs-noise``, counter = the training step): the
+``ddrive.perturbations.ObservationNoise`` a suite's ``obs-noise`` scenario of the same σ builds,
+applied by the same code (``ddrive.perturbations.observed``), from the member's stream instead
+of the suite's per-test one. With ``last_actions`` = N the
 observation also holds the last N actions the member commanded, each over its limit, newest
 first, zeros at an episode's start: under latency they are what is still on its way to the
 wheels. The replay memory stores these observations, so the critic and the actor learn from
@@ -18,8 +20,9 @@ import numpy as np
 from ddrive import rng
 from ddrive.ddpg.config import TrainConfig
 from ddrive.ddpg.replay import ACTION_DIM
+from ddrive.perturbations import OBS_NOISE_STREAM, ObservationNoise, observed
 
-OBS_NOISE_STREAM = "obs-noise"
+__all__ = ["OBS_NOISE_STREAM", "Observer"]
 
 
 class Observer:
@@ -27,8 +30,11 @@ class Observer:
 
     def __init__(self, configs: Sequence[TrainConfig], scale: np.ndarray) -> None:
         self.n_last = configs[0].last_actions
-        self.sigma = np.array([[c.obs_noise_theta, c.obs_noise_xy, c.obs_noise_xy] for c in configs])
-        self.noisy = bool(self.sigma.any())
+        self.noise = [ObservationNoise(c.obs_noise_xy, c.obs_noise_theta) for c in configs]
+        """Each member's noise (``ddrive.perturbations``)."""
+        self.sigma = np.stack([n.sigma for n in self.noise])
+        """[P, 3]: each member's σ of θ, x and y."""
+        self.noisy = any(n.active for n in self.noise)
         self.scale = np.asarray(scale, dtype=np.float64)
         """[P, 2]: each action's limit (1 where unbounded)."""
         self._draws = rng.StepDraws(rng.stream_keys([c.seed for c in configs], OBS_NOISE_STREAM), 3, normal=True)
@@ -36,7 +42,7 @@ class Observer:
 
     def observe(self, states: np.ndarray, step: int, last: np.ndarray | None = None) -> np.ndarray:
         """The observation of ``states`` at ``step`` (its noise draw), with these last actions."""
-        seen = states + self._draws.at(step) * self.sigma if self.noisy else states
+        seen = observed(states, self._draws.at(step), self.sigma) if self.noisy else states
         last = self.last if last is None else last
         return np.concatenate([seen, last.reshape(len(states), -1)], axis=1) if self.n_last else seen
 
