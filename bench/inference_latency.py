@@ -17,14 +17,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddrive.ddpg.config import TrainConfig
 from ddrive.export.actor import DeployableActor
 from ddrive.export.c_format import CFLAGS
 from ddrive.export.exporter import export_run
 from ddrive.export.onnx_format import OnnxPolicy
 from ddrive.export.torchscript_format import TorchScriptPolicy, build_module
+from ddrive.learn.config import TrainConfig
 from ddrive.pipeline import RunRecord, TrainOptions, load_actor, train
-from ddrive.store import Store
+from ddrive.store.files import Store
 
 C_BENCH = r"""
 #include <stdio.h>

@@ -35,8 +35,8 @@ MEASURED_RECIPE = "parking+relnoise+td3"
 
 
 def recipe_configs(engine: str):
-    from ddrive.ddpg.config import TrainConfig
-    from ddrive.ddpg.recipes import recipe_fields
+    from ddrive.learn.config import TrainConfig
+    from ddrive.learn.recipes import recipe_fields
 
     return [
         TrainConfig(**recipe_fields(MEASURED_RECIPE), input_type=i, cost=f"c{c}", delta=1.0, seed=s, engine=engine)
@@ -49,7 +49,7 @@ def ddrive_worker(half: int, steps: int, engine: str, isa: str | None, queue) ->
         os.environ["DDRIVE_NATIVE_ISA"] = isa
     import torch
 
-    from ddrive.ddpg.trainer import PopulationTrainer
+    from ddrive.learn.trainer import PopulationTrainer
 
     torch.set_num_threads(1)
     configs = recipe_configs(engine)[half::2]
@@ -68,7 +68,7 @@ def sb3_worker(steps: int, seed: int, queue) -> None:
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
 
-    from ddrive.gym_env import DiffDriveEnv
+    from ddrive.sim.gym_env import DiffDriveEnv
 
     class HeldActions(gym.Wrapper):
         """Frame skip: each action held for ``repeat`` steps of ΔT or until the episode ends, rewards summed."""
@@ -112,7 +112,7 @@ def in_parallel(target, args_list) -> float:
 
 def native_paths() -> list[str]:
     """The vector paths this machine runs, each built once here (not in both workers at once)."""
-    from ddrive.ddpg import native
+    from ddrive.learn import native
 
     reason = native.unavailable_reason()
     if reason is not None:

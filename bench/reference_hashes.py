@@ -16,9 +16,9 @@ import hashlib
 import numpy as np
 import torch
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.recipes import recipe_fields
-from ddrive.ddpg.trainer import PopulationTrainer
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.recipes import recipe_fields
+from ddrive.learn.trainer import PopulationTrainer
 
 PAPER_MIX = [
     dict(input_type="U", cost="c3", noise="gaussian", delta=1.0, seed=0),
@@ -37,7 +37,7 @@ def populations() -> dict[str, list[TrainConfig]]:
         "parking+relnoise+sincos of 3": recipe("parking+relnoise+sincos", steps=600),
         "paper+batch+wide of 2": [TrainConfig(**(c | recipe_fields("paper+batch+wide")), steps=1500) for c in PAPER_MIX[:2]],
     }
-    from ddrive.ddpg.native import unavailable_reason
+    from ddrive.learn.native import unavailable_reason
 
     if unavailable_reason() is None:
         out["native paper mix of 4"] = [TrainConfig(**c, steps=3000, engine="native") for c in PAPER_MIX]

@@ -18,15 +18,15 @@ import time
 import numpy as np
 import torch
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.policy import ActorPolicy
-from ddrive.ddpg.recipes import recipe_fields
-from ddrive.evaluate import validate_starts
+from ddrive.evaluate.indicators import validate_starts
+from ddrive.evaluate.suites import ROBUSTNESS
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.policy import ActorPolicy
+from ddrive.learn.recipes import recipe_fields
 from ddrive.pipeline import RunRecord, TrainOptions, load_actor, train
-from ddrive.rollout import held_policy
-from ddrive.runs.suites import evaluate_suite
-from ddrive.store import Store
-from ddrive.suites import ROBUSTNESS
+from ddrive.runs.suite_runs import evaluate_suite
+from ddrive.sim.rollout import held_policy
+from ddrive.store.files import Store
 
 ROUNDS = 3
 MEASURED_RECIPE = "parking+relnoise+td3"

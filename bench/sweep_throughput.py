@@ -25,7 +25,7 @@ def ddrive_worker(half: int, steps: int, engine: str, queue) -> None:
 
     import torch
 
-    from ddrive.ddpg.trainer import PopulationTrainer
+    from ddrive.learn.trainer import PopulationTrainer
     from ddrive.sweep.grid import PAPER
 
     torch.set_num_threads(1)
@@ -66,7 +66,7 @@ def in_parallel(target, args_list) -> list:
 
 def available_engines(wanted: list[str]) -> list[str]:
     """The engines asked for that can run here (the native one needs AVX-512 and a C compiler)."""
-    from ddrive.ddpg.native import unavailable_reason
+    from ddrive.learn.native import unavailable_reason
 
     reason = unavailable_reason() if "native" in wanted else None  # built once here, not in both workers at once
     if reason is not None:

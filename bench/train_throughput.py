@@ -18,10 +18,10 @@ import time
 import numpy as np
 import torch
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.trainer import PopulationTrainer
-from ddrive.env import BatchedDiffDrive
-from ddrive.gym_env import DiffDriveEnv
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.trainer import PopulationTrainer
+from ddrive.sim.env import BatchedDiffDrive
+from ddrive.sim.gym_env import DiffDriveEnv
 
 
 def ddrive_rate(steps: int, engine: str = "torch") -> float:
@@ -80,7 +80,7 @@ def env_step_seconds(steps: int = 5000) -> tuple[float, float]:
 
 
 def gym_env_spec():
-    from ddrive.env import RobotSpec
+    from ddrive.sim.env import RobotSpec
 
     return RobotSpec("U", "c8", 0.8)
 
@@ -106,7 +106,7 @@ def main() -> None:
 
 def native_rate(steps: int) -> float | None:
     """The native engine's rate, or None (with the reason) where it cannot run."""
-    from ddrive.ddpg.native import unavailable_reason
+    from ddrive.learn.native import unavailable_reason
 
     reason = unavailable_reason()
     if reason is not None:

@@ -52,3 +52,9 @@ def choice_error(what: str, value: object, allowed: Iterable[object]) -> ConfigE
     """A ConfigError that names the bad value and lists the allowed ones."""
     allowed_text = ", ".join(repr(a) for a in allowed)
     return ConfigError(f"unknown {what} {value!r}; allowed: {allowed_text}")
+
+
+def printable(text: str) -> str:
+    """``text`` with every control character (C0, DEL, C1: what moves a terminal's cursor or
+    forges a line) shown as ``\\xNN``: messages may quote a store's files, which are untrusted."""
+    return "".join(ch if ch == "\n" or not (ord(ch) < 32 or 127 <= ord(ch) < 160) else f"\\x{ord(ch):02x}" for ch in text)

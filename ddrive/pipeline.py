@@ -9,8 +9,10 @@ They live in ``ddrive.runs`` (training, validation, artifacts, the run record).
 
 from __future__ import annotations
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.runs.artifacts import (
+from ddrive.learn.config import TrainConfig
+from ddrive.runs.training import Progress, RunResult, TrainOptions, train, train_population
+from ddrive.runs.validation import EvalResult, evaluate_controller, evaluate_run, evaluate_runs, is_evaluated
+from ddrive.store.artifacts import (
     ACTOR_FILE,
     EPISODES_MCAP,
     EPISODES_PARQUET,
@@ -21,12 +23,10 @@ from ddrive.runs.artifacts import (
     damaged_artifacts,
     load_actor,
     safetensors_bytes,
-    warn_about_damage,
 )
-from ddrive.runs.record import RunRecord
-from ddrive.runs.training import Progress, RunResult, TrainOptions, train, train_population
-from ddrive.runs.validation import EvalResult, evaluate_controller, evaluate_run, evaluate_runs, is_evaluated
-from ddrive.store import Store
+from ddrive.store.files import Store
+from ddrive.store.inventory import warn_about_damage
+from ddrive.store.record import RunRecord
 
 __all__ = [
     "ACTOR_FILE", "EPISODES_MCAP", "EPISODES_PARQUET", "TESTS_MCAP", "TESTS_PARQUET", "TRAINING_ARTIFACTS",

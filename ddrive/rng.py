@@ -10,9 +10,7 @@ draw alone, and lets a resumed run continue a stream without saving generator st
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from contextvars import ContextVar
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -82,37 +80,17 @@ def numpy_uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np
         return _unit_floats(_mix64(keys[None, :, None] + position * _GOLDEN))
 
 
-_blocks: ContextVar[BlockFn] = ContextVar("ddrive.rng.uniform_blocks", default=numpy_uniform_blocks)
-
-
-def uniform_blocks(keys: np.ndarray, first: int, count: int, n: int) -> np.ndarray:
-    """``numpy_uniform_blocks``, computed by NumPy or, inside ``drawing_with(fn)``, by ``fn``."""
-    return _blocks.get()(keys, first, count, n)
-
-
-@contextmanager
-def drawing_with(blocks: BlockFn) -> Iterator[None]:
-    """Compute ``uniform_blocks`` with ``blocks`` (which must give NumPy's bits) inside this
-    block, in this thread alone. A population trainer draws with its engine's function while it
-    runs (``ddrive.ddpg.engines.EngineParts.uniform_blocks``); every draw before, after or
-    beside it stays NumPy's, so training a population changes nothing for later code."""
-    token = _blocks.set(blocks)
-    try:
-        yield
-    finally:
-        _blocks.reset(token)
-
-
 class StepDraws:
     """The draws of width ``n`` of many streams at consecutive counters (one counter a training
     step), made ``block`` counters at a time: ``at(c)`` is exactly ``uniforms(keys, c, n)``, or
     ``normals(keys, c, n)`` with ``normal``, at a fraction of the per-call cost. A pure cache: it
     holds no state that a resumed run would need. The arrays it returns are read-only views.
-    Its uniforms are computed by ``blocks`` (the same bits), else by ``uniform_blocks``."""
+    Its uniforms are computed by ``blocks``: NumPy's, or a function with their bits (an engine's,
+    handed to it by the trainer that owns the draws; nothing is set for the process)."""
 
-    def __init__(self, keys: np.ndarray, n: int, normal: bool = False, block: int = 32, blocks: BlockFn | None = None) -> None:
+    def __init__(self, keys: np.ndarray, n: int, normal: bool = False, block: int = 32, blocks: BlockFn = numpy_uniform_blocks) -> None:
         self.keys, self.n, self.normal, self.block = np.asarray(keys, dtype=np.uint64), n, normal, block
-        self.blocks = blocks or uniform_blocks
+        self.blocks = blocks
         self._first, self._draws = 0, np.zeros((0, len(self.keys), n))
 
     def at(self, counter: int) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 import onnxruntime as ort
 
 import ddrive  # noqa: F401  (registers ddrive/DiffDrive-v0; imports no torch)
-from ddrive.model import ROBOT_PRESETS
+from ddrive.sim.model import ROBOT_PRESETS
 
 
 def main(path: str, seed: int = 0) -> None:

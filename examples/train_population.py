@@ -12,9 +12,9 @@ import argparse
 import json
 import time
 
-from ddrive.ddpg.config import TrainConfig
+from ddrive.learn.config import TrainConfig
 from ddrive.pipeline import TrainOptions, evaluate_run, train_population
-from ddrive.store import Store
+from ddrive.store.files import Store
 
 
 def main() -> None:

@@ -2,9 +2,9 @@
 
 import pytest
 
-from ddrive.ddpg.config import TrainConfig
+from ddrive.learn.config import TrainConfig
 from ddrive.pipeline import TrainOptions, evaluate_run, train
-from ddrive.store import Store
+from ddrive.store.files import Store
 
 TINY = TrainConfig(steps=1700, seed=1)
 

@@ -8,8 +8,8 @@ import tempfile
 
 import pytest
 
-from ddrive.ddpg import native
-from ddrive.ddpg.native import unavailable_reason
+from ddrive.learn import native
+from ddrive.learn.native import unavailable_reason
 
 if "DDRIVE_NATIVE_CACHE" not in os.environ:
     os.environ["DDRIVE_NATIVE_CACHE"] = tempfile.mkdtemp(prefix="ddrive-native-")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ddrive.ddpg.trainer import PopulationTrainer
+from ddrive.learn.trainer import PopulationTrainer
 
 
 def whole_and_resumed(configs: list, stop_at: int) -> tuple[PopulationTrainer, PopulationTrainer]:

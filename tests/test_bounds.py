@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.demo import constant_action_rollout
-from ddrive.domain import DomainSpec, EpisodeDomains
 from ddrive.errors import ConfigError
-from ddrive.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, euler_step, wrap_angle
+from ddrive.learn.config import TrainConfig
+from ddrive.sim.demo import constant_action_rollout
+from ddrive.sim.domain import DomainSpec, EpisodeDomains
+from ddrive.sim.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, euler_step, wrap_angle
 
 HUGE_HEADING = 2.0**53  # model.HUGE_HEADING: up to here the wrap is the one every stored result used
 ACTION_MAX = 1e6  # demo.ACTION_MAX
@@ -47,7 +47,7 @@ def test_numbers_beyond_their_bound_are_refused_with_the_bound(fields, message):
 
 
 def test_the_bounds_themselves_are_accepted():
-    from ddrive.ddpg.config import last_actions_max
+    from ddrive.learn.config import last_actions_max
 
     assert TrainConfig(seed=2**63 - 1).seed == 2**63 - 1
     assert TrainConfig(latency_max=4.0).latency_steps == (0, 800)
@@ -109,7 +109,7 @@ def test_huge_headings_wrap_to_the_direction_they_name(theta):
 
 
 def test_wrap_heading_wraps_only_headings_outside_the_interval():
-    from ddrive.model import wrap_heading
+    from ddrive.sim.model import wrap_heading
 
     states = np.array([[0.1, 0.5, 0.0], [-np.pi, 0.0, 1.0], [np.pi, 0.0, 0.0], [10.0, 1.0, 2.0], [1e308, 0.0, 0.0]])
     out = wrap_heading(states)

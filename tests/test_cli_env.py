@@ -140,7 +140,7 @@ def test_rollout_wraps_a_huge_start_heading():
 
 
 def test_rollout_json_writes_a_number_that_is_not_finite_as_null(monkeypatch):
-    from ddrive import demo
+    from ddrive.sim import demo
 
     real = demo.constant_action_rollout
 

@@ -7,11 +7,11 @@ import pytest
 import torch
 from native_support import ENGINES
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.networks import MLPLayout, backward, forward
-from ddrive.ddpg.optim import AdamState, adam_step_, clip_grad_norm_
-from ddrive.ddpg.replay import ReplayMemory
-from ddrive.ddpg.trainer import PopulationTrainer
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.networks import MLPLayout, backward, forward
+from ddrive.learn.optim import AdamState, adam_step_, clip_grad_norm_
+from ddrive.learn.replay import ReplayMemory
+from ddrive.learn.trainer import PopulationTrainer
 
 
 def test_replay_wraps_around_and_samples_only_stored_rows():
@@ -186,7 +186,7 @@ def test_one_td3_update_matches_a_hand_written_reference():
     """Twin critics regress to the smaller target value of the smoothed target action; the
     actor and the targets move only every second update (TD3, policy_delay = 2)."""
     from ddrive import rng
-    from ddrive.ddpg.recipes import recipe_fields
+    from ddrive.learn.recipes import recipe_fields
 
     configs = [TrainConfig(input_type=i, seed=s, steps=1000, warmup_steps=0, **recipe_fields("paper+td3")) for i, s in (("U", 0), ("Omega", 1))]
     trainer = PopulationTrainer(configs)

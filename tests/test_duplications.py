@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 
 import ddrive
-from ddrive.ddpg.config import ADDED_FROM, FIELD_DEFAULTS, PAPER_DEFAULTS, TrainConfig
-from ddrive.ddpg.recipes import RECOMMENDED, RECOMMENDED_COST, recipe_fields
-from ddrive.demo import constant_action_rollout
-from ddrive.env import RobotSpec
 from ddrive.errors import BusyError, ConfigError
-from ddrive.gym_env import ENV_ID, DiffDriveEnv
-from ddrive.gym_vector import DiffDriveVectorEnv
-from ddrive.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, DiffDriveParams
-from ddrive.robot_options import RobotOptions
-from ddrive.store import lock_runs, run_lock
+from ddrive.learn.config import ADDED_FROM, FIELD_DEFAULTS, PAPER_DEFAULTS, TrainConfig
+from ddrive.learn.recipes import RECOMMENDED, RECOMMENDED_COST, recipe_fields
+from ddrive.sim.demo import constant_action_rollout
+from ddrive.sim.env import RobotSpec
+from ddrive.sim.gym_env import ENV_ID, DiffDriveEnv
+from ddrive.sim.gym_vector import DiffDriveVectorEnv
+from ddrive.sim.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, DiffDriveParams
+from ddrive.sim.robot_options import RobotOptions
+from ddrive.store.files import lock_runs, run_lock
 
 # --- PAPER_DEFAULTS, derived from the fields ---------------------------------------------
 
@@ -32,7 +32,7 @@ PAPER_DEFAULTS_BEFORE = {
     "robot_preset": "paper", "obs_noise_xy": 0.0, "obs_noise_theta": 0.0, "latency_min": 0.0, "latency_max": 0.0, "last_actions": 0,
     "wheel_radius_spread": 0.0, "half_track_spread": 0.0, "spawn_radius_min": None, "spawn_radius_max": None,
 }
-"""The dict ddrive.ddpg.config kept by hand until issue 27 (commit e36c579), copied here whole."""
+"""The dict ddrive.learn.config kept by hand until issue 27 (commit e36c579), copied here whole."""
 
 RUN_IDS_BEFORE = {
     "paper": ({}, "U-c8-gaussian-d0.8-s0-4c15deee"),
@@ -117,8 +117,8 @@ def test_lock_runs_holds_every_free_run_and_skips_or_refuses_a_busy_one(tmp_path
 # --- no reach into another module's private names -------------------------------------------
 
 KNOWN_PRIVATE_REACHES = {
-    "ddrive/report/recipes.py": {"ddrive.report.render._markdown_table", "ddrive.report.render._section_cells", "ddrive.report.render._section_title"},
-    "ddrive/ddpg/native/": None,  # its modules clear each other's caches (act._library, held._mismatch, …): being split up
+    "ddrive/report/recipe_study.py": {"ddrive.report.page._markdown_table", "ddrive.report.page._section_cells", "ddrive.report.page._section_title"},
+    "ddrive/learn/native/": None,  # its modules clear each other's caches (act._library, held._mismatch, …): being split up
 }
 """Reaches left to the modules' owners (issue 27), by file or folder (None: any): each is to be given
 a public name, then removed here."""

@@ -15,11 +15,11 @@ from native_support import requires_native
 
 import ddrive
 from ddrive import rng
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.engines import ENGINES, label_suffix
-from ddrive.ddpg.recipes import recipe_fields
-from ddrive.ddpg.trainer import PopulationTrainer
-from ddrive.env import BatchedDiffDrive
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.engines import ENGINES, label_suffix
+from ddrive.learn.recipes import recipe_fields
+from ddrive.learn.trainer import PopulationTrainer
+from ddrive.sim.env import BatchedDiffDrive
 
 PACKAGE = Path(ddrive.__file__).parent
 
@@ -62,7 +62,7 @@ def test_the_torch_engine_builds_torchs_update_and_leaves_the_rest_to_numpy_and_
 
 @requires_native
 def test_training_a_native_population_changes_nothing_for_later_code_in_the_process(monkeypatch):
-    from ddrive.ddpg.native import uniforms
+    from ddrive.learn.native import uniforms
 
     calls = []
     exact = uniforms.uniform_blocks
@@ -74,20 +74,21 @@ def test_training_a_native_population_changes_nothing_for_later_code_in_the_proc
     monkeypatch.setattr(uniforms, "uniform_blocks", counted)
     keys = rng.stream_keys(range(4), "seam")
     before = {name: value for name, value in vars(rng).items() if not name.startswith("__")}
-    draws_before = rng.uniform_blocks(keys, 5, 3, 7).tobytes()
+    draws_before = rng.StepDraws(keys, 7).at(6).tobytes()
     torch_before = _state(_trained("torch"))
     assert not calls
 
     native = _trained("native")
     assert native.parts.uniform_blocks is counted and len(calls) > 10  # it drew with C while it trained …
+    assert native.noise._step_draws.blocks is native.replay.blocks is counted  # handed to each of its draws, not set for the process
     assert native.parts.act is not None and native.env.held_period_loop is not None
     calls.clear()
 
     # … and nothing of it is left outside the population
     assert {name: value for name, value in vars(rng).items() if not name.startswith("__")} == before
     assert all(vars(rng)[name] is value for name, value in before.items())
-    assert rng.uniform_blocks(keys, 5, 3, 7).tobytes() == draws_before == rng.numpy_uniform_blocks(keys, 5, 3, 7).tobytes()
-    assert rng.StepDraws(keys, 7).at(6).tobytes() == rng.uniforms(keys, 6, 7).tobytes()
+    assert rng.StepDraws(keys, 7).at(6).tobytes() == draws_before == rng.uniforms(keys, 6, 7).tobytes()
+    assert not calls  # a StepDraws made after it draws with NumPy
     assert BatchedDiffDrive.held_period_loop is None
     torch_after = _trained("torch")
     assert not calls
@@ -98,7 +99,7 @@ def test_training_a_native_population_changes_nothing_for_later_code_in_the_proc
 
 
 def test_the_engine_declarations_import_without_torch():
-    code = "import sys, ddrive.ddpg.engines as e; assert 'torch' not in sys.modules, 'torch'; print(sorted(e.ENGINES))"
+    code = "import sys, ddrive.learn.engines as e; assert 'torch' not in sys.modules, 'torch'; print(sorted(e.ENGINES))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert done.stdout.split() == ["['native',", "'torch']"]
@@ -119,7 +120,7 @@ def test_no_module_outside_the_engine_declarations_compares_an_engine_name():
     found = set()
     for path in PACKAGE.rglob("*.py"):
         relative = path.relative_to(PACKAGE.parent).as_posix()
-        if relative == "ddrive/ddpg/engines.py":
+        if relative == "ddrive/learn/engines.py":
             continue
         if COMPARISON.search(path.read_text()):
             found.add(relative)
@@ -131,9 +132,9 @@ def test_no_module_outside_the_engine_declarations_compares_an_engine_name():
 
 @requires_native
 def test_c_and_python_lay_out_every_shared_struct_alike():
-    from ddrive.ddpg.native import held, structs, update
+    from ddrive.learn.native import ddpg_update, held, structs
 
-    for struct, lib, function in ((structs.UpdateArgs, update.library(), "ddrive_update_args_layout"), (structs.HeldArgs, held.library(), "ddrive_held_args_layout")):
+    for struct, lib, function in ((structs.UpdateArgs, ddpg_update.library(), "ddrive_update_args_layout"), (structs.HeldArgs, held.library(), "ddrive_held_args_layout")):
         ours, size = structs.python_layout(struct)
         assert structs.c_layout(lib, function) == (ours, size)
         assert len(ours) == len(struct._fields_) > 20 and size == ctypes.sizeof(struct)
@@ -141,19 +142,19 @@ def test_c_and_python_lay_out_every_shared_struct_alike():
 
 @requires_native
 def test_a_field_retyped_or_moved_in_python_alone_fails_loudly_at_load(monkeypatch):
-    from ddrive.ddpg.native import held, structs, update
-    from ddrive.ddpg.native.build import NativeEngineError
+    from ddrive.learn.native import ddpg_update, held, structs
+    from ddrive.learn.native.toolchain import NativeEngineError
 
     class UpdateArgs(ctypes.Structure):  # one int widened to a long: every later offset moves
         _fields_ = [(name, ctypes.c_long if name == "features" else kind) for name, kind in structs.UpdateArgs._fields_]
 
-    monkeypatch.setattr(update, "UpdateArgs", UpdateArgs)
-    update._library.cache_clear()
+    monkeypatch.setattr(ddpg_update, "UpdateArgs", UpdateArgs)
+    ddpg_update._library.cache_clear()
     try:
-        with pytest.raises(NativeEngineError, match=r"UpdateArgs differs between ddpg_update.c and ddrive.ddpg.native.structs: field 2 is 'features' at byte 8 \(4 bytes\) in C but 'features' at byte 8 \(8 bytes\) in Python"):
-            update.library()
+        with pytest.raises(NativeEngineError, match=r"UpdateArgs differs between ddpg_update.c and ddrive.learn.native.structs: field 2 is 'features' at byte 8 \(4 bytes\) in C but 'features' at byte 8 \(8 bytes\) in Python"):
+            ddpg_update.library()
     finally:
-        update._library.cache_clear()
+        ddpg_update._library.cache_clear()
     fields = list(structs.HeldArgs._fields_)
     fields[1], fields[2] = fields[2], fields[1]  # two pointers swapped: the same offsets, other names
 
@@ -171,13 +172,13 @@ def test_a_field_retyped_or_moved_in_python_alone_fails_loudly_at_load(monkeypat
 
 @requires_native
 def test_a_field_added_in_c_alone_fails_loudly_at_load(tmp_path, monkeypatch):
-    from ddrive.ddpg.native import build, structs
+    from ddrive.learn.native import structs, toolchain
 
     monkeypatch.setenv("DDRIVE_NATIVE_CACHE", str(tmp_path / "cache"))
-    source = (build.HERE / "held_steps.c").read_text()
+    source = (toolchain.HERE / "held_steps.c").read_text()
     assert source.count("X(int, robots)") == 1
     (tmp_path / "held_steps.c").write_text(source.replace("X(int, robots)", "X(int, robots) X(int, added_in_c)"))
-    (tmp_path / "layout.h").write_bytes(build.LAYOUT_HEADER.read_bytes())
-    lib = build.build_and_load("held_steps-altered", (tmp_path / "held_steps.c", tmp_path / "layout.h"), ())
-    with pytest.raises(build.NativeEngineError, match="field 1 is 'added_in_c' at byte 4 \\(4 bytes\\) in C but 'state' at byte 8 \\(8 bytes\\) in Python"):
+    (tmp_path / "layout.h").write_bytes(toolchain.LAYOUT_HEADER.read_bytes())
+    lib = toolchain.build_and_load("held_steps-altered", (tmp_path / "held_steps.c", tmp_path / "layout.h"), ())
+    with pytest.raises(toolchain.NativeEngineError, match="field 1 is 'added_in_c' at byte 4 \\(4 bytes\\) in C but 'state' at byte 8 \\(8 bytes\\) in Python"):
         structs.check_layout(structs.HeldArgs, lib, "ddrive_held_args_layout", "held_steps.c")

@@ -8,9 +8,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import ddrive  # noqa: F401  (registers the environment)
-from ddrive.env import BatchedDiffDrive, RobotSpec
 from ddrive.errors import ConfigError
-from ddrive.gym_env import ENV_ID, DiffDriveEnv
+from ddrive.sim.env import BatchedDiffDrive, RobotSpec
+from ddrive.sim.gym_env import ENV_ID, DiffDriveEnv
 
 MIXED_SPECS = [
     RobotSpec("U", "c1", 0.8, "bounded"),
@@ -63,7 +63,7 @@ def test_batch_equals_scalar_environments_step_by_step():
 
 
 def test_auto_reset_gives_new_start_and_counts_episodes():
-    batch = BatchedDiffDrive([RobotSpec("U", "c1", 1.0)], seeds=[3], params=ddrive.model.DiffDriveParams(max_episode_steps=5))
+    batch = BatchedDiffDrive([RobotSpec("U", "c1", 1.0)], seeds=[3], params=ddrive.sim.model.DiffDriveParams(max_episode_steps=5))
     first = batch.reset()
     for k in range(1, 6):
         out = batch.step(np.zeros((1, 2)))
@@ -163,7 +163,7 @@ def test_numpys_held_loop_runs_whole_periods_as_step_held_does():
     environment's own step-by-step held periods: the same bits in every field."""
     import copy
 
-    from ddrive.env import NumpyHeldLoop
+    from ddrive.sim.env import NumpyHeldLoop
 
     specs = [RobotSpec(i, c, d, p) for i, c, d, p in (("U", "c8", 0.8, "bounded"), ("Omega", "c3", 1.0, "bounded"), ("Omega", "c5", 1.2, "paper"), ("U", "c1", 1.0, "paper"))]
     plain = BatchedDiffDrive(specs, [0, 1, 2, 3])
@@ -183,8 +183,8 @@ def test_numpys_held_loop_runs_whole_periods_as_step_held_does():
 
 def test_the_public_view_of_the_environment_and_a_start_kind_of_its_perturbations():
     """What other modules read of the environment is public: limits, δ, rewards."""
-    from ddrive.model import DEFAULT_PARAMS, euler_step
-    from ddrive.perturbations import Perturbations, StartDistribution
+    from ddrive.sim.model import DEFAULT_PARAMS, euler_step
+    from ddrive.sim.perturbations import Perturbations, StartDistribution
 
     env = BatchedDiffDrive([RobotSpec("U", "c8", 0.8), RobotSpec("Omega", "c3", 1.2, "paper")], seeds=[0, 1])
     assert np.array_equal(env.limits[0], DEFAULT_PARAMS.action_limits("U")) and np.isinf(env.limits[1]).all()

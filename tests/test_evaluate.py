@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from ddrive.env import RobotSpec
-from ddrive.evaluate import evaluation_start_states, indicators, validate
-from ddrive.rollout import Trajectories, constant_policy
+from ddrive.evaluate.indicators import evaluation_start_states, indicators, validate
+from ddrive.sim.env import RobotSpec
+from ddrive.sim.rollout import Trajectories, constant_policy
 
 NAN = np.nan
 
@@ -66,8 +66,8 @@ def test_an_escaping_policy_is_marked_and_stops():
 def test_success_means_the_final_state_is_in_the_goal_region():
     """validate() marks success exactly where the final state has d ≤ 0.05·δ and |θ| ≤ 30°·δ:
     the parking controller drives one run's tests, standing still the other's."""
-    from ddrive.controllers import AicardiController
-    from ddrive.evaluate import validate_many
+    from ddrive.evaluate.controllers import AicardiController
+    from ddrive.evaluate.indicators import validate_many
 
     spec = RobotSpec("U", "c1", 1.0)
     parker = AicardiController("U")

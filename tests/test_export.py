@@ -11,13 +11,13 @@ import pytest
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.policy import ActorPolicy
 from ddrive.export.actor import DeployableActor, allowance_used, allowed_error, parity_error, parity_states, reference_float64
 from ddrive.export.c_format import CFLAGS, HARNESS
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.policy import ActorPolicy
 from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
-from ddrive.runs.record import RunRecord
-from ddrive.store import Store
+from ddrive.store.files import Store
+from ddrive.store.record import RunRecord
 
 runner = CliRunner()
 
@@ -273,10 +273,10 @@ def test_a_policy_that_keeps_correcting_exports_though_its_closed_loop_amplifies
     ulp grows into a different trajectory, as in the recommended recipe's full-length runs. The old
     check (indicators within 1e-6 of the torch actor's) refused such models; the export must pass
     them, and say how far the trajectories drift and that the torch actor drifts as far from itself."""
-    from ddrive.evaluate import INDICATORS, validate
+    from ddrive.evaluate.indicators import INDICATORS, validate
     from ddrive.export.onnx_format import OnnxPolicy
     from ddrive.pipeline import ACTOR_FILE, actor_bytes
-    from ddrive.runs.artifacts import write_artifact
+    from ddrive.store.artifacts import write_artifact
 
     store = Store(tmp_path / "store")
     config = TrainConfig(steps=150, delta=1.0)

@@ -12,8 +12,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import ddrive  # noqa: F401  (registers the environment)
-from ddrive.gym_env import ENV_ID, DiffDriveEnv
-from ddrive.render import RENDER_SIZE
+from ddrive.sim.gym_env import ENV_ID, DiffDriveEnv
+from ddrive.sim.render import RENDER_SIZE
 
 
 def _warnings_of(action) -> list[str]:

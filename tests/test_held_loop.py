@@ -16,11 +16,11 @@ import pytest
 import torch
 from native_support import requires_native
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.recipes import recipe_fields
-from ddrive.ddpg.trainer import PopulationTrainer
-from ddrive.env import BatchedDiffDrive, RobotSpec
-from ddrive.model import DEFAULT_PARAMS, DiffDriveParams
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.recipes import recipe_fields
+from ddrive.learn.trainer import PopulationTrainer
+from ddrive.sim.env import BatchedDiffDrive, RobotSpec
+from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams
 
 pytestmark = requires_native
 
@@ -32,7 +32,7 @@ def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def _pair(specs: list[RobotSpec], params: DiffDriveParams = DEFAULT_PARAMS) -> tuple[BatchedDiffDrive, BatchedDiffDrive]:
-    from ddrive.ddpg.native.held import NativeHeldLoop
+    from ddrive.learn.native.held import NativeHeldLoop
 
     numpy_env = BatchedDiffDrive(specs, list(range(len(specs))), params)
     native_env = copy.deepcopy(numpy_env)
@@ -45,7 +45,7 @@ def _compare(numpy_env, native_env, periods: int, seed: int, max_repeat: int, ac
     gen = np.random.default_rng(seed)
     n = numpy_env.n_robots
     seen = {"terminated": 0, "truncated": 0, "in_goal": 0, "wrapped": 0}
-    limits = np.where(np.isfinite(numpy_env._limits), numpy_env._limits, action_scale)
+    limits = np.where(np.isfinite(numpy_env.limits), numpy_env.limits, action_scale)
     drift = gen.normal(0, 1, (n, 2))  # each robot keeps a heading of its own, so some leave the world
     for period in range(periods):
         actions = (drift + 0.5 * gen.normal(0, 1, (n, 2))) * limits
@@ -99,7 +99,7 @@ def test_a_native_run_is_the_same_whichever_loop_steps_its_held_actions():
 
 
 def test_where_the_c_loop_would_differ_from_numpy_the_engine_keeps_numpy(monkeypatch, caplog):
-    from ddrive.ddpg.native import held
+    from ddrive.learn.native import held
 
     exact, exact_period = held.NativeHeldLoop.__call__, held.NativeHeldLoop.period
 

@@ -12,12 +12,12 @@ import pytest
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
-from ddrive.logs.tables import FACTORS, TESTS_SCHEMA
+from ddrive.learn.config import TrainConfig
 from ddrive.pipeline import TrainOptions, evaluate_run, train
-from ddrive.runs.artifacts import write_artifact
-from ddrive.runs.record import RunRecord
-from ddrive.store import Store
+from ddrive.store.artifacts import write_artifact
+from ddrive.store.files import Store
+from ddrive.store.record import RunRecord
+from ddrive.store.tables import FACTORS, TESTS_SCHEMA
 
 runner = CliRunner()
 

@@ -7,9 +7,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from ddrive.logs import mcap_log
-from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA
-from ddrive.store import read_run_json
+from ddrive.store import mcap_log
+from ddrive.store.files import read_run_json
+from ddrive.store.tables import EPISODES_SCHEMA, TESTS_SCHEMA
 
 
 def _messages(path):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ddrive.errors import ConfigError
-from ddrive.model import (
+from ddrive.sim.model import (
     DiffDriveParams,
     InputType,
     Profile,

@@ -13,13 +13,13 @@ from test_ddpg_parts import _flat_of, _reference_mlp, reference_critic_loss
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg import native
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.native import build, update
-from ddrive.ddpg.policy import features
-from ddrive.ddpg.recipes import recipe_fields
-from ddrive.ddpg.trainer import PopulationTrainer
 from ddrive.errors import ConfigError
+from ddrive.learn import native
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.native import ddpg_update, toolchain
+from ddrive.learn.policy import features
+from ddrive.learn.recipes import recipe_fields
+from ddrive.learn.trainer import PopulationTrainer
 
 runner = CliRunner()
 
@@ -84,7 +84,7 @@ def test_native_and_torch_engines_learn_the_same_first_update_but_are_different_
 
 
 def test_the_native_engine_trains_every_recipe_and_refuses_only_other_network_shapes():
-    from ddrive.ddpg.recipes import NAMED, RECOMMENDED, SWITCHES
+    from ddrive.learn.recipes import NAMED, RECOMMENDED, SWITCHES
 
     with pytest.raises(ConfigError, match="unknown engine 'cuda'; allowed: 'torch', 'native'"):
         TrainConfig(engine="cuda")
@@ -120,13 +120,13 @@ def test_a_forced_path_must_be_one_this_cpu_runs(tmp_path, monkeypatch):
         assert result.exit_code == 2 and "Traceback" not in result.output
         assert "DDRIVE_NATIVE_ISA='sse9' is not a path of the native engine; use one of avx512, avx2, generic" in result.output
         # A CPU without AVX2 or AVX-512 (an ARM64 one, or an old x86): only the generic path, chosen by itself.
-        monkeypatch.setattr(build, "_cpu_bits", functools.cache(lambda: 0))
+        monkeypatch.setattr(toolchain, "_cpu_bits", functools.cache(lambda: 0))
         monkeypatch.setenv(native.ISA_VARIABLE, "avx512")
         with pytest.raises(native.NativeEngineError, match="this CPU cannot run the avx512 path; it runs generic"):
             native.library()
         monkeypatch.delenv(native.ISA_VARIABLE)
         assert native.runnable_isas() == ("generic",) and native.selected_isa() == "generic"
-        assert build.isa_flags("generic") == ()  # plain C: the C library's fmaf, no FMA instructions assumed
+        assert toolchain.isa_flags("generic") == ()  # plain C: the C library's fmaf, no FMA instructions assumed
     finally:
         native.clear_caches()
 
@@ -159,7 +159,7 @@ def test_cli_trains_and_evaluates_a_native_run(tmp_path):
 def test_the_paper_tables_warn_when_a_store_mixes_engines(tmp_path, caplog):
     from ddrive.pipeline import evaluate_run, train
     from ddrive.report.dataset import load_tests
-    from ddrive.store import Store
+    from ddrive.store.files import Store
 
     store = Store(tmp_path)
     for engine in ("torch", "native"):
@@ -173,13 +173,13 @@ def test_the_paper_tables_warn_when_a_store_mixes_engines(tmp_path, caplog):
 @requires_native
 def test_a_damaged_cached_kernel_is_built_again(tmp_path, monkeypatch):
     monkeypatch.setenv("DDRIVE_NATIVE_CACHE", str(tmp_path))
-    path = update.library_path(build.compiler())
+    path = ddpg_update.library_path(toolchain.compiler())
     path.write_bytes(b"not a shared library")
-    update._library.cache_clear()
+    ddpg_update._library.cache_clear()
     try:
         assert native.library().ddpg_update is not None
     finally:
-        update._library.cache_clear()
+        ddpg_update._library.cache_clear()
     assert path.read_bytes()[:4] == b"\x7fELF" and path.name in [p.name for p in tmp_path.iterdir()]
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file left
 
@@ -223,11 +223,11 @@ def _arm64_compiler() -> list[str] | None:
 def test_the_generic_path_and_the_step_helpers_compile_for_arm64(tmp_path):
     compiler = _arm64_compiler()
     assert compiler is not None
-    for name, flags in (("ddpg_update-generic", update.kernel_flags("generic")), ("held_steps", ()), ("act", ()), ("uniforms", ())):
-        source = build.HERE / ("ddpg_update.c" if name.startswith("ddpg") else f"{name}.c")
+    for name, flags in (("ddpg_update-generic", ddpg_update.kernel_flags("generic")), ("held_steps", ()), ("act", ()), ("uniforms", ())):
+        source = toolchain.HERE / ("ddpg_update.c" if name.startswith("ddpg") else f"{name}.c")
         flags = tuple(f for f in flags if f != "-mfma")  # ARM64 has fused multiply-add in its base instruction set
         out = tmp_path / f"{name}.so"
-        done = subprocess.run([*compiler, *build.BASE_FLAGS, *flags, "-Wall", "-Werror", "-o", str(out), str(source), "-lm"], capture_output=True, text=True)
+        done = subprocess.run([*compiler, *toolchain.BASE_FLAGS, *flags, "-Wall", "-Werror", "-o", str(out), str(source), "-lm"], capture_output=True, text=True)
         assert done.returncode == 0, done.stderr
         header = out.read_bytes()[:20]
         assert header[:4] == b"\x7fELF" and int.from_bytes(header[18:20], "little") == 183  # EM_AARCH64

@@ -16,13 +16,13 @@ import torch
 from native_support import requires_native
 
 from ddrive import rng
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.networks import MLPLayout, forward
-from ddrive.ddpg.policy import ActorHead
-from ddrive.ddpg.recipes import recipe_fields
-from ddrive.ddpg.replay import ReplayMemory
-from ddrive.ddpg.trainer import PopulationTrainer
-from ddrive.noise import BatchedNoise, NoiseParams, annealed_sigma
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.networks import MLPLayout, forward
+from ddrive.learn.noise import BatchedNoise, NoiseParams, annealed_sigma
+from ddrive.learn.policy import ActorHead
+from ddrive.learn.recipes import recipe_fields
+from ddrive.learn.replay import ReplayMemory
+from ddrive.learn.trainer import PopulationTrainer
 
 pytestmark = requires_native
 
@@ -38,7 +38,7 @@ def _random_actor(sizes: tuple[int, ...], n_members: int, seed: int) -> tuple[to
 @pytest.mark.parametrize("sizes", [(3, 16, 16, 16, 2), (7, 16, 16, 16, 2), (3, 16, 2), (5, 16, 16, 2)])
 @pytest.mark.parametrize("bounded", ["all", "none", "mixed"])
 def test_the_c_actor_gives_torchs_bits(sizes, bounded):
-    from ddrive.ddpg.native.act import NativeActor
+    from ddrive.learn.native.act import NativeActor
 
     p = 4
     actor, layout = _random_actor(sizes, p, seed=len(sizes))
@@ -60,7 +60,7 @@ def test_the_c_actor_gives_torchs_bits(sizes, bounded):
 
 
 def test_the_c_actor_is_used_only_where_torch_sums_in_order():
-    from ddrive.ddpg.native.act import actor_for
+    from ddrive.learn.native.act import actor_for
 
     def native_actor(**fields):
         return PopulationTrainer([TrainConfig(steps=200, engine="native", **fields)]).parts.act
@@ -75,7 +75,7 @@ def test_the_c_actor_is_used_only_where_torch_sums_in_order():
 
 
 def test_where_the_c_actor_would_differ_from_torch_the_engine_keeps_torchs(monkeypatch, caplog):
-    from ddrive.ddpg.native import act
+    from ddrive.learn.native import act
 
     exact = act.NativeActor.linear
     monkeypatch.setattr(act.NativeActor, "linear", lambda self, obs: torch.nextafter(exact(self, obs), torch.tensor(np.inf)))
@@ -97,7 +97,7 @@ def _filled(configs: list[TrainConfig]) -> PopulationTrainer:
 
 @pytest.mark.parametrize("recipe", ["paper", "parking+relnoise+td3"])
 def test_the_update_reading_the_replay_in_place_equals_the_update_on_copied_rows(recipe):
-    from ddrive.ddpg.update import step_on_copied_rows
+    from ddrive.learn.update import step_on_copied_rows
 
     configs = [TrainConfig(**recipe_fields(recipe), input_type=i, seed=s, warmup_steps=0, engine="native") for i, s in (("U", 0), ("Omega", 1), ("U", 2))]
     in_place, copied = _filled(configs), _filled(configs)
@@ -117,7 +117,7 @@ def test_the_update_reading_the_replay_in_place_equals_the_update_on_copied_rows
 
 
 def test_c_uniform_blocks_are_numpys():
-    from ddrive.ddpg.native import uniforms
+    from ddrive.learn.native import uniforms
 
     gen = np.random.default_rng(5)
     keys = gen.integers(0, 2**63, 9, dtype=np.uint64) * np.uint64(2) + np.uint64(1)
@@ -126,8 +126,7 @@ def test_c_uniform_blocks_are_numpys():
     assert uniforms.checked_uniform_blocks() is uniforms.uniform_blocks
     draws = rng.StepDraws(keys, 6, normal=True, blocks=uniforms.uniform_blocks)
     assert draws.at(70).tobytes() == rng.normals(keys, 70, 6).tobytes()  # the C uniforms under NumPy's normals
-    with rng.drawing_with(uniforms.uniform_blocks):
-        assert rng.StepDraws(keys, 5).at(3).tobytes() == rng.uniforms(keys, 3, 5).tobytes()
+    assert rng.StepDraws(keys, 5, blocks=uniforms.uniform_blocks).at(3).tobytes() == rng.uniforms(keys, 3, 5).tobytes()
 
 
 def test_annealed_sigma_in_blocks_equals_each_step_alone():

@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 
 from ddrive import rng
-from ddrive.controllers import AicardiController
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.observer import Observer
-from ddrive.domain import DomainSpec
-from ddrive.env import BatchedDiffDrive, RobotSpec
 from ddrive.errors import ConfigError
-from ddrive.evaluate import validate_starts
-from ddrive.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, InputType
-from ddrive.perturbations import (
+from ddrive.evaluate.controllers import AicardiController
+from ddrive.evaluate.indicators import validate_starts
+from ddrive.evaluate.suites import ObservedPolicy, Scenario, run_scenario
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.observer import Observer
+from ddrive.sim.domain import DomainSpec
+from ddrive.sim.env import BatchedDiffDrive, RobotSpec
+from ddrive.sim.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, InputType
+from ddrive.sim.perturbations import (
     OBS_NOISE_STREAM,
     CommandDelay,
     Latency,
@@ -28,8 +29,7 @@ from ddrive.perturbations import (
     StartDistribution,
     perturbations_of,
 )
-from ddrive.rollout import held_policy
-from ddrive.suites import ObservedPolicy, Scenario, run_scenario
+from ddrive.sim.rollout import held_policy
 
 NOISE = {"obs_noise_xy": 0.01, "obs_noise_theta": math.radians(1.0)}
 
@@ -154,7 +154,7 @@ def test_a_randomised_training_robot_and_a_fixed_one_step_alike_when_their_draws
 
 
 def _schedule_by_concatenation(sent, command, delay, repeat, longest):
-    """The delay line as it was written before the ring (``ddrive.domain`` until issue 27)."""
+    """The delay line as it was written before the ring (``ddrive.sim.domain`` until issue 27)."""
     depth = int(max(1, math.ceil(longest / int(repeat.min())))) if longest > 0 else 1
     if sent is None or sent.shape[1] < depth:
         sent = np.zeros((len(command), depth, 2))
@@ -202,8 +202,8 @@ def test_start_distributions_place_training_and_suite_starts_alike():
 def test_the_trainers_domain_spec_and_the_switches_objects_build_the_same_training_robot():
     """``domain_spec(config)`` (what the trainer hands the environment today) and
     ``perturbations_of(config)`` step the same robots bit for bit, restarts and far starts included."""
-    from ddrive.ddpg.recipes import recipe_fields
-    from ddrive.ddpg.trainer import domain_spec
+    from ddrive.learn.recipes import recipe_fields
+    from ddrive.learn.trainer import domain_spec
 
     robust = recipe_fields("parking+relnoise+td3+obsnoise+delay+lastact+mismatch+farstart")
     configs = [TrainConfig(**robust, input_type=i, seed=s, spawn=spawn) for i, s, spawn in (("U", 0, "circle"), ("Omega", 1, "disk"), ("U", 2, "disk"))]

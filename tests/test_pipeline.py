@@ -14,12 +14,12 @@ from safetensors.numpy import load_file
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.trainer import PopulationTrainer
-from ddrive.evaluate import validate
+from ddrive.evaluate.indicators import validate
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.trainer import PopulationTrainer
 from ddrive.pipeline import TrainOptions, evaluate_run, safetensors_bytes, train
-from ddrive.rollout import constant_policy
-from ddrive.store import Store, read_run_json
+from ddrive.sim.rollout import constant_policy
+from ddrive.store.files import Store, read_run_json
 
 runner = CliRunner()
 
@@ -180,7 +180,7 @@ def test_learning_beats_the_zero_action_policy():
     configs = [TrainConfig(input_type="U", cost="c3", noise="gaussian", delta=1.0, seed=s, steps=40_000) for s in (0, 1)]
     trainer = PopulationTrainer(configs)
     trainer.run()
-    from ddrive.ddpg.policy import ActorPolicy
+    from ddrive.learn.policy import ActorPolicy
 
     learned = np.mean([validate(ActorPolicy(c, trainer.actor_arrays(m)), c.robot_spec).means()["mean_J_xy"] for m, c in enumerate(configs)])
     zero = validate(constant_policy([0.0, 0.0]), configs[0].robot_spec).means()["mean_J_xy"]

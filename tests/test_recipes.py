@@ -9,13 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from ddrive.ddpg.config import PAPER_DEFAULTS, TrainConfig
-from ddrive.ddpg.recipes import canonical_name, recipe_fields, recipe_switches
-from ddrive.env import BatchedDiffDrive, RobotSpec
 from ddrive.errors import ConfigError
-from ddrive.model import DEFAULT_PARAMS, euler_step
-from ddrive.noise import BatchedNoise, annealed_sigma
-from ddrive.rollout import held_policy
+from ddrive.learn.config import PAPER_DEFAULTS, TrainConfig
+from ddrive.learn.noise import BatchedNoise, annealed_sigma
+from ddrive.learn.recipes import canonical_name, recipe_fields, recipe_switches
+from ddrive.sim.env import BatchedDiffDrive, RobotSpec
+from ddrive.sim.model import DEFAULT_PARAMS, euler_step
+from ddrive.sim.rollout import held_policy
 from ddrive.sweep.grid import SweepSpec
 
 
@@ -134,10 +134,10 @@ def test_held_policy_asks_every_k_calls():
 
 def test_a_run_with_held_actions_validates_and_exports_with_the_same_period(tmp_path):
     from ddrive.export.exporter import export_run
-    from ddrive.logs import mcap_log
     from ddrive.pipeline import TrainOptions, evaluate_run, train
-    from ddrive.runs.record import RunRecord
-    from ddrive.store import Store
+    from ddrive.store import mcap_log
+    from ddrive.store.files import Store
+    from ddrive.store.record import RunRecord
 
     store = Store(tmp_path / "store")
     config = TrainConfig(steps=300, cost="c3", **recipe_fields("paper+repeat+floor"))
@@ -159,7 +159,7 @@ def test_a_run_with_held_actions_validates_and_exports_with_the_same_period(tmp_
 def test_sincos_features_are_continuous_where_theta_wraps():
     import torch
 
-    from ddrive.ddpg.policy import features
+    from ddrive.learn.policy import features
 
     states = torch.tensor([[math.pi / 2, 0.3, -0.4], [math.pi, 1.0, 2.0], [-math.pi, 1.0, 2.0], [0.0, 0.0, 0.0]], dtype=torch.float64)
     out = features(states, "sincos")
@@ -173,19 +173,19 @@ def test_sincos_features_are_continuous_where_theta_wraps():
 
 
 def test_a_sincos_run_trains_and_exports_in_every_format_taking_the_raw_state(tmp_path):
-    from ddrive.ddpg.policy import ActorPolicy
     from ddrive.export.actor import DeployableActor, allowance_used, allowed_error, reference_float64
     from ddrive.export.exporter import export_run
     from ddrive.export.onnx_format import OnnxPolicy
+    from ddrive.learn.policy import ActorPolicy
     from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
-    from ddrive.runs.record import RunRecord
-    from ddrive.store import Store, read_run_json
+    from ddrive.store.files import Store, read_run_json
+    from ddrive.store.record import RunRecord
 
     store = Store(tmp_path / "store")
     config = TrainConfig(input_type="Omega", steps=400, cost="c1", **recipe_fields("paper+sincos"))
     result = train(config, store, TrainOptions(checkpoint_every=400, log_every=1))
     assert read_run_json(result.path)["config"]["observation"] == "sincos"
-    from ddrive.evaluate import validate
+    from ddrive.evaluate.indicators import validate
 
     stored = evaluate_run(result.run_id, store, 2).means
     direct = validate(ActorPolicy(config, load_actor(result.path, RunRecord.read(result.path))), config.robot_spec, 2).means()
@@ -204,8 +204,8 @@ def test_a_sincos_run_trains_and_exports_in_every_format_taking_the_raw_state(tm
 
 def test_recipe_report_groups_runs_by_recipe_and_averages_their_seeds(tmp_path):
     from ddrive.pipeline import TrainOptions, evaluate_run, train
-    from ddrive.report.recipes import build_recipe_report
-    from ddrive.store import Store, read_run_json
+    from ddrive.report.recipe_study import build_recipe_report
+    from ddrive.store.files import Store, read_run_json
 
     store = Store(tmp_path / "store")
     evals = {}
@@ -229,7 +229,7 @@ def test_recipe_report_groups_runs_by_recipe_and_averages_their_seeds(tmp_path):
 def test_td3_members_learn_alone_what_they_learn_together_and_resume_exactly():
     import torch
 
-    from ddrive.ddpg.trainer import PopulationTrainer
+    from ddrive.learn.trainer import PopulationTrainer
 
     td3 = recipe_fields("paper+td3")
     member = TrainConfig(input_type="Omega", cost="c3", seed=2, steps=300, **td3)
@@ -250,8 +250,8 @@ def test_td3_members_learn_alone_what_they_learn_together_and_resume_exactly():
 
 
 def test_the_recipe_report_groups_older_spellings_with_their_recipe_and_keeps_budgets_apart():
-    from ddrive.report.recipes import curve_rows, group_key, recipe_label
-    from ddrive.runs.record import RunRecord
+    from ddrive.report.recipe_study import curve_rows, group_key, recipe_label
+    from ddrive.store.record import RunRecord
 
     def run(recipe, steps, seed=0, **more):
         config = {"recipe": recipe, "input_type": "U", "cost": "c8", "noise": "gaussian", "delta": 1.0, "steps": steps, "seed": seed, **more}

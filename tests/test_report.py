@@ -8,17 +8,17 @@ import pytest
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.controllers import AicardiController
-from ddrive.ddpg.config import TrainConfig
-from ddrive.env import RobotSpec
-from ddrive.logs import mcap_log
-from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA, build_table, factor_values, table_bytes
-from ddrive.model import start_states_from_uniforms
+from ddrive.evaluate.controllers import AicardiController
+from ddrive.learn.config import TrainConfig
 from ddrive.report.build import build_report
-from ddrive.report.tables import StoreTests, check_claims, paper_results
-from ddrive.rewards import in_goal
-from ddrive.rollout import rollout
-from ddrive.store import RUN_FORMAT, Store, atomic_write_bytes, write_run_json
+from ddrive.report.paper_tables import StoreTests, check_claims, paper_results
+from ddrive.sim.env import RobotSpec
+from ddrive.sim.model import start_states_from_uniforms
+from ddrive.sim.rewards import in_goal
+from ddrive.sim.rollout import rollout
+from ddrive.store import mcap_log
+from ddrive.store.files import RUN_FORMAT, Store, atomic_write_bytes, write_run_json
+from ddrive.store.tables import EPISODES_SCHEMA, TESTS_SCHEMA, build_table, factor_values, table_bytes
 
 
 def make_run(store: Store, input_type, cost, noise, delta, seed, j_values, success=None, mcap=False, recipe=None):
@@ -56,27 +56,52 @@ def store(tmp_path):
 
 
 def test_every_cell_is_the_mean_computed_by_hand_and_missing_groups_are_missing(store, tmp_path):
+    """The seed is the unit: a group's value is the mean over seeds of each seed's mean of its runs' means."""
     report = build_report(store, tmp_path / "out")
     tables = {t.name: t for t in report.tables}
-    u = tables["table4"].row(input_type="U")
-    assert u.n == 5 and u.ours["J_xy"] == pytest.approx(3.0) and u.success_rate == pytest.approx(2 / 5)
-    assert u.paper["J_xy"] == 0.253 and u.ratio["J_xy"] == pytest.approx(3.0 / 0.253)
+    u = tables["table4"].row(input_type="U")  # seed 0: U/c8 tests 1, 2, 3 (mean 2) and U/c3 tests 4, 5 (mean 4.5)
+    assert u.n == 5 and u.ours["J_xy"] == pytest.approx((2 + 4.5) / 2) and u.success_rate == pytest.approx((2 / 3 + 0) / 2)
+    assert u.paper["J_xy"] == 0.253 and u.ratio["J_xy"] == pytest.approx(3.25 / 0.253)
     assert tables["table4"].row(input_type="Omega").ours["J_qk"] == pytest.approx(10.0)
     assert tables["table6"].row(cost="c8").ours["J_a"] == pytest.approx(2.0)
     assert tables["table6"].row(cost="c3").ours["J_q"] == pytest.approx(4.5)
     missing = tables["table6"].row(cost="c1")
     assert missing.n == 0 and missing.ours["J_xy"] is None and missing.paper["J_xy"] == 0.430
-    assert tables["table7"].row(noise="gaussian").ours["J_xy"] == pytest.approx((1 + 2 + 3 + 10) / 4)
+    assert tables["table7"].row(noise="gaussian").ours["J_xy"] == pytest.approx((2 + 10) / 2)  # U/c8 and Ω/c8 of seed 0
     assert tables["table7"].row(noise="ou").ours["J_xy"] == pytest.approx(4.5)
     combo = tables["combinations"].row(input_type="U", cost="c8", noise="gaussian", delta=0.8)
     assert combo.n == 3 and combo.ours["J_xy"] == pytest.approx(2.0)
     assert tables["combinations"].row(input_type="Omega", cost="c1", noise="ou", delta=1.2).n == 0
     text = report.markdown.read_text()
     assert "| c1 | missing |  |  |  | — | 0.43 | — |" in text
-    assert u.ours_ci["J_xy"][0] >= 1 and u.ours_ci["J_xy"][1] <= 5 and u.ours_ci["J_xy"][0] < 3 < u.ours_ci["J_xy"][1]
-    assert u.success_ci == pytest.approx((0.1176, 0.7693), abs=1e-4)  # Wilson, 2 of 5
+    assert all(np.isnan(u.ours_ci["J_xy"])) and all(np.isnan(u.success_ci))  # one seed says nothing of the spread between seeds
+    assert "| U | 5 | 2 | 1 | 160,000 | 3.25 | 0.253 |" in text  # shown without a ± it does not have
+    assert u.success_test_ci == pytest.approx((0.1176, 0.7693), abs=1e-4)  # Wilson, 2 of 5: the test noise alone
     assert u.runs == 2 and u.seeds == 1
     assert "93 combinations have no tests" in text  # collapsed into one line, not 106 rows
+
+
+def test_a_rows_interval_is_students_t_over_its_seeds(tmp_path):
+    store = Store(tmp_path / "seeds")
+    for seed, values in enumerate(([1.0, 1.0], [2.0, 2.0], [3.0, 3.0])):
+        make_run(store, "U", "c8", "gaussian", 0.8, seed, values, success=[seed > 0, False])
+    row = {t.name: t for t in build_report(store, tmp_path / "out").tables}["table4"].row(input_type="U")
+    half = 4.302653 * 1.0 / np.sqrt(3)  # seed means 1, 2, 3: sd 1, t(0.975, 2)
+    assert row.ours["J_xy"] == pytest.approx(2.0) and row.ours_ci["J_xy"] == pytest.approx((max(0.0, 2 - half), 2 + half), abs=1e-5)  # J̄ ≥ 0
+    rates = np.array([0.0, 0.5, 0.5])
+    half = 4.302653 * rates.std(ddof=1) / np.sqrt(3)
+    assert row.success_rate == pytest.approx(1 / 3) and row.success_ci == pytest.approx((max(1 / 3 - half, 0.0), min(1 / 3 + half, 1.0)), abs=1e-5)
+
+
+def test_runs_that_learned_the_same_actor_count_once(store, tmp_path):
+    """Two δ cells of one seed that never reached the goal learn the same bits: within a group they are one run."""
+    from ddrive.report.dataset import load_tests
+
+    copy = make_run(store, "U", "c8", "gaussian", 1.0, 0, [1, 2, 3])
+    first = next(r for r in load_tests(store)["run_id"].to_pylist() if r.startswith("U-c8-gaussian-d0.8"))
+    tests = StoreTests(load_tests(store), actors={first: "same", copy: "same"})
+    mask = tests.mask(input_type="U", cost="c8")
+    assert tests.runs(mask) == ([first], 1) and tests.per_seed(mask, "J_xy") == {0: 2.0}
 
 
 def test_runs_of_other_recipes_stay_out_of_the_papers_tables(store, tmp_path):
@@ -86,41 +111,60 @@ def test_runs_of_other_recipes_stay_out_of_the_papers_tables(store, tmp_path):
 
 
 def test_claims_flip_when_the_data_flips(tmp_path):
-    good, bad = Store(tmp_path / "good"), Store(tmp_path / "bad")
-    make_run(good, "U", "c8", "gaussian", 0.8, 0, [1.0])
-    make_run(good, "Omega", "c8", "gaussian", 0.8, 0, [2.0])
-    make_run(bad, "U", "c8", "gaussian", 0.8, 0, [2.0])
-    make_run(bad, "Omega", "c8", "gaussian", 0.8, 0, [1.0])
+    """U against Ω, seed by seed over 3 seeds, Holm-corrected over the claim's 4 indicators."""
+    from scipy.stats import ttest_rel
+
     from ddrive.report.dataset import load_tests
 
-    claim = lambda s: check_claims(StoreTests(load_tests(s)))[0]  # noqa: E731
+    u, omega = [1.0, 1.1, 0.9], [2.0, 2.2, 1.9]
+    good, bad = Store(tmp_path / "good"), Store(tmp_path / "bad")
+    for seed in range(3):
+        make_run(good, "U", "c8", "gaussian", 0.8, seed, [u[seed]])
+        make_run(good, "Omega", "c8", "gaussian", 0.8, seed, [omega[seed]])
+        make_run(bad, "U", "c8", "gaussian", 0.8, seed, [omega[seed]])
+        make_run(bad, "Omega", "c8", "gaussian", 0.8, seed, [u[seed]])
+    claim = lambda s: check_claims(StoreTests(load_tests(s)))[0][0]  # noqa: E731
     assert claim(good).verdict == "supported" and claim(bad).verdict == "contradicted"
-    assert "J_xy: U − Omega = -1 [-1, -1] (supported)" in claim(good).evidence
+    reference = ttest_rel(u, omega)
+    lo, hi = reference.confidence_interval(0.95)
+    part = claim(good).comparisons[0]
+    assert part["paired"] and part["p"] == pytest.approx(reference.pvalue) and part["p_holm"] == pytest.approx(min(1.0, 4 * reference.pvalue))
+    assert f"J_xy: U − Omega = -1.03 [{lo:.3g}, {hi:.3g}], paired over 3 seeds, Holm p = " in claim(good).evidence
+    _, family = check_claims(StoreTests(load_tests(good)))
+    assert family == 4  # the other claims have no groups in this store
     unsure = Store(tmp_path / "unsure")
-    make_run(unsure, "U", "c8", "gaussian", 0.8, 0, [1.0, 3.0, 1.0, 3.0])
-    make_run(unsure, "Omega", "c8", "gaussian", 0.8, 0, [2.0, 2.0, 2.0, 2.0])
-    assert claim(unsure).verdict == "inconclusive"  # the means differ, the interval of the difference spans 0
+    for seed, value in enumerate([1.0, 3.0, 1.0]):
+        make_run(unsure, "U", "c8", "gaussian", 0.8, seed, [value])
+        make_run(unsure, "Omega", "c8", "gaussian", 0.8, seed, [2.0])
+    assert claim(unsure).verdict == "inconclusive"  # the means differ, the seeds do not agree on the sign
+    one_seed = Store(tmp_path / "one")
+    make_run(one_seed, "U", "c8", "gaussian", 0.8, 0, [1.0] * 10)
+    make_run(one_seed, "Omega", "c8", "gaussian", 0.8, 0, [5.0] * 10)
+    assert claim(one_seed).verdict == "inconclusive"  # ten tests of one seed each: nothing about the next seed
 
 
 def test_a_highest_claim_shows_the_rival_nearest_to_beating_it(tmp_path):
     """'c7 has the highest J̄_a': the evidence is c7 against the runner-up, not the lowest cost,
-    and a rival within the noise makes the claim inconclusive."""
+    and a rival within the seeds' spread makes the claim inconclusive."""
     from ddrive.report.dataset import load_tests
 
     store = Store(tmp_path / "highest")
-    make_run(store, "Omega", "c7", "gaussian", 0.8, 0, [10.0, 10.0, 10.0, 10.0])
-    make_run(store, "Omega", "c1", "gaussian", 0.8, 0, [1.0, 1.0, 1.0, 1.0])
-    make_run(store, "Omega", "c6", "gaussian", 0.8, 0, [8.0, 12.0, 8.0, 12.0])
-    claims = {c.text: c for c in check_claims(StoreTests(load_tests(store)))}
+    for seed, (c7, c1, c6) in enumerate([(10.0, 1.0, 9.0), (10.5, 1.0, 11.0), (9.5, 1.0, 10.0)]):
+        make_run(store, "Omega", "c7", "gaussian", 0.8, seed, [c7])
+        make_run(store, "Omega", "c1", "gaussian", 0.8, seed, [c1])
+        make_run(store, "Omega", "c6", "gaussian", 0.8, seed, [c6])
+    claims = {c.text: c for c in check_claims(StoreTests(load_tests(store)))[0]}
     claim = claims["With Ω, c7 has the highest J̄_a (Table 5)"]
     assert claim.verdict == "inconclusive"
     assert claim.evidence.startswith("J_a: Omega/c7 − Omega/c6 = 0 [") and claim.evidence.endswith("(inconclusive)")
+    against_c1 = next(c for c in claim.comparisons if c["other"]["cost"] == "c1")
+    assert against_c1["difference"] == pytest.approx(9.0) and against_c1["verdict"] == "supported"
 
 
 def test_a_claim_without_its_groups_says_so(store):
     from ddrive.report.dataset import load_tests
 
-    claims = {c.text: c for c in check_claims(StoreTests(load_tests(store)))}
+    claims = {c.text: c for c in check_claims(StoreTests(load_tests(store)))[0]}
     assert claims["With Ω, c7 has the lowest J̄_q and J̄_qk (Table 5)"].verdict == "not enough data"
 
 

@@ -12,7 +12,7 @@ import pytest
 from test_report import make_run
 
 from ddrive.report.build import build_report
-from ddrive.store import Store
+from ddrive.store.files import Store
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="needs a headless Chromium (Debian: apt-get install -y chromium); .ci/run installs it")

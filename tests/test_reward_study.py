@@ -9,8 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.report.rewards import RunScore, study, tiers
-from ddrive.stats import iqm, mean_score, probability_of_improvement, stratified_bootstrap_interval
+from ddrive.evaluate.stats import iqm, mean_score, probability_of_improvement, stratified_bootstrap_interval
+from ddrive.report.reward_study import RunScore, study, tiers
 
 runner = CliRunner()
 
@@ -86,16 +86,20 @@ def test_each_input_type_also_gets_its_own_ranking():
 
 def test_tiers_cut_only_where_every_member_beats_the_next():
     def pairs(resolved: set[tuple[str, str]], order):
-        return {f"{a}>{b}": {"p": 0.9 if (a, b) in resolved else 0.5, "resolved": (a, b) in resolved} for a in order for b in order if a != b}
+        return {
+            f"{a}>{b}": {"p": 0.9 if (a, b) in resolved else 0.5, "resolved": (a, b) in resolved, "difference": 0.1 if (a, b) in resolved else 0.0}
+            for a in order for b in order if a != b
+        }
 
     order = ["a", "b", "c"]
     assert tiers(order, pairs({("a", "b"), ("a", "c"), ("b", "c")}, order)) == [["a"], ["b"], ["c"]]
     assert tiers(order, pairs({("a", "c")}, order)) == [["a", "b", "c"]]  # b is not resolved below a, nor c below b
     assert tiers(order, pairs({("a", "c"), ("b", "c")}, order)) == [["a", "b"], ["c"]]
+    assert tiers(order, pairs({("a", "b")}, order)) == [["a", "b", "c"]]  # {a} > {b, c} would claim a > c, which is not resolved
 
 
 def test_report_rewards_writes_a_ranking(tmp_path):
-    from ddrive.ddpg.config import TrainConfig
+    from ddrive.learn.config import TrainConfig
     from ddrive.pipeline import Store, evaluate_run, train_population
 
     store = Store(tmp_path)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ddrive.errors import ConfigError
-from ddrive.rewards import COSTS, VICINITY, c_out, c_s, in_goal, reward, thresholds, vicinity
+from ddrive.sim.rewards import COSTS, VICINITY, c_out, c_s, in_goal, reward, thresholds, vicinity
 
 FAR = np.array([0.5, 0.3, -0.4])  # d = 0.5, α = 0.5
 FAR_PREV = np.array([0.7, 0.6, 0.0])  # d = 0.6, α = 0.7

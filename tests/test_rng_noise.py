@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ddrive import rng
-from ddrive.noise import BatchedNoise, NoiseKind, NoiseParams, annealed_sigma
+from ddrive.learn.noise import BatchedNoise, NoiseKind, NoiseParams, annealed_sigma
 
 
 def test_uniforms_are_uniform_and_blocks_are_positions_of_one_stream():

@@ -14,14 +14,14 @@ from population_support import whole_and_resumed
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.policy import ActorPolicy
-from ddrive.ddpg.recipes import RECOMMENDED, RECOMMENDED_COST, canonical_name, recipe_cost, recipe_fields
-from ddrive.ddpg.trainer import PopulationTrainer
-from ddrive.domain import DomainSpec
-from ddrive.env import BatchedDiffDrive, RobotSpec
 from ddrive.errors import ConfigError
-from ddrive.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, body_to_wheels, euler_step, wheels_to_body
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.policy import ActorPolicy
+from ddrive.learn.recipes import RECOMMENDED, RECOMMENDED_COST, canonical_name, recipe_cost, recipe_fields
+from ddrive.learn.trainer import PopulationTrainer
+from ddrive.sim.domain import DomainSpec
+from ddrive.sim.env import BatchedDiffDrive, RobotSpec
+from ddrive.sim.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, body_to_wheels, euler_step, wheels_to_body
 
 runner = CliRunner()
 ROBUST = "parking+relnoise+td3+obsnoise+delay+lastact+mismatch+farstart"

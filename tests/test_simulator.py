@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 
 import ddrive
-from ddrive.env import BatchedDiffDrive, RobotSpec
 from ddrive.errors import ConfigError
-from ddrive.model import DEFAULT_PARAMS
-from ddrive.perturbations import Latency, ModelMismatch, Perturbations
-from ddrive.simulator import KINEMATIC, SIMULATORS, BatchStep, Simulator, make_simulator, simulator_factory
+from ddrive.sim.env import BatchedDiffDrive, RobotSpec
+from ddrive.sim.model import DEFAULT_PARAMS
+from ddrive.sim.perturbations import Latency, ModelMismatch, Perturbations
+from ddrive.sim.simulator import KINEMATIC, SIMULATORS, BatchStep, Simulator, make_simulator, simulator_factory
 
 PACKAGE = Path(ddrive.__file__).parent
-CALLERS = ("rollout.py", "evaluate.py", "suites.py", "controllers.py", "runs/suites.py")
+CALLERS = ("sim/rollout.py", "evaluate/indicators.py", "evaluate/suites.py", "evaluate/controllers.py", "runs/suite_runs.py")
 
 
 def _conforms(sim: Simulator) -> Simulator:
@@ -41,23 +41,19 @@ def test_the_kinematic_simulator_is_the_batched_environment_made_by_name():
 
 
 def test_rollouts_validation_suites_and_controllers_reach_the_simulator_through_the_interface_only():
-    """They import neither ``ddrive.env`` nor a private name of a simulator."""
+    """They import neither ``ddrive.sim.env`` nor a private name of a simulator."""
     for relative in CALLERS:
         tree = ast.parse((PACKAGE / relative).read_text())
         imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)}
         imported |= {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import) for alias in node.names}
-        assert "ddrive.env" not in imported, relative
+        assert "ddrive.sim.env" not in imported, relative
         assert not [n for n in ast.walk(tree) if isinstance(n, ast.Name) and n.id == "BatchedDiffDrive"], relative
-
-
-PENDING = {"ddpg/native/held.py numpy_env._limits"}
-"""Reads still to move to the public ``limits`` (the native loop's probe, owned by the engine seam of issue 27)."""
 
 
 def test_no_module_reads_a_private_name_of_an_environment():
     private = set()
     for path in PACKAGE.rglob("*.py"):
-        if path.name == "env.py":
+        if path == PACKAGE / "sim" / "env.py":
             continue
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Attribute) and node.attr.startswith("_") and not node.attr.startswith("__"):
@@ -65,7 +61,7 @@ def test_no_module_reads_a_private_name_of_an_environment():
                 name = owner.attr if isinstance(owner, ast.Attribute) else owner.id if isinstance(owner, ast.Name) else ""
                 if name in ("env", "numpy_env", "native_env", "sim", "simulator"):
                     private.add(f"{path.relative_to(PACKAGE)} {name}.{node.attr}")
-    assert private <= PENDING, private - PENDING
+    assert not private, private
 
 
 @pytest.mark.parametrize("latency", [0, 1, 7])

@@ -5,9 +5,9 @@ import json
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
+from ddrive.learn.config import TrainConfig
 from ddrive.pipeline import TrainOptions, evaluate_run, train
-from ddrive.store import Store, read_run_json
+from ddrive.store.files import Store, read_run_json
 
 runner = CliRunner()
 
@@ -64,7 +64,7 @@ def test_verify_reports_damage_and_exits_nonzero(tmp_path):
 def test_gc_keeps_the_checkpoint_of_an_unfinished_run(tmp_path):
     store = Store(tmp_path / "store")
     config = TrainConfig(steps=400, seed=3)
-    from ddrive.ddpg.trainer import PopulationTrainer
+    from ddrive.learn.trainer import PopulationTrainer
     from ddrive.runs.training import _open_member, _write_checkpoint
 
     member = _open_member(config, store.run_dir(config.run_id))

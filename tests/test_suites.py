@@ -11,19 +11,19 @@ import pytest
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.controllers import AicardiController
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.policy import ActorPolicy
-from ddrive.ddpg.recipes import recipe_fields
-from ddrive.env import RobotSpec
-from ddrive.evaluate import evaluation_start_states, validate_starts
-from ddrive.model import DEFAULT_PARAMS, InputType
+from ddrive.evaluate.controllers import AicardiController
+from ddrive.evaluate.indicators import evaluation_start_states, validate_starts
+from ddrive.evaluate.stats import bootstrap_means, difference_interval, mean_with_interval, verdict, wilson_interval
+from ddrive.evaluate.suites import ROBUSTNESS, SUITES, Scenario, plant, region_grid, run_scenario, scenarios
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.policy import ActorPolicy
+from ddrive.learn.recipes import recipe_fields
 from ddrive.pipeline import TrainOptions, evaluate_run, load_actor, train
-from ddrive.rollout import constant_policy, held_policy
-from ddrive.runs.record import RunRecord
-from ddrive.stats import bootstrap_means, difference_interval, mean_with_interval, verdict, wilson_interval
-from ddrive.store import Store, read_run_json
-from ddrive.suites import ROBUSTNESS, SUITES, Scenario, plant, region_grid, run_scenario, scenarios
+from ddrive.sim.env import RobotSpec
+from ddrive.sim.model import DEFAULT_PARAMS, InputType
+from ddrive.sim.rollout import constant_policy, held_policy
+from ddrive.store.files import Store, read_run_json
+from ddrive.store.record import RunRecord
 
 runner = CliRunner()
 Z = 1.959963984540054  # the 97.5 % quantile of the standard normal
@@ -192,6 +192,8 @@ def test_bad_suite_input_is_one_line_writes_nothing(held_run, tmp_path):
     failed = train(TrainConfig(steps=300, critic_lr=1e30, actor_lr=1e30), Store(tmp_path / "f"))
     cases = [
         (["eval", result.run_id, "--suite", "nope"], 2, "unknown suite 'nope'; allowed: 'robustness', 'region'"),
+        (["eval", result.run_id, "--suite-seed", "5"], 2, "--suite-seed seeds a suite's start states: give --suite too"),
+        (["eval", result.run_id, "--suite", "robustness", "--suite-seed", "-1"], 2, "the suite seed must be a whole number from 0 to 9223372036854775807, got -1"),
         (["eval", result.run_id, "--suite", "robustness", "--scenario", "latency-1s"], 2, "unknown scenario of suite robustness 'latency-1s'"),
         (["eval", result.run_id, "--suite", "robustness", "--tests", "0"], 2, "tests must be between 1 and 100000, got 0"),
         (["eval", result.run_id, "--scenario", "nominal"], 2, "give --suite too"),
@@ -205,6 +207,130 @@ def test_bad_suite_input_is_one_line_writes_nothing(held_run, tmp_path):
     not_done = runner.invoke(app, ["eval", failed.run_id, "--suite", "robustness", "--store", str(tmp_path / "f")])
     assert not_done.exit_code == 3 and "has no trained actor" in not_done.stderr
     assert not list((tmp_path / "f").rglob("suite-*.parquet"))
+
+
+def test_another_suite_seed_draws_other_starts_and_noise_and_keeps_both_results(held_run):
+    from ddrive.evaluate.suites import SUITE_SEED, scenario_noise, suite_key
+
+    nominal, noisy = ROBUSTNESS[0], ROBUSTNESS[7]
+    assert np.array_equal(nominal.start_states(30, SUITE_SEED), nominal.start_states(30))  # the default is the seed the recipes were chosen on
+    other = nominal.start_states(30, 7)
+    assert np.linalg.norm(other - nominal.start_states(30), axis=1).min() > 1e-6 and np.allclose(np.hypot(other[:, 1], other[:, 2]), 1.0)
+    assert not np.array_equal(scenario_noise(noisy, 5, 1, 7)(0), scenario_noise(noisy, 5, 1)(0))
+    assert suite_key("robustness") == "robustness" and suite_key("robustness", 7) == "robustness-seed7"
+    store, result, _ = held_run
+    for seed in (None, 7):
+        args = ["eval", result.run_id, "--store", str(store.root), "--suite", "robustness", "--scenario", "nominal", "--tests", "12", "--json"]
+        out = runner.invoke(app, args + ([] if seed is None else ["--suite-seed", str(seed)]))
+        assert out.exit_code == 0, out.output
+        assert json.loads(out.stdout)["seed"] == (SUITE_SEED if seed is None else seed)
+    record = read_run_json(result.path)
+    assert {"eval/suite-robustness.parquet", "eval/suite-robustness-seed7.parquet"} <= set(record["artifacts"])
+    assert record["suites"]["robustness-seed7"]["seed"] == 7 and record["suites"]["robustness"]["seed"] == SUITE_SEED
+    assert runner.invoke(app, ["store", "verify", "--store", str(store.root)]).exit_code == 0
+
+
+@pytest.fixture(scope="module")
+def held_out_store(tmp_path_factory):
+    """Seeds 10 and 11 of one recipe, on the torch engine and (where it runs) the native one, each through
+    the robustness suite at suite seed 99."""
+    from ddrive.learn.native import unavailable_reason
+    from ddrive.pipeline import train_population
+
+    store = Store(tmp_path_factory.mktemp("held_out"))
+    engines = ["torch"] + (["native"] if unavailable_reason() is None else [])
+    configs = [TrainConfig(steps=300, delta=1.0, seed=s, engine=e, **recipe_fields("paper+repeat")) for e in engines for s in (10, 11)]
+    for result in train_population([c for c in configs if c.engine == "torch"], store) + train_population([c for c in configs if c.engine != "torch"], store):
+        evaluate_run(result.run_id, store, 4)
+    runs = [c.run_id for c in configs]
+    out = runner.invoke(app, ["eval", *runs, "--store", str(store.root), "--suite", "robustness", "--tests", "8", "--suite-seed", "99"])
+    assert out.exit_code == 0, out.output
+    return store, configs
+
+
+def test_a_held_out_report_rebuilds_from_its_tables_alone_byte_for_byte(held_out_store, tmp_path):
+    import shutil
+
+    import pyarrow.parquet as pq
+
+    store, configs = held_out_store
+    folder = tmp_path / "held-out"
+    made = runner.invoke(app, ["report", "--held-out", "--suite-seed", "99", "--store", str(store.root), "--out", str(folder), "--json"])
+    assert made.exit_code == 0, made.output
+    judged = json.loads(made.stdout)
+    assert judged["seeds"] == [10, 11] and judged["engines"] == sorted({c.engine for c in configs})
+    nominal = next(c for c in judged["success"] if c["scenario"] == "nominal" and c["engine"] == "torch" and c["input_type"] == "U")
+    by_seed = []
+    for config in (c for c in configs if c.engine == "torch"):
+        table = pq.read_table(store.run_dir(config.run_id) / "eval/suite-robustness-seed99.parquet").to_pandas()
+        by_seed.append(table[table.scenario == "nominal"].success.mean())
+    assert nominal["success"] == pytest.approx(np.mean(by_seed)) and nominal["seeds"] == 2 and nominal["tests"] == 16
+    assert nominal["controller"] is not None and nominal["target"] == 0.99 and nominal["ci95"][0] <= nominal["success"] <= nominal["ci95"][1]
+    if len(judged["engines"]) == 2:
+        assert len(judged["engine_differences"]) == 11 and all("p_holm" in d for d in judged["engine_differences"])
+    copy = tmp_path / "copy"
+    shutil.copytree(folder / "tables", copy / "tables")  # only the tables: no store, no runs
+    rebuilt = runner.invoke(app, ["report", "--from", str(copy)])
+    assert rebuilt.exit_code == 0, rebuilt.output
+    assert (copy / "report.md").read_bytes() == (folder / "report.md").read_bytes()
+    assert (copy / "report.json").read_bytes() == (folder / "report.json").read_bytes()
+    text = (folder / "report.md").read_text()
+    assert "ddrive report --from docs/results/held-out" in text and str(tmp_path) not in text and "--out OUT" in text
+
+
+def _damage(folder, name, change):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(folder / "tables" / name)
+    pq.write_table(change(table, pa), folder / "tables" / name, compression="zstd")
+
+
+@pytest.fixture(scope="module")
+def held_out_folder(held_out_store, tmp_path_factory):
+    store, _ = held_out_store
+    source = tmp_path_factory.mktemp("held_out_report")
+    assert runner.invoke(app, ["report", "--held-out", "--suite-seed", "99", "--store", str(store.root), "--out", str(source)]).exit_code == 0
+    return source
+
+
+@pytest.mark.parametrize("case", ["not parquet", "null success", "unknown scenario", "markdown in a label", "no learned tests", "a selection seed", "manifest command"])
+def test_a_damaged_held_out_folder_is_refused_in_one_line_and_writes_nothing(held_out_folder, tmp_path, case):
+    import shutil
+
+    source = held_out_folder
+    folder = tmp_path / "copy"
+    shutil.copytree(source / "tables", folder / "tables")
+    column = lambda t, pa, name, values: t.set_column(t.column_names.index(name), name, pa.array(values, type=t.schema.field(name).type))  # noqa: E731
+    if case == "not parquet":
+        (folder / "tables" / "suite-tests.parquet").write_bytes(b"PAR1 not really")
+    elif case == "null success":
+        _damage(folder, "suite-tests.parquet", lambda t, pa: column(t, pa, "success", [None] + t["success"].to_pylist()[1:]))
+    elif case == "unknown scenario":
+        _damage(folder, "suite-tests.parquet", lambda t, pa: column(t, pa, "scenario", ["latency-1s"] + t["scenario"].to_pylist()[1:]))
+    elif case == "markdown in a label":
+        _damage(folder, "suite-tests.parquet", lambda t, pa: column(t, pa, "label", ["a|b\n# hi"] * t.num_rows))
+    elif case == "no learned tests":
+        _damage(folder, "suite-tests.parquet", lambda t, pa: column(t, pa, "kind", ["controller"] * t.num_rows))
+    elif case == "a selection seed":
+        _damage(folder, "suite-tests.parquet", lambda t, pa: column(t, pa, "seed", [2] * t.num_rows))
+    else:
+        manifest = json.loads((folder / "tables" / "manifest.json").read_text())
+        (folder / "tables" / "manifest.json").write_text(json.dumps(manifest | {"commands": ["```\n# injected"]}))
+    out = runner.invoke(app, ["report", "--from", str(folder)])
+    assert out.exit_code == 4 and len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.output, out.output
+    assert not (folder / "report.md").exists() and not (folder / "report.json").exists()
+
+
+def test_a_held_out_report_refuses_the_seeds_and_starts_the_recipe_was_chosen_on(held_run, tmp_path):
+    store, result, _ = held_run  # seed 0
+    out = runner.invoke(app, ["eval", result.run_id, "--store", str(store.root), "--suite", "robustness", "--scenario", "nominal", "--tests", "4", "--suite-seed", "98"])
+    assert out.exit_code == 0, out.output
+    chosen = runner.invoke(app, ["report", "--held-out", "--suite-seed", "98", "--store", str(store.root), "--out", str(tmp_path / "x")])
+    assert chosen.exit_code == 2 and "training seed 0, one of the seeds 0–3 the recipes were chosen on" in chosen.stderr, chosen.output
+    same_seed = runner.invoke(app, ["report", "--held-out", "--suite-seed", "20261216", "--store", str(store.root), "--out", str(tmp_path / "x")])
+    assert same_seed.exit_code == 2 and "the seed the recipes were chosen on" in same_seed.stderr
+    assert not (tmp_path / "x" / "tables").exists()
 
 
 def test_the_recipe_report_shows_the_suite_beside_the_controller(held_run, tmp_path):
@@ -224,7 +350,7 @@ def test_the_recipe_report_shows_the_suite_beside_the_controller(held_run, tmp_p
 def test_a_large_suite_goes_through_in_chunks_of_runs_with_the_same_numbers(held_run, monkeypatch):
     """Runs beyond one batch's memory are stepped a few at a time; every draw is keyed per test,
     so each run's tests do not depend on which runs shared its batch."""
-    import ddrive.runs.suites as run_suites
+    import ddrive.runs.suite_runs as run_suites
 
     store, result, config = held_run
     other = train(TrainConfig(steps=300, delta=1.0, seed=1, **recipe_fields("paper+repeat")), store, TrainOptions(checkpoint_every=300))
@@ -233,7 +359,7 @@ def test_a_large_suite_goes_through_in_chunks_of_runs_with_the_same_numbers(held
     together = run_suites.evaluate_suite(folders, store, "robustness", 12, names)
     batches = []
     monkeypatch.setattr(run_suites, "MAX_BATCH_TESTS", 12)
-    import ddrive.ddpg.policy as policy_module
+    import ddrive.learn.policy as policy_module
 
     original = policy_module.ActorPolicy
 

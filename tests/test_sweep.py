@@ -1,6 +1,7 @@
 """Sweeps: the grid and its shards, resume after SIGKILL, concurrent sweeps, the Ray backend."""
 
 import contextlib
+import hashlib
 import itertools
 import json
 import signal
@@ -18,7 +19,7 @@ from typer.testing import CliRunner
 from ddrive.cli import app
 from ddrive.errors import ConfigError
 from ddrive.pipeline import TrainOptions
-from ddrive.store import Store, read_run_json
+from ddrive.store.files import Store, read_run_json
 from ddrive.sweep.grid import PAPER, SweepSpec, parse_shard, shard
 from ddrive.sweep.runner import run_sweep
 
@@ -46,6 +47,31 @@ def test_cli_paper_flag_builds_the_paper_grid(monkeypatch, tmp_path):
     result = CliRunner().invoke(app, ["sweep", "--paper", "--steps", "10", "--store", str(tmp_path)])
     assert result.exit_code == 0, result.output
     assert seen["spec"].configs() == PAPER.configs()
+
+
+def test_held_out_seeds_start_where_first_seed_says_and_older_sweeps_keep_their_ids(monkeypatch, tmp_path):
+    from ddrive.sweep.grid import sweep_id
+
+    spec = SweepSpec(inputs=("U",), costs=("c8",), noises=("gaussian",), deltas=(1.0,), seeds=3, first_seed=10)
+    assert [c.seed for c in spec.configs()] == [10, 11, 12]
+    assert sweep_id(PAPER, 0, 1) == "sweep-384runs-" + hashlib.sha256(json.dumps({
+        "inputs": ["U", "Omega"], "costs": [f"c{k}" for k in range(1, 9)], "noises": ["gaussian", "ou"], "deltas": [0.8, 1.0, 1.2],
+        "seeds": 4, "steps": 160_000, "profile": "bounded", "overrides": {}}, sort_keys=True).encode()).hexdigest()[:8]  # first_seed 0 adds no key
+    assert sweep_id(spec, 0, 1) != sweep_id(SweepSpec(inputs=("U",), costs=("c8",), noises=("gaussian",), deltas=(1.0,), seeds=3), 0, 1)
+    seen = {}
+
+    def fake_run_sweep(spec, store, *args, **kwargs):
+        from ddrive.sweep.runner import SweepResult
+
+        seen["spec"] = spec
+        return SweepResult("x", tmp_path / "x.json", [], 0.0, {})
+
+    monkeypatch.setattr("ddrive.sweep.runner.run_sweep", fake_run_sweep)
+    ran = CliRunner().invoke(app, ["sweep", "--inputs", "U", "--costs", "c8", "--noises", "gaussian", "--deltas", "1.0", "--seeds", "2", "--first-seed", "10", "--store", str(tmp_path)])
+    assert ran.exit_code == 0, ran.output
+    assert [c.seed for c in seen["spec"].configs()] == [10, 11]
+    bad = CliRunner().invoke(app, ["sweep", "--first-seed", "-1", "--store", str(tmp_path)])
+    assert bad.exit_code == 2 and "--first-seed must be a whole number from 0 to 1,000,000,000, got -1" in bad.stderr, bad.output
 
 
 @pytest.mark.parametrize("count", [1, 2, 3, 5, 7, 384])
@@ -236,7 +262,7 @@ def test_the_ray_backend_sizes_its_chunks_from_the_cluster(monkeypatch, tmp_path
 
     seen = {}
     monkeypatch.setattr(ray_backend, "connect", lambda address: 16)
-    monkeypatch.setattr(ray_backend, "run_chunks", lambda payload, address, tracker: seen.setdefault("chunks", len(payload)))
+    monkeypatch.setattr(ray_backend, "run_chunks", lambda work, payload, address, tracker: seen.setdefault("chunks", len(payload)))
     monkeypatch.setattr("ddrive.sweep.runner.available_cores", lambda: 2)
     spec = SweepSpec(inputs=("U", "Omega"), costs=("c1", "c2", "c3", "c4", "c5", "c6", "c7", "c8"), noises=("gaussian",), deltas=(1.0,), seeds=2, steps=100)
     with contextlib.suppress(Exception):  # nothing was trained by the stub; the leftovers would train locally

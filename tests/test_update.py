@@ -3,7 +3,7 @@
 The members differ in γ, τ, gradient clip, exploration noise and reward scale (so their
 minibatches come from differently filled replay memories). The reference is written with
 torch.nn layers and autograd in float64, Keras Adam by hand, member by member. What "the same"
-means for the engines (``ddrive.ddpg.engines``): each agrees with this reference within
+means for the engines (``ddrive.learn.engines``): each agrees with this reference within
 TOLERANCE after UPDATES updates; they are not bit-identical to each other.
 """
 
@@ -16,10 +16,10 @@ import pytest
 import torch
 from native_support import isa_params, use_isa
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.policy import features
-from ddrive.ddpg.recipes import recipe_fields
-from ddrive.ddpg.trainer import PopulationTrainer
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.policy import features
+from ddrive.learn.recipes import recipe_fields
+from ddrive.learn.trainer import PopulationTrainer
 
 UPDATES = 60
 TOLERANCE = 2e-4

@@ -13,13 +13,7 @@ from typing import cast
 import typer
 from typer.core import TyperGroup
 
-from ddrive.errors import DDriveError
-
-
-def printable(text: str) -> str:
-    """``text`` with every control character (C0, DEL, C1: what moves a terminal's cursor or
-    forges a line) shown as ``\\xNN``: messages may quote a store's files, which are untrusted."""
-    return "".join(ch if ch == "\n" or not (ord(ch) < 32 or 127 <= ord(ch) < 160) else f"\\x{ord(ch):02x}" for ch in text)
+from ddrive.errors import DDriveError, printable
 
 
 class _PrintableFormatter(logging.Formatter):

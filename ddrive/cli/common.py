@@ -39,7 +39,7 @@ with the step and episode counters."""
 def parse_ints(text: str, what: str) -> tuple[int, ...]:
     """``"64,64"`` → ``(64, 64)``: one to ``HIDDEN_LAYERS_MAX`` (8) whole numbers from 1 to
     ``HIDDEN_WIDTH_MAX`` (4096), or a ConfigError."""
-    from ddrive.ddpg.config import HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX
+    from ddrive.learn.config import HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX
 
     if len(text) > 16 * HIDDEN_LAYERS_MAX:  # never parse a huge list only to refuse it
         raise ConfigError(f"{what} takes at most {HIDDEN_LAYERS_MAX} layer sizes, got {len(text.split(','))} of them")

@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from ddrive.model import InputType, Profile
+from ddrive.sim.model import InputType, Profile
 
 app = typer.Typer(help="Explore the robot environment: roll out actions, see states and rewards.", no_args_is_help=True, rich_markup_mode=None)
 
@@ -26,8 +26,8 @@ def rollout(
 ) -> None:
     """Roll out a constant action and print the trajectory and rewards."""
     from ddrive.cli.common import INT64_MAX, check_int, options_named, parse_floats, print_json
-    from ddrive.demo import check_action, check_start, constant_action_rollout
-    from ddrive.model import DEFAULT_PARAMS
+    from ddrive.sim.demo import check_action, check_start, constant_action_rollout
+    from ddrive.sim.model import DEFAULT_PARAMS
 
     check_int("--seed", seed, 0, INT64_MAX, " (2**63−1)")
     check_int("--every", every, 0, DEFAULT_PARAMS.max_episode_steps, " (an episode's steps)")

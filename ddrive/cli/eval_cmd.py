@@ -9,8 +9,8 @@ import typer
 
 from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 from ddrive.cli.switches import Robot
-from ddrive.controllers import CONTROLLERS
-from ddrive.model import InputType
+from ddrive.evaluate.controllers import CONTROLLERS
+from ddrive.sim.model import InputType
 
 Controller = Enum("Controller", {name: name for name in CONTROLLERS}, type=str)  # type: ignore[misc]
 SUITE_PANEL = "Scenario suites"
@@ -22,6 +22,7 @@ def evaluate(
     tests: Annotated[int | None, typer.Option(help="Tests: of the validation (default 10, the paper's start states; at most 1,309, or 349 on the burger: every test's steps go to eval/tests.mcap, built in memory within 1 GiB), or per scenario of a suite (default 1000; at most 32,000, one batched rollout of about 3 GB).", show_default=False)] = None,
     suite: Annotated[str | None, typer.Option(help="Run a scenario suite instead of the validation: robustness (held-out starts, model mismatch, noise, latency) or region (a grid of starts over the world). See docs/evaluation.md.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     scenario: Annotated[list[str] | None, typer.Option(help="Only this scenario of the suite; repeat it for several.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
+    suite_seed: Annotated[int | None, typer.Option(help="The seed of the suite's start states and noise, from 0 to 2^63 − 1 (default 20261216, the seed the recipes were chosen on). Another seed gives held-out starts; its results are kept beside the default's, as <suite>-seed<N>.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of runs: aicardi (Aicardi et al., 1995).", rich_help_panel=CONTROLLER_PANEL, show_default=False)] = None,
     input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.", rich_help_panel=CONTROLLER_PANEL)] = InputType.U,
     delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success: 0.8, 1.0 or 1.2.", rich_help_panel=CONTROLLER_PANEL)] = 0.8,
@@ -33,29 +34,32 @@ def evaluate(
     suite: J_xy, J_q, J_qk, J_a, success and escape, with 95 % intervals."""
     from ddrive.cli.common import options_named, print_json
     from ddrive.errors import ConfigError
-    from ddrive.store import Store
+    from ddrive.store.files import Store
 
     root = Store(store)
     if scenario and suite is None:
         raise ConfigError("--scenario picks scenarios of a suite: give --suite too")
+    if suite_seed is not None and suite is None:
+        raise ConfigError("--suite-seed seeds a suite's start states: give --suite too")
     if controller is not None and runs:
         raise ConfigError("give either runs or --controller, not both")
     if suite is not None:
-        from ddrive.runs.suites import MAX_BATCH_TESTS, evaluate_controller_suite, evaluate_suite
-        from ddrive.suites import DEFAULT_SUITE_TESTS, scenarios
+        from ddrive.evaluate.suites import DEFAULT_SUITE_TESTS, SUITE_SEED, check_suite_seed, scenarios
+        from ddrive.runs.suite_runs import MAX_BATCH_TESTS, evaluate_controller_suite, evaluate_suite
 
         scenarios(suite, scenario)  # an unknown suite or scenario fails before anything is read
+        seed = SUITE_SEED if suite_seed is None else check_suite_seed(suite_seed)
         n = DEFAULT_SUITE_TESTS if tests is None else tests
         if n > MAX_BATCH_TESTS:  # one run's tests of a scenario are one batched rollout, in memory
             raise ConfigError(f"--tests of a suite must be at most {MAX_BATCH_TESTS:,} per scenario (one batched rollout, about 3 GB), got {n}")
         with options_named(TESTS_NAME):
             if controller is not None:
-                suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario, robot.value)
+                suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario, robot.value, seed)
             else:
                 from ddrive.cli.common import suite_progress
 
                 with suite_progress() as on_progress:
-                    suite_result = evaluate_suite([root.resolve(r) for r in runs or ["latest"]], root, suite, n, scenario, on_progress)
+                    suite_result = evaluate_suite([root.resolve(r) for r in runs or ["latest"]], root, suite, n, scenario, on_progress, seed)
         if json_output:
             print_json(suite_result.to_dict())
         else:
@@ -86,7 +90,7 @@ TESTS_NAME = {"tests": "--tests"}
 
 
 def _pooled(results: list[Any]) -> dict[str, Any]:
-    from ddrive.evaluate import summary
+    from ddrive.evaluate.indicators import summary
 
     return summary([r.validation for r in results])
 
@@ -140,12 +144,13 @@ def _print_suite(result: Any) -> None:
     from rich.table import Table
 
     from ddrive.cli.common import stdout_console
+    from ddrive.evaluate.suites import SUITE_SEED
 
     runs = ", ".join(result.labels) if len(result.labels) <= 2 else f"{len(result.labels)} runs"
     table = Table(
-        title=f"Suite {result.suite} of {runs}", box=box.SIMPLE_HEAD, padding=(0, 1),
+        title=f"Suite {result.suite} of {runs}" + ("" if result.seed == SUITE_SEED else f", suite seed {result.seed}"), box=box.SIMPLE_HEAD, padding=(0, 1),
         caption=(
-            f"{result.scenarios[0]['tests'] if result.scenarios else 0} tests per scenario; (…) and ±: 95 % intervals (Wilson; bootstrap "
+            f"{result.scenarios[0]['tests'] if result.scenarios else 0} tests per scenario; (…) and ±: 95 % intervals (one run: Wilson, bootstrap over tests; several: t over runs) "
             "over runs, then tests; ± is half the interval's width); --json has every interval"
         ),
     )

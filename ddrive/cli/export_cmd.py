@@ -24,7 +24,7 @@ def export(
 
     from ddrive.cli.common import print_json, stderr_console
     from ddrive.export.exporter import export_run
-    from ddrive.store import Store
+    from ddrive.store.files import Store
 
     root = Store(store)
     folder = root.resolve(run)

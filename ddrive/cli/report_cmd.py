@@ -18,18 +18,51 @@ def report(
     controller: Annotated[str, typer.Option(help="The classical reference controller shown beside the learned policies.")] = "aicardi",
     recipes: Annotated[bool, typer.Option("--recipes", help="Compare recipes instead: recipes.md with success, indicators and training cost per recipe beside the reference controller, learning curves and the best trajectories.")] = False,
     rewards: Annotated[bool, typer.Option("--rewards", help="A reward study instead: rewards.md ranks the costs of each recipe by the IQM of their runs' success (held-out nominal starts where every run has a robustness suite, else validation), with bootstrap intervals and P(A beats B) for every pair of costs.")] = False,
+    held_out: Annotated[bool, typer.Option("--held-out", help="Judge the store's recipe on held-out starts instead: needs --suite-seed (the robustness suite run with ddrive eval --suite-seed); writes <out>/tables (the tests, Parquet) and report.md from them, per engine, beside the controller.")] = False,
+    suite_seed: Annotated[int | None, typer.Option(help="With --held-out: the suite seed of the held-out starts, from 0 to 2^63 − 1 and not the default 20261216.", show_default=False)] = None,
+    from_folder: Annotated[Path | None, typer.Option("--from", help="Rebuild a report from the tables committed in FOLDER/tables alone, without a store or any training (e.g. docs/results/held-out); writes into --out, default FOLDER.", show_default=False)] = None,
     json_output: JsonOption = False,
 ) -> None:
     """Rebuild the paper's Tables 4–7, claims and Figures 2–8 from every validated run of a store."""
     from ddrive.cli.common import print_json, stderr_console
     from ddrive.errors import ConfigError
     from ddrive.report.build import build_report
-    from ddrive.store import Store
+    from ddrive.store.files import Store
 
-    if recipes and rewards:
-        raise ConfigError("--recipes and --rewards are two different reports; choose one")
+    if sum((recipes, rewards, held_out, from_folder is not None)) > 1:
+        raise ConfigError("--recipes, --rewards, --held-out and --from are different reports; choose one")
+    if (held_out or from_folder is not None) and where:
+        raise ConfigError("--where filters the paper's report; --held-out and --from take every test of their tables")
+    if suite_seed is not None and not held_out:
+        raise ConfigError("--suite-seed picks the held-out starts of --held-out: give --held-out too")
+    if from_folder is not None:
+        from ddrive.report.held_out import build_from
+
+        rebuilt = build_from(from_folder, out)
+        if json_output:
+            print_json(rebuilt)
+        else:
+            stderr_console.print(f"Held-out report of {', '.join(rebuilt['recipes'])} rebuilt from {from_folder / 'tables'} → {(out or from_folder) / 'report.md'}")
+        return
+    if held_out:
+        from ddrive.evaluate.suites import check_suite_seed
+        from ddrive.report.held_out import build_from, export_tables
+
+        if suite_seed is None:
+            raise ConfigError("--held-out needs --suite-seed: the seed of the held-out starts its runs were tested on")
+        root = Store(store)
+        target = out or root.folder("report")
+        shown_out = "STORE/report" if out is None else str(out) if not out.is_absolute() else "OUT"  # no machine paths in a report
+        command = f"ddrive report --held-out --suite-seed {check_suite_seed(suite_seed)} --controller {controller} --store STORE --out {shown_out}"
+        export_tables(root, target, suite_seed, [command], controller)
+        judged = build_from(target)
+        if json_output:
+            print_json(judged)
+        else:
+            stderr_console.print(f"Held-out report of {', '.join(judged['recipes'])} at suite seed {suite_seed} → {target / 'report.md'} (tables in {target / 'tables'})")
+        return
     if rewards:
-        from ddrive.report.rewards import build_reward_report
+        from ddrive.report.reward_study import build_reward_report
 
         root = Store(store)
         target = out or root.folder("report")
@@ -41,7 +74,7 @@ def report(
             stderr_console.print(f"Reward study of {recipes_found} recipe(s), each over all input types and each alone → {target / 'rewards.md'}")
         return
     if recipes:
-        from ddrive.report.recipes import build_recipe_report
+        from ddrive.report.recipe_study import build_recipe_report
 
         root = Store(store)
         target = out or root.folder("report")
@@ -68,9 +101,9 @@ def parse_focus(text: str) -> dict[str, Any]:
     """``"U,c8,gaussian,0.8"`` → the focus configuration as the tests table holds it; each part must
     be one of its choices (input type, cost, noise, δ), else a ConfigError that lists them."""
     from ddrive.errors import ConfigError
-    from ddrive.model import InputType
-    from ddrive.noise import NoiseKind
-    from ddrive.rewards import check_cost, check_delta
+    from ddrive.learn.noise import NoiseKind
+    from ddrive.sim.model import InputType
+    from ddrive.sim.rewards import check_cost, check_delta
 
     parts = [p.strip() for p in text.split(",")]
     if len(parts) != 4:

@@ -8,8 +8,8 @@ from typing import Annotated, Any
 import typer
 
 from ddrive.cli.switches import SWITCH_NAMES, RecipeOption, with_switches
-from ddrive.model import InputType, Profile, Spawn
-from ddrive.noise import NoiseKind
+from ddrive.learn.noise import NoiseKind
+from ddrive.sim.model import InputType, Profile, Spawn
 
 DEFAULT_STORE = Path("artifacts")
 
@@ -44,11 +44,11 @@ def train(
 ) -> None:
     """Train one DDPG run into the store, resuming it if it was interrupted."""
     from ddrive.cli.common import options_named, training_progress
-    from ddrive.ddpg.config import TrainConfig
-    from ddrive.ddpg.recipes import recipe_cost, recipe_fields
+    from ddrive.learn.config import TrainConfig
+    from ddrive.learn.recipes import recipe_cost, recipe_fields
     from ddrive.pipeline import TrainOptions
     from ddrive.pipeline import train as train_run
-    from ddrive.store import Store
+    from ddrive.store.files import Store
 
     cost = cost or recipe_cost(recipe) or "c8"
     log_every = 1 if log_all else log_every
@@ -84,7 +84,7 @@ def check_logged_steps(steps: int, log_every: int) -> None:
     """Every log_every-th episode's steps, about steps / log_every of them, are held in memory until the
     run's train/episodes.mcap is written: at most ``mcap_log.MAX_STEPS_IN_MEMORY`` (1 GiB)."""
     from ddrive.errors import ConfigError
-    from ddrive.logs.mcap_log import MAX_STEPS_IN_MEMORY
+    from ddrive.store.mcap_log import MAX_STEPS_IN_MEMORY
 
     logged = -(-steps // log_every)
     if logged > MAX_STEPS_IN_MEMORY:

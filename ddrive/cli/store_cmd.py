@@ -18,8 +18,8 @@ def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = F
     from rich.table import Table
 
     from ddrive.cli.common import print_json, stdout_console
-    from ddrive.inventory import list_runs
-    from ddrive.store import Store
+    from ddrive.store.files import Store
+    from ddrive.store.inventory import list_runs
 
     rows = list_runs(Store(store))
     if json_output:
@@ -46,8 +46,8 @@ def show_command(
     import json
 
     from ddrive.cli.common import print_json, stdout_console
-    from ddrive.inventory import show_run
-    from ddrive.store import Store
+    from ddrive.store.files import Store
+    from ddrive.store.inventory import show_run
 
     record = show_run(Store(store), run)
     if json_output:
@@ -61,11 +61,10 @@ def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption =
     """Check every run record and every checksum; exit 4 if anything is damaged."""
     from rich.markup import escape
 
-    from ddrive.cli import printable
     from ddrive.cli.common import print_json, stderr_console
-    from ddrive.errors import CorruptArtifactError
-    from ddrive.inventory import verify_store
-    from ddrive.store import Store
+    from ddrive.errors import CorruptArtifactError, printable
+    from ddrive.store.files import Store
+    from ddrive.store.inventory import verify_store
 
     report = verify_store(Store(store))
     if json_output:
@@ -85,8 +84,8 @@ def index_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = 
     """Rebuild <store>/index/{runs,tests,episodes,suites}.parquet from every run's verified files:
     one file per kind, with every config column, for pandas, polars and duckdb (docs/artifacts.md)."""
     from ddrive.cli.common import print_json, stderr_console
-    from ddrive.store import Store
-    from ddrive.store_index import build_index
+    from ddrive.store.files import Store
+    from ddrive.store.index import build_index
 
     report = build_index(Store(store))
     if json_output:
@@ -101,8 +100,8 @@ def index_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = 
 def gc_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """Remove checkpoints of finished runs and leftover temporary files; say how much space it freed."""
     from ddrive.cli.common import print_json, stderr_console
-    from ddrive.inventory import collect_garbage
-    from ddrive.store import Store
+    from ddrive.store.files import Store
+    from ddrive.store.inventory import collect_garbage
 
     report = collect_garbage(Store(store))
     if json_output:

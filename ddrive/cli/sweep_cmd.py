@@ -10,8 +10,8 @@ import typer
 from ddrive.cli.run_cmd import DEFAULT_STORE, OUTPUT_PANEL, JsonOption, StoreOption
 from ddrive.cli.switches import PANEL as SWITCH_PANEL
 from ddrive.cli.switches import SWITCH_NAMES, with_switches
-from ddrive.model import InputType, Profile
-from ddrive.noise import NoiseKind
+from ddrive.learn.noise import NoiseKind
+from ddrive.sim.model import InputType, Profile
 
 GRID_PANEL = "The grid"
 
@@ -33,7 +33,8 @@ def sweep(
     costs: Annotated[str | None, typer.Option(help="Comma-separated costs out of c1 … c8; default all eight, or the cost --recipes recommended names.", rich_help_panel=GRID_PANEL, show_default=False)] = None,
     noises: Annotated[str, typer.Option(help="Comma-separated noises: gaussian, ou.", rich_help_panel=GRID_PANEL)] = "gaussian,ou",
     deltas: Annotated[str, typer.Option(help="Comma-separated δ values out of 0.8, 1.0, 1.2.", rich_help_panel=GRID_PANEL)] = "0.8,1.0,1.2",
-    seeds: Annotated[int, typer.Option(help="Seeds 0 … N−1 of every configuration; the grid may have at most 100,000 runs, so N at most 100,000.", rich_help_panel=GRID_PANEL)] = 4,
+    seeds: Annotated[int, typer.Option(help="How many seeds of every configuration, from --first-seed (seeds 0 … N−1 by default); the grid may have at most 100,000 runs, so N at most 100,000.", rich_help_panel=GRID_PANEL)] = 4,
+    first_seed: Annotated[int, typer.Option(help="The first seed, from 0 to 10**9: --first-seed 10 --seeds 10 trains seeds 10–19, held out from a recipe chosen on seeds 0–3.", rich_help_panel=GRID_PANEL)] = 0,
     steps: Annotated[int, typer.Option(help="Training transitions of every run, at most 10**9 and at most 1,048,576 × --log-every (each run's step log is built in memory).", rich_help_panel=GRID_PANEL)] = 160_000,
     profile: Annotated[Profile, typer.Option(help="bounded (tanh actor, clipped actions) or paper (linear actor, unbounded).", rich_help_panel=GRID_PANEL)] = Profile.BOUNDED,
     paper: Annotated[bool, typer.Option("--paper", help="The paper's grid: 2 inputs × 8 costs × 2 noises × 3 δ × 4 seeds = 384 runs of 160,000 steps (overrides the axes and --steps).", rich_help_panel=GRID_PANEL)] = False,
@@ -53,10 +54,10 @@ def sweep(
     """Train and validate every run of a grid; rerun the same command to resume it."""
     from ddrive.cli.common import check_int, options_named, print_json, stderr_console, sweep_progress
     from ddrive.cli.run_cmd import check_logged_steps, check_output_options
-    from ddrive.ddpg.recipes import recipe_cost
+    from ddrive.learn.recipes import recipe_cost
     from ddrive.pipeline import TrainOptions
     from ddrive.runs.validation import check_tests
-    from ddrive.store import Store
+    from ddrive.store.files import Store
     from ddrive.sweep.grid import MAX_RUNS, SweepSpec, parse_shard
     from ddrive.sweep.runner import run_sweep
 
@@ -75,7 +76,7 @@ def sweep(
             spec = SweepSpec(
                 inputs=tuple(InputType.parse(i) for i in _split(inputs)), costs=tuple(_split(costs)), noises=tuple(NoiseKind.parse(n) for n in _split(noises)),
                 deltas=tuple(_parse_delta(d) for d in _split(deltas)), seeds=seeds, steps=steps, profile=profile,
-                recipes=tuple(_split(recipes)), overrides=switches,
+                recipes=tuple(_split(recipes)), overrides=switches, first_seed=first_seed,
             )
         for robot in spec.robots():  # the validation's bound, before any run trains
             check_tests(tests, robot)
@@ -91,7 +92,7 @@ def sweep(
     stderr_console.print(f"Sweep {result.sweep_id}: {len(result.runs)} runs ({counts}) in {result.wall_seconds:.0f} s → {result.record_path}")
 
 
-SWEEP_NAMES = SWITCH_NAMES | {"seeds": "--seeds", "steps": "--steps", "tests": "--tests"}
+SWEEP_NAMES = SWITCH_NAMES | {"seeds": "--seeds", "steps": "--steps", "tests": "--tests", "first_seed": "--first-seed"}
 """The fields sweep's options set, for its messages."""
 
 

@@ -2,7 +2,7 @@
 
 Each ``Switch`` names the ``TrainConfig`` field it sets; its option name, type, choices and the
 "paper: …; switch …: …" part of its help come from that field, its default and the recipes
-(``ddrive.ddpg.recipes.SWITCHES``). ``with_switches`` appends every switch to a command's
+(``ddrive.learn.recipes.SWITCHES``). ``with_switches`` appends every switch to a command's
 signature (Typer reads the signature) under the help panel "Recipe switches", and hands the
 command the switches that were given as one dict of ``TrainConfig`` fields.
 """
@@ -18,11 +18,11 @@ from typing import Annotated, Any
 
 import typer
 
-from ddrive.ddpg.config import ENGINES, FIELD_DEFAULTS, HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX, OBSERVATIONS, STEPS_MAX, TrainConfig, last_actions_bounds
-from ddrive.ddpg.engines import ENGINES as ENGINE_DECLARATIONS
-from ddrive.ddpg.recipes import NAMED, RECOMMENDED, RECOMMENDED_COST, SWITCHES
 from ddrive.errors import ConfigError
-from ddrive.model import DEFAULT_PARAMS, ROBOT_PRESETS
+from ddrive.learn.config import ENGINES, FIELD_DEFAULTS, HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX, OBSERVATIONS, STEPS_MAX, TrainConfig, last_actions_bounds
+from ddrive.learn.engines import ENGINES as ENGINE_DECLARATIONS
+from ddrive.learn.recipes import NAMED, RECOMMENDED, RECOMMENDED_COST, SWITCHES
+from ddrive.sim.model import DEFAULT_PARAMS, ROBOT_PRESETS
 
 PANEL = "Recipe switches"
 RANDOM_PANEL = "Training-time randomisation"

@@ -9,10 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.policy import actor_layout
 from ddrive.errors import DDriveError
-from ddrive.model import Profile, effective_limits
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.policy import actor_layout
+from ddrive.sim.model import Profile, effective_limits
 
 PARITY_TOLERANCE = 1e-5
 """The parity floor: |exported − exact| per action component may always reach this, relative

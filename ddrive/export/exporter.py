@@ -28,8 +28,8 @@ from typing import Any
 from ddrive.errors import ConfigError, CorruptArtifactError, choice_error
 from ddrive.export.actor import PARITY_TOLERANCE, DeployableActor, ExportRefusedError
 from ddrive.export.verify import FormatCheck, Verifier
-from ddrive.store import RUN_FILE, TEMP_MARK, UMASK, Store, atomic_write_bytes, atomic_write_json, check_run_id, file_lock, fsync_dir
-from ddrive.untrusted import read_json
+from ddrive.store.files import RUN_FILE, TEMP_MARK, UMASK, Store, atomic_write_bytes, atomic_write_json, check_run_id, file_lock, fsync_dir
+from ddrive.store.untrusted import read_json
 
 FORMATS = ("onnx", "torchscript", "c")
 MANIFEST = "export.json"
@@ -131,9 +131,10 @@ def output_folder(out: Path, store: Store) -> Path:
 
 def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None = None) -> ExportResult:
     """Export a trained run's actor in ``formats`` into ``out`` (default ``<store>/exports/<run_id>``)."""
-    from ddrive.ddpg.policy import ActorPolicy
-    from ddrive.runs.artifacts import trained_actor, warn_about_damage
-    from ddrive.runs.record import RunRecord
+    from ddrive.learn.policy import ActorPolicy
+    from ddrive.store.artifacts import trained_actor
+    from ddrive.store.inventory import warn_about_damage
+    from ddrive.store.record import RunRecord
 
     formats = parse_formats(formats)
     folder = store.resolve(ref)
@@ -346,7 +347,7 @@ def export_problem(folder: Path) -> str | None:
 
 def _read_manifest(path: Path) -> dict[str, Any] | str:
     """The manifest, or why it is no ddrive export's manifest (a string): read as every record
-    of a store is (``ddrive.untrusted``: a regular file of at most MAX_MANIFEST_BYTES, strict JSON)."""
+    of a store is (``ddrive.store.untrusted``: a regular file of at most MAX_MANIFEST_BYTES, strict JSON)."""
     try:
         manifest = read_json(path, MAX_MANIFEST_BYTES)
     except FileNotFoundError:

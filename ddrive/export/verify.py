@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from ddrive.evaluate import DEFAULT_TESTS, Validation, validate_many
+from ddrive.evaluate.indicators import DEFAULT_TESTS, Validation, validate_many
 from ddrive.export.actor import (
     PARITY_TOLERANCE,
     DeployableActor,
@@ -42,8 +42,8 @@ from ddrive.export.actor import (
     unwrapped_heading_states,
     wrap_heading,
 )
-from ddrive.model import wrap_angle
-from ddrive.rollout import held_policy
+from ddrive.sim.model import wrap_angle
+from ddrive.sim.rollout import held_policy
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """float32-castable model inputs (n, 3), or (n, 3 + 2·last_actions) → actions (n, 2)."""

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from ddrive.gym_vector import DiffDriveVectorEnv
+from ddrive.sim.gym_vector import DiffDriveVectorEnv
 
 
 class SB3VecEnv(VecEnv):

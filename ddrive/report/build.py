@@ -11,20 +11,21 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ddrive.controllers import make_controller
-from ddrive.env import RobotSpec
 from ddrive.errors import CorruptArtifactError, NotFoundError
-from ddrive.evaluate import validate
-from ddrive.inventory import verify_store
-from ddrive.logs import mcap_log
-from ddrive.model import InputType
+from ddrive.evaluate.controllers import make_controller
+from ddrive.evaluate.indicators import validate
 from ddrive.report.dataset import load_episodes, load_tests, parse_where
-from ddrive.report.render import render_html, render_markdown
+from ddrive.report.page import render_html, render_markdown
+from ddrive.report.paper_tables import Claim, StoreTests, Table, check_claims, paper_tables
 from ddrive.report.robustness import suite_sections
-from ddrive.report.tables import Claim, StoreTests, Table, check_claims, paper_tables
-from ddrive.runs.record import RunRecord, readable_records
 from ddrive.runs.validation import max_tests
-from ddrive.store import Store, atomic_write_bytes
+from ddrive.sim.env import RobotSpec
+from ddrive.sim.model import InputType
+from ddrive.store import mcap_log
+from ddrive.store.artifacts import ACTOR_FILE
+from ddrive.store.files import Store, atomic_write_bytes
+from ddrive.store.inventory import verify_store
+from ddrive.store.record import RunRecord, readable_records
 
 log = logging.getLogger("ddrive")
 
@@ -73,9 +74,10 @@ def build_report(store: Store, out: Path, where_items: list[str] | None = None, 
         raise NotFoundError(f"no validation tests in store {store.root} match --where {' '.join(where_items or [])}")
     episodes = load_episodes(store, where)
     runs = [(folder, record) for folder, record in readable_records(store) if record.recipe == "paper"]
-    data = StoreTests(tests, {record.run_id: int(record.config["steps"]) for _, record in runs if "steps" in record.config})
+    actors = {record.run_id: record.artifacts[ACTOR_FILE].sha256 for _, record in runs if ACTOR_FILE in record.artifacts}
+    data = StoreTests(tests, {record.run_id: int(record.config["steps"]) for _, record in runs if "steps" in record.config}, actors)
     tables = paper_tables(data)
-    claims = check_claims(data)
+    claims, family = check_claims(data)
     n_tests = int(pc.max(tests["test"]).as_py()) + 1 if tests.num_rows else 0
     if not 0 < n_tests <= max_tests():  # the controller's reference is validated on as many tests
         raise CorruptArtifactError(f"the store's test tables number a test {n_tests - 1}, beyond the {max_tests()} tests a validation holds; check them with ddrive store verify")
@@ -90,8 +92,10 @@ def build_report(store: Store, out: Path, where_items: list[str] | None = None, 
         if "figure" in section:
             figures[f"region {section['group']['input_type']} δ={section['group']['delta']}"] = section["figure"]
     n_runs = len(in_report)
+    reported = [r for r in in_report if r in actors]
     meta = {"store": str(store.root), "where": where_items or [], "runs": n_runs, "tests": tests.num_rows, "focus": _label(focus),
-            "seeds": len(set(tests["seed"].to_pylist())), "steps": sorted({data.steps[r] for r in in_report if r in data.steps})}
+            "seeds": len(set(tests["seed"].to_pylist())), "steps": sorted({data.steps[r] for r in in_report if r in data.steps}),
+            "family": family, "copies": len(reported) - len({actors[r] for r in reported})}
     markdown = out / "report.md"
     atomic_write_bytes(markdown, render_markdown(meta, tables, claims, references, sections, figures, out).encode())
     page = out / "report.html"

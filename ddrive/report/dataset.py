@@ -12,10 +12,10 @@ import pyarrow.compute as pc
 import pyarrow.dataset as ds
 
 from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
-from ddrive.logs.tables import EPISODES_SCHEMA, TESTS_SCHEMA
-from ddrive.runs.artifacts import read_table
-from ddrive.runs.record import readable_records
-from ddrive.store import Store
+from ddrive.store.artifacts import read_table
+from ddrive.store.files import Store
+from ddrive.store.record import readable_records
+from ddrive.store.tables import EPISODES_SCHEMA, TESTS_SCHEMA
 
 log = logging.getLogger("ddrive")
 

@@ -8,11 +8,11 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from ddrive.env import RobotSpec
-from ddrive.model import InputType
-from ddrive.noise import BatchedNoise, NoiseKind, NoiseParams
-from ddrive.rewards import COSTS, reward
-from ddrive.rollout import constant_policy, rollout
+from ddrive.learn.noise import BatchedNoise, NoiseKind, NoiseParams
+from ddrive.sim.env import RobotSpec
+from ddrive.sim.model import InputType
+from ddrive.sim.rewards import COSTS, reward
+from ddrive.sim.rollout import constant_policy, rollout
 
 OPEN_LOOP = {
     "left to right (small orientation error)": ([0.15, -1.2, 0.25], [-0.12, 0.6]),
@@ -34,7 +34,7 @@ def save_figure(fig, path: Path, tight: bool = True, dpi: float | None = 110) ->
     naming the file (exit 8), never a truncated or empty image."""
     import io
 
-    from ddrive.store import atomic_write_bytes
+    from ddrive.store.files import atomic_write_bytes
 
     if tight:
         fig.tight_layout()

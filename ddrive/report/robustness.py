@@ -18,18 +18,18 @@ from typing import Any
 import numpy as np
 
 from ddrive.errors import CorruptArtifactError, NotFoundError
-from ddrive.evaluate import INDICATORS, summary
-from ddrive.model import InputType
-from ddrive.runs.record import RunRecord
-from ddrive.runs.suites import suite_file
-from ddrive.suites import SUITES, region_grid, run_scenario
+from ddrive.evaluate.indicators import INDICATORS, summary
+from ddrive.evaluate.suites import SUITES, region_grid, run_scenario
+from ddrive.runs.suite_runs import suite_file
+from ddrive.sim.model import InputType
+from ddrive.store.record import RunRecord
 
 log = logging.getLogger("ddrive")
 
 
 @dataclass
 class _Tests:
-    """One run's tests of one scenario, as ``ddrive.evaluate.summary`` reads them."""
+    """One run's tests of one scenario, as ``ddrive.evaluate.indicators.summary`` reads them."""
 
     indicators: dict[str, np.ndarray]
     success: np.ndarray
@@ -38,7 +38,7 @@ class _Tests:
 
 
 def _read(folder: Path, record: RunRecord, suite: str) -> dict[str, _Tests] | None:
-    from ddrive.runs.artifacts import read_table
+    from ddrive.store.artifacts import read_table
 
     try:
         table = read_table(folder, record, suite_file(suite), ["scenario", *INDICATORS, "success", "escaped", "start_theta", "start_x", "start_y"])
@@ -79,9 +79,9 @@ def suite_sections(
 
 
 def _section(suite: str, key: dict[str, Any], read: list[tuple[RunRecord, dict[str, _Tests]]], controller: str, out: Path | None) -> dict[str, Any]:
-    from ddrive.controllers import make_controller
-    from ddrive.env import RobotSpec
-    from ddrive.model import ROBOT_PRESETS
+    from ddrive.evaluate.controllers import make_controller
+    from ddrive.sim.env import RobotSpec
+    from ddrive.sim.model import ROBOT_PRESETS
 
     input_type, delta = InputType.parse(key["input_type"]), float(key["delta"])
     robot = ROBOT_PRESETS[key.get("robot", "paper")]

@@ -21,9 +21,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import ddrive
-from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import ConfigError, CorruptArtifactError
-from ddrive.runs.artifacts import (
+from ddrive.learn.config import TrainConfig
+from ddrive.store.artifacts import (
     ACTOR_FILE,
     CHECKPOINT_DIR,
     EPISODES_MCAP,
@@ -36,12 +36,12 @@ from ddrive.runs.artifacts import (
     episodes_parquet,
     write_artifact,
 )
-from ddrive.runs.record import DONE, FAILED, RUNNING, Checkpoint, RunRecord, Segment
-from ddrive.store import RUN_FILE, Store, atomic_write_bytes, lock_runs, planted_links, quarantine, read_verified, remove_temp_files
-from ddrive.untrusted import check_inside
+from ddrive.store.files import RUN_FILE, Store, atomic_write_bytes, lock_runs, planted_links, quarantine, read_verified, remove_temp_files
+from ddrive.store.record import DONE, FAILED, RUNNING, Checkpoint, RunRecord, Segment
+from ddrive.store.untrusted import check_inside
 
 if TYPE_CHECKING:
-    from ddrive.ddpg.trainer import PopulationTrainer
+    from ddrive.learn.trainer import PopulationTrainer
 
 log = logging.getLogger("ddrive")
 
@@ -136,7 +136,7 @@ def train_population(
 
     if options.threads is not None:
         torch.set_num_threads(options.threads)
-    from ddrive.ddpg.engines import prepare_engines
+    from ddrive.learn.engines import prepare_engines
 
     prepare_engines(c.engine for c in configs)  # fails now, before any run is opened, if an engine cannot run here
     results: dict[str, RunResult] = {}
@@ -252,7 +252,7 @@ def _load_checkpoint(folder: Path, record: RunRecord) -> dict | None:
 
 
 def _train_group(members: list[_Member], options: TrainOptions, on_progress: ProgressFn | None) -> None:
-    from ddrive.ddpg.trainer import PopulationTrainer
+    from ddrive.learn.trainer import PopulationTrainer
 
     trainer = PopulationTrainer([m.config for m in members], log_every=options.log_every)
     if members[0].resume_state is not None:

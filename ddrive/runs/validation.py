@@ -1,6 +1,6 @@
 """Validate trained runs in a store: the library functions behind ``ddrive eval``.
 
-Each run is validated on the same fixed start states (``ddrive.evaluate``), with its actions
+Each run is validated on the same fixed start states (``ddrive.evaluate.indicators``), with its actions
 held for its control period; the tests go to ``eval/tests.parquet`` and ``eval/tests.mcap``
 and their means into the run record. Runs that share a robot, network and control period are
 validated in one batched rollout.
@@ -17,14 +17,15 @@ from pathlib import Path
 from typing import Any
 
 from ddrive import faults
-from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
-from ddrive.evaluate import DEFAULT_TESTS, EVAL_SEED, Validation, validate_many
-from ddrive.model import DEFAULT_PARAMS, DiffDriveParams, InputType
-from ddrive.rollout import held_policy
-from ddrive.runs.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, tests_mcap, tests_parquet, trained_actor, warn_about_damage, write_artifact
-from ddrive.runs.record import RunRecord
-from ddrive.store import Store, atomic_write_bytes, atomic_write_json, lock_runs
+from ddrive.evaluate.indicators import DEFAULT_TESTS, EVAL_SEED, Validation, validate_many
+from ddrive.learn.config import TrainConfig
+from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, InputType
+from ddrive.sim.rollout import held_policy
+from ddrive.store.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, tests_mcap, tests_parquet, trained_actor, write_artifact
+from ddrive.store.files import Store, atomic_write_bytes, atomic_write_json, lock_runs
+from ddrive.store.inventory import warn_about_damage
+from ddrive.store.record import RunRecord, controller_record
 
 log = logging.getLogger("ddrive")
 
@@ -44,10 +45,10 @@ class EvalResult:
 
 def max_tests(params: DiffDriveParams | None = DEFAULT_PARAMS) -> int:
     """The most validation tests on this robot: those whose steps (an episode's each) fit the
-    in-memory MCAP log's budget, 1 GiB at 1 KiB a step (``ddrive.logs.mcap_log``): 1,309 tests
+    in-memory MCAP log's budget, 1 GiB at 1 KiB a step (``ddrive.store.mcap_log``): 1,309 tests
     of the paper's 800-step episodes, 349 of the TurtleBot3 Burger's 3,000 (None: any robot's
     ``MAX_TESTS``)."""
-    from ddrive.logs.mcap_log import max_tests_in_memory
+    from ddrive.store.mcap_log import max_tests_in_memory
 
     return MAX_TESTS if params is None else min(MAX_TESTS, max_tests_in_memory(params.max_episode_steps))
 
@@ -82,7 +83,7 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
 
     With ``skip_busy`` a run locked by another process is skipped (None in the result).
     """
-    from ddrive.ddpg.policy import ActorPolicy
+    from ddrive.learn.policy import ActorPolicy
 
     check_tests(n_tests, None)  # and each run's robot's bound below, once the runs are read
     import torch
@@ -170,24 +171,13 @@ def read_controller_record(folder: Path) -> dict[str, Any]:
         return {}
 
 
-def controller_record(folder: Path) -> dict[str, Any]:
-    """The checked ``controller.json`` of a controller folder; NotFoundError or CorruptArtifactError."""
-    from ddrive.runs.record import checked_plain_record
-    from ddrive.untrusted import read_json
-
-    path = folder / "controller.json"
-    try:
-        data = read_json(path)
-    except FileNotFoundError:
-        raise NotFoundError(f"{path} does not exist") from None
-    return checked_plain_record(data, path)
 
 
 def controller_setup(name: str, input_type: str, delta: float, store: Store, robot: str = "paper") -> ControllerSetup:
     """The controller ``name`` for ``input_type`` and δ on the robot preset ``robot``, in ``store``."""
-    from ddrive.controllers import make_controller
-    from ddrive.env import RobotSpec
-    from ddrive.logs.tables import controller_factors
+    from ddrive.evaluate.controllers import make_controller
+    from ddrive.sim.env import RobotSpec
+    from ddrive.store.tables import controller_factors
 
     spec = RobotSpec(InputType.parse(input_type), "c1", delta)
     params = robot_params(robot)
@@ -200,7 +190,7 @@ def controller_setup(name: str, input_type: str, delta: float, store: Store, rob
 
 def evaluate_controller(name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS, robot: str = "paper") -> EvalResult:
     """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``."""
-    from ddrive.logs.tables import TESTS_SCHEMA, build_table, table_bytes
+    from ddrive.store.tables import TESTS_SCHEMA, build_table, table_bytes
 
     check_tests(n_tests, robot_params(robot))
     setup = controller_setup(name, input_type, delta, store, robot)
@@ -222,9 +212,9 @@ def controller_label(name: str, input_type: str, delta: float, robot: str = "pap
 
 
 def robot_params(robot: str):
-    """A robot preset's parameters (``ddrive.model.ROBOT_PRESETS``); an unknown name is a ConfigError."""
+    """A robot preset's parameters (``ddrive.sim.model.ROBOT_PRESETS``); an unknown name is a ConfigError."""
     from ddrive.errors import choice_error
-    from ddrive.model import ROBOT_PRESETS
+    from ddrive.sim.model import ROBOT_PRESETS
 
     if robot not in ROBOT_PRESETS:
         raise choice_error("robot", robot, ROBOT_PRESETS)

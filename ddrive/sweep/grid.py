@@ -7,15 +7,17 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.recipes import canonical_name, recipe_fields
 from ddrive.errors import ConfigError
-from ddrive.model import InputType, Profile
-from ddrive.noise import NoiseKind
-from ddrive.rewards import COSTS, DELTAS, check_cost, check_delta
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.noise import NoiseKind
+from ddrive.learn.recipes import canonical_name, recipe_fields
+from ddrive.sim.model import InputType, Profile
+from ddrive.sim.rewards import COSTS, DELTAS, check_cost, check_delta
 
 MAX_RUNS = 100_000
 """The largest grid one sweep may have (its run list is built in memory; the paper's has 384)."""
+MAX_FIRST_SEED = 10**9
+"""The largest first seed of a sweep (a run's seed is at most 2^63 − 1; this keeps any grid within it)."""
 
 
 @dataclass(frozen=True)
@@ -27,14 +29,17 @@ class SweepSpec:
     noises: tuple[NoiseKind, ...] = (NoiseKind.GAUSSIAN, NoiseKind.OU)
     deltas: tuple[float, ...] = DELTAS
     seeds: int = 4
-    """Seeds 0 … seeds−1 of each configuration."""
+    """How many seeds of each configuration (from ``first_seed``)."""
     steps: int = 160_000
     profile: Profile = Profile.BOUNDED
     overrides: dict[str, Any] = field(default_factory=dict)
     """Further TrainConfig fields shared by every run (for example ``timeout_terminal``); they
     take precedence over the recipes' switches."""
     recipes: tuple[str, ...] = ("paper",)
-    """Recipes (``ddrive.ddpg.recipes``): an axis like the others, outermost."""
+    """Recipes (``ddrive.learn.recipes``): an axis like the others, outermost."""
+    first_seed: int = 0
+    """The seeds are first_seed … first_seed + seeds − 1: seeds 10–19, say, to judge a recipe on
+    seeds that took no part in choosing it."""
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -46,6 +51,8 @@ class SweepSpec:
         set_("recipes", _unique("recipe", tuple(canonical_name(r) for r in self.recipes)))
         if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or self.seeds < 1:
             raise ConfigError(f"seeds must be an integer >= 1, got {self.seeds!r}")
+        if isinstance(self.first_seed, bool) or not isinstance(self.first_seed, int) or not 0 <= self.first_seed <= MAX_FIRST_SEED:
+            raise ConfigError(f"first_seed must be a whole number from 0 to {MAX_FIRST_SEED:,}, got {self.first_seed!r}")
         if self.size > MAX_RUNS:
             raise ConfigError(f"the grid has {self.size:,} runs, more than {MAX_RUNS:,}; split it into several sweeps (fewer seeds or axes)")
         fixed = {"input_type", "cost", "noise", "delta", "seed", "steps", "profile", "recipe"}
@@ -75,7 +82,7 @@ class SweepSpec:
             for c in self.costs
             for n in self.noises
             for d in self.deltas
-            for s in range(self.seeds)
+            for s in range(self.first_seed, self.first_seed + self.seeds)
         ]
 
     def to_dict(self) -> dict[str, Any]:
@@ -88,7 +95,7 @@ class SweepSpec:
             "steps": self.steps,
             "profile": self.profile.value,
             "overrides": dict(self.overrides),
-        } | ({"recipes": list(self.recipes)} if self.recipes != ("paper",) else {})
+        } | ({"recipes": list(self.recipes)} if self.recipes != ("paper",) else {}) | ({"first_seed": self.first_seed} if self.first_seed else {})
 
 
 def _unique(what: str, values: tuple) -> tuple:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+from collections.abc import Callable
 from typing import Any
 
 from ddrive.errors import ConfigError, DDriveError
@@ -41,18 +42,17 @@ def connect(address: str | None) -> int:
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
-def _task(config_dicts: list[dict], store_root: str, options: dict, n_tests: int, events: Any) -> list[tuple[str, str]]:
-    from ddrive.sweep.runner import work_chunk
-
+def _task(work: Callable[..., list[tuple[str, str]]], config_dicts: list[dict], store_root: str, options: dict, n_tests: int, events: Any) -> list[tuple[str, str]]:
     def report(event: tuple) -> None:
         with contextlib.suppress(Exception):  # progress is best effort: a full or lost queue must not stop training
             events.put_nowait(event)
 
-    return work_chunk(config_dicts, store_root, options | {"threads": 1}, n_tests, report=report)
+    return work(config_dicts, store_root, options | {"threads": 1}, n_tests, report=report)
 
 
-def run_chunks(payload: list[tuple], address: str | None, tracker: Any) -> None:
-    """Run every chunk as a Ray task of one CPU, forwarding their progress events to ``tracker``."""
+def run_chunks(work: Callable[..., list[tuple[str, str]]], payload: list[tuple], address: str | None, tracker: Any) -> None:
+    """Run ``work`` on every chunk as a Ray task of one CPU (``ddrive.sweep.runner.work_chunk``:
+    passed in, as this module sits below the runner), forwarding their progress events to ``tracker``."""
     ray = _ray()
     from ray.util.queue import Empty, Queue
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -61,7 +61,7 @@ def run_chunks(payload: list[tuple], address: str | None, tracker: Any) -> None:
     here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=False)
     events = Queue(actor_options={"num_cpus": 0, "scheduling_strategy": here})
     remote = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_task)
-    pending = [remote.remote(*item, events) for item in payload]
+    pending = [remote.remote(work, *item, events) for item in payload]
     try:
         while pending:
             finished, pending = ray.wait(pending, timeout=0.5)

@@ -20,7 +20,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import (
     BusyError,
     ConfigError,
@@ -28,13 +27,14 @@ from ddrive.errors import (
     DDriveError,
     NotFoundError,
 )
-from ddrive.evaluate import DEFAULT_TESTS
-from ddrive.inventory import drop_checkpoints
-from ddrive.runs.artifacts import TRAINING_ARTIFACTS, damaged_artifacts
-from ddrive.runs.record import DONE, RunRecord
+from ddrive.evaluate.indicators import DEFAULT_TESTS
+from ddrive.learn.config import TrainConfig
 from ddrive.runs.training import TrainOptions, train_population
 from ddrive.runs.validation import evaluate_runs, is_evaluated
-from ddrive.store import Store, atomic_write_json, file_lock, now_iso, read_verified, remove_temp_files, run_lock
+from ddrive.store.artifacts import TRAINING_ARTIFACTS, damaged_artifacts
+from ddrive.store.files import Store, atomic_write_json, file_lock, now_iso, read_verified, remove_temp_files, run_lock
+from ddrive.store.inventory import drop_checkpoints
+from ddrive.store.record import DONE, RunRecord
 from ddrive.sweep.grid import SweepSpec, shard, sweep_id
 
 log = logging.getLogger("ddrive")
@@ -94,7 +94,7 @@ def run_sweep(
     options = TrainOptions(options.checkpoint_every, options.log_every, threads=max(1, cores // jobs))
     store.ensure_writable()
     configs = shard(spec.configs(), shard_index, shard_count)
-    from ddrive.ddpg.engines import prepare_engines
+    from ddrive.learn.engines import prepare_engines
 
     prepare_engines(c.engine for c in configs)  # fails now, before any worker starts, if an engine cannot run here; builds it once
     identity = sweep_id(spec, shard_index, shard_count)
@@ -111,7 +111,7 @@ def run_sweep(
     if backend == "ray":
         from ddrive.sweep.ray_backend import run_chunks
 
-        run_chunks(payload, address, tracker)
+        run_chunks(work_chunk, payload, address, tracker)
     elif len(payload) <= 1:
         for item in payload:
             work_chunk(*item, report=tracker.event)
@@ -126,7 +126,7 @@ def run_sweep(
     if leftovers:
         work_chunk([c.to_dict() for c in leftovers], str(store.root), asdict(options), n_tests, report=tracker.event)
     runs = _write_record(record_path, identity, spec, shard_index, shard_count, configs, store, started_at, time.perf_counter() - started)
-    from ddrive.store_index import build_index
+    from ddrive.store.index import build_index
 
     build_index(store)  # one table per kind for pandas, polars and duckdb
     counts: dict[str, int] = {}

@@ -16,11 +16,11 @@ from pathlib import Path
 
 from safetensors.numpy import load_file
 
-from ddrive.inventory import verify_store
-from ddrive.store import TEMP_MARK, Store, read_run_json
+from ddrive.store.files import TEMP_MARK, Store, read_run_json
+from ddrive.store.inventory import verify_store
 
 _CONTEXT = mp.get_context("forkserver")
-_CONTEXT.set_forkserver_preload(["torch", "ddrive.cli", "ddrive.pipeline", "ddrive.sweep.runner", "ddrive.logs.mcap_log", "ddrive.logs.tables"])
+_CONTEXT.set_forkserver_preload(["torch", "ddrive.cli", "ddrive.pipeline", "ddrive.sweep.runner", "ddrive.store.mcap_log", "ddrive.store.tables"])
 
 
 def _child(commands: list[list[str]], faults: str | None, log_path: str) -> None:

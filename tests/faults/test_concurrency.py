@@ -10,7 +10,7 @@ import sys
 import pytest
 from fault_helpers import store_problems
 
-from ddrive.store import read_run_json
+from ddrive.store.files import read_run_json
 
 pytestmark = pytest.mark.faults
 

@@ -17,7 +17,7 @@ from ddrive import faults
 from ddrive.cli import app
 from ddrive.errors import WriteError
 from ddrive.pipeline import TrainOptions, train
-from ddrive.store import Store
+from ddrive.store.files import Store
 from ddrive.sweep.grid import SweepSpec
 from ddrive.sweep.runner import run_sweep
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 from fault_helpers import fingerprint, run_commands, store_problems
 
-from ddrive.store import Store, read_run_json
+from ddrive.store.files import Store, read_run_json
 
 pytestmark = pytest.mark.faults
 

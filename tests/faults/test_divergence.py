@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from ddrive.pipeline import TrainOptions
-from ddrive.store import Store, read_run_json
+from ddrive.store.files import Store, read_run_json
 from ddrive.sweep.grid import SweepSpec
 from ddrive.sweep.runner import run_sweep
 

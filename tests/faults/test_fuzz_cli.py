@@ -20,9 +20,9 @@ from typer.core import TyperArgument
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import DDriveError
-from ddrive.store import Store
+from ddrive.learn.config import TrainConfig
+from ddrive.store.files import Store
 
 pytestmark = pytest.mark.faults
 
@@ -43,7 +43,7 @@ def _reached(*args, **kwargs):
 STUBS = [
     "ddrive.pipeline.train", "ddrive.pipeline.evaluate_run", "ddrive.pipeline.evaluate_controller",
     "ddrive.sweep.runner.run_sweep", "ddrive.report.build.build_report", "ddrive.export.exporter.export_run",
-    "ddrive.demo.constant_action_rollout", "ddrive.report.recipes.build_recipe_report",
+    "ddrive.sim.demo.constant_action_rollout", "ddrive.report.recipe_study.build_recipe_report",
 ]
 
 NASTY = st.one_of(

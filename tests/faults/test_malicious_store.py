@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddrive.ddpg.config import TrainConfig
+from ddrive.learn.config import TrainConfig
 from ddrive.pipeline import TrainOptions, evaluate_run, train_population
-from ddrive.runs.artifacts import safetensors_bytes
-from ddrive.store import Store, record_digest
+from ddrive.store.artifacts import safetensors_bytes
+from ddrive.store.files import Store, record_digest
 from tests.faults.fault_helpers import run_commands
 
 pytestmark = pytest.mark.faults
@@ -210,7 +210,7 @@ def _commands(corpus) -> list[list[str]]:
 
 
 def test_verify_names_each_damaged_record_with_its_reason(corpus):
-    from ddrive.inventory import verify_store
+    from ddrive.store.inventory import verify_store
 
     problems = {p["file"]: p["problem"] for p in verify_store(Store(corpus["store"].root)).problems}
     runs = corpus["store"].runs_dir

@@ -17,10 +17,10 @@ from typer.testing import CliRunner
 
 from ddrive import faults
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import WriteError
+from ddrive.learn.config import TrainConfig
 from ddrive.pipeline import TrainOptions, train
-from ddrive.store import Store, read_run_json, write_run_json
+from ddrive.store.files import Store, read_run_json, write_run_json
 
 pytestmark = pytest.mark.faults
 

@@ -18,12 +18,12 @@ import pytest
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
-from ddrive.ddpg.policy import actor_layout
 from ddrive.errors import ConfigError
 from ddrive.export import c_format, exporter
 from ddrive.export.actor import DeployableActor, parity_states
-from ddrive.store import RUN_FILE, Store, record_digest
+from ddrive.learn.config import TrainConfig
+from ddrive.learn.policy import actor_layout
+from ddrive.store.files import RUN_FILE, Store, record_digest
 
 pytestmark = pytest.mark.faults
 

@@ -1,4 +1,4 @@
-"""The boundary where a store's files are read (ddrive.untrusted, ddrive.store, RunRecord):
+"""The boundary where a store's files are read (ddrive.store.untrusted, ddrive.store.files, RunRecord):
 each defect the break-it pass of docs/artifacts.md#security found, one test each."""
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ import pytest
 from typer.testing import CliRunner
 
 from ddrive.cli import app
-from ddrive.ddpg.config import TrainConfig
 from ddrive.errors import ConfigError, CorruptArtifactError
-from ddrive.inventory import verify_store
+from ddrive.learn.config import TrainConfig
 from ddrive.pipeline import TrainOptions, train
-from ddrive.store import TEMP_MARK, Store, check_run_id, record_digest
-from ddrive.untrusted import check_inside, parse_json, read_regular
+from ddrive.store.files import TEMP_MARK, Store, check_run_id, record_digest
+from ddrive.store.inventory import verify_store
+from ddrive.store.untrusted import check_inside, parse_json, read_regular
 
 pytestmark = pytest.mark.faults
 
@@ -117,7 +117,7 @@ def test_verify_of_a_missing_store_is_not_found(tmp_path):
 
 def _hold_lock(folder, ready):
     """A child process that holds the run's lock until it is killed."""
-    code = f"import time, pathlib; from ddrive.store import run_lock\nwith run_lock(pathlib.Path({str(folder)!r})):\n    pathlib.Path({str(ready)!r}).touch(); time.sleep(60)"
+    code = f"import time, pathlib; from ddrive.store.files import run_lock\nwith run_lock(pathlib.Path({str(folder)!r})):\n    pathlib.Path({str(ready)!r}).touch(); time.sleep(60)"
     child = subprocess.Popen([sys.executable, "-c", code])
     for _ in range(300):
         if ready.exists():

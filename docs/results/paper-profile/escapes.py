@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from ddrive.stats import mean_with_interval, rate_with_interval
+from ddrive.evaluate.stats import mean_with_interval, rate_with_interval
 
 PAPER_TABLE_4 = {"U": {"J_xy": 0.253, "J_qk": 469, "J_a": 1.93e6}, "Omega": {"J_xy": 0.392, "J_qk": 577, "J_a": 5.97e6}}
 

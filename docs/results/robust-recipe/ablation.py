@@ -15,8 +15,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from ddrive.runs.record import RunRecord
-from ddrive.stats import wilson_interval
+from ddrive.evaluate.stats import wilson_interval
+from ddrive.store.record import RunRecord
 
 SHORT = {"nominal": "nominal", "radius-0.5": "r 0.5", "radius-1.5": "r 1.5", "radius-2.0": "r 2.0", "disk": "disk",
          "wheel-radius+5%": "wheel +5 %", "half-track+5%": "track +5 %", "obs-noise-1cm-1deg": "obs. noise",

@@ -1,1 +1,0 @@
-"""DDPG for a population of independent runs: stacked networks, replay, the trainer."""

@@ -1,1 +1,0 @@
-"""Episode and test logs: Parquet tables and MCAP files that Foxglove opens."""

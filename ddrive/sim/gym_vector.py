@@ -1,0 +1,97 @@
+"""``gym.make_vec("ddrive/DiffDrive-v0", num_envs=N)``: the batched NumPy environment as a Gymnasium VectorEnv.
+
+``BatchedDiffDrive`` steps every robot in one NumPy call and resets a robot whose episode ended
+in the same call, so the vector environment uses Gymnasium's same-step autoreset
+(``AutoresetMode.SAME_STEP``): the observation returned for an ended robot is its new start,
+its last observation is in ``info["final_obs"]`` (and its info in ``info["final_info"]``), with
+the masks ``info["_final_obs"]`` and ``info["_final_info"]`` (https://farama.org/Vector-Autoreset-Mode).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ddrive.errors import ConfigError
+from ddrive.sim.env import BatchedDiffDrive
+from ddrive.sim.gym_env import real_actions, robot_spaces
+from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, distance, heading_error, wrap_heading
+from ddrive.sim.robot_options import RobotOptions
+
+
+class DiffDriveVectorEnv(VectorEnv):
+    """``num_envs`` robots of one input type, cost, δ, profile and spawn, stepped as one batch."""
+
+    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        input_type: str = "U",
+        cost: str = "c8",
+        delta: float = 0.8,
+        profile: str = "bounded",
+        spawn: str = "circle",
+        params: DiffDriveParams = DEFAULT_PARAMS,
+        normalize_actions: bool = False,
+        max_episode_steps: int | None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        robot = RobotOptions.parse(params, input_type=input_type, cost=cost, delta=delta, profile=profile, spawn=spawn)
+        if max_episode_steps is not None and max_episode_steps != params.max_episode_steps:
+            robot = replace(robot, params=replace(params, max_episode_steps=int(max_episode_steps)))
+        self.num_envs = num_envs
+        self.robot = robot
+        self.params = robot.params
+        self._scale, self.single_action_space, self.single_observation_space = robot_spaces(self.robot, normalize_actions)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self._env: BatchedDiffDrive | None = None
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Every robot starts a new episode: robot i's episodes are those of seed ``seed + i``
+        (a fresh seed when none is given). ``options={"state": (num_envs, 3)}`` starts from given states."""
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        seeds = list(seed) if isinstance(seed, list) else [int(seed) + i for i in range(self.num_envs)]
+        if len(seeds) != self.num_envs:
+            raise ConfigError(f"reset needs one seed or {self.num_envs} seeds, got {len(seeds)}")
+        self._env = BatchedDiffDrive([self.robot.spec] * self.num_envs, seeds, self.params)
+        given = options.get("state") if options else None
+        if given is not None:  # θ outside [−π, π) wrapped into it, as DiffDriveEnv does; finite and shape: checked by reset
+            given = np.asarray(given, dtype=float)
+            given = wrap_heading(given) if given.ndim and given.shape[-1] == 3 and np.isfinite(given).all() else given
+        state = self._env.reset(given)
+        return state.astype(np.float32), self._info(state, np.zeros((self.num_envs, 2)))
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        if self._env is None:
+            raise ConfigError("call reset() before step()")
+        actions = real_actions(actions, (self.num_envs, 2), "actions")  # exactly (num_envs, 2), real and finite
+        out = self._env.step(np.asarray(actions, dtype=float) * self._scale)
+        ended = out.terminated | out.truncated
+        # as SyncVectorEnv's same-step autoreset: a restarted robot's info is its reset's, the step's goes to final_info
+        info = self._info(out.state, np.where(ended[:, None], 0.0, out.omega_v))
+        if ended.any():
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(ended):
+                final_obs[i] = out.final_state[i].astype(np.float32)
+            final_info = self._info(out.final_state, out.omega_v)
+            for key in [k for k in final_info if k.startswith("_")]:
+                final_info[key] = ended.copy()
+            info |= {"final_obs": final_obs, "_final_obs": ended.copy(), "final_info": final_info, "_final_info": ended.copy()}
+        return out.state.astype(np.float32), out.reward.astype(np.float64), out.terminated.copy(), out.truncated.copy(), info
+
+    def _info(self, state: np.ndarray, omega_v: np.ndarray) -> dict[str, Any]:
+        from ddrive.sim.rewards import in_goal
+
+        every = np.ones(self.num_envs, dtype=bool)
+        return {
+            "d": distance(state), "_d": every, "alpha": heading_error(state), "_alpha": every,
+            "in_goal": in_goal(state, self.robot.spec.delta), "_in_goal": every.copy(), "omega_v": np.asarray(omega_v, dtype=float), "_omega_v": every.copy(),
+        }
