@@ -228,6 +228,12 @@ def test_another_suite_seed_draws_other_starts_and_noise_and_keeps_both_results(
     assert {"eval/suite-robustness.parquet", "eval/suite-robustness-seed7.parquet"} <= set(record["artifacts"])
     assert record["suites"]["robustness-seed7"]["seed"] == 7 and record["suites"]["robustness"]["seed"] == SUITE_SEED
     assert runner.invoke(app, ["store", "verify", "--store", str(store.root)]).exit_code == 0
+    import pyarrow.parquet as pq
+
+    assert runner.invoke(app, ["store", "index", "--store", str(store.root)]).exit_code == 0
+    index = pq.read_table(store.root / "index" / "suites.parquet").to_pandas()
+    mine = index[index.run_id == result.run_id]
+    assert {"robustness", "robustness-seed7"} <= set(mine.suite) and (mine[mine.suite == "robustness-seed7"].scenario == "nominal").all()
 
 
 @pytest.fixture(scope="module")

@@ -22,14 +22,14 @@ from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.store.artifacts import read_table
 from ddrive.store.files import Store, atomic_write_bytes, atomic_write_json, file_lock, now_iso, read_verified, remove_temp_files
 from ddrive.store.record import RunRecord, readable_records
-from ddrive.store.tables import EPISODES_SCHEMA, FACTORS, SUITE_SCHEMA, TESTS_SCHEMA, factor_values, table_bytes
+from ddrive.store.tables import EPISODES_SCHEMA, FACTORS, SUITE_INDEX_SCHEMA, TESTS_SCHEMA, factor_values, table_bytes
 from ddrive.store.untrusted import read_json
 
 log = logging.getLogger("ddrive")
 
 INDEX_DIR = "index"
 INDEX_FORMAT = "ddrive-index-1"
-KINDS = {"tests": TESTS_SCHEMA, "episodes": EPISODES_SCHEMA, "suites": SUITE_SCHEMA}
+KINDS = {"tests": TESTS_SCHEMA, "episodes": EPISODES_SCHEMA, "suites": SUITE_INDEX_SCHEMA}
 
 RUNS_SCHEMA = pa.schema(
     [f for f in TESTS_SCHEMA if f.name in FACTORS]
@@ -106,7 +106,8 @@ def build_index(store: Store) -> IndexReport:
             for relative in _files(record, kind):
                 try:
                     table = read_table(folder, record, relative)
-                    parts[kind].append(_conformed(table, schema, factors))
+                    suite = {"suite": relative.removeprefix("eval/suite-").removesuffix(".parquet")} if kind == "suites" else {}
+                    parts[kind].append(_conformed(table, schema, factors | suite))
                 except (CorruptArtifactError, NotFoundError, pa.ArrowException, OSError, ValueError, TypeError) as error:
                     log.warning("%s; left out of the store's index", str(error).splitlines()[0][:300] if str(error) else folder / relative)
                     report.skipped.append(f"{record.run_id}/{relative}")

@@ -84,6 +84,9 @@ SUITE_SCHEMA = pa.schema(
 """One row per test of a scenario suite (``ddrive eval --suite``): the scenario and its parameters, then
 the columns of the validation tests."""
 
+SUITE_INDEX_SCHEMA = pa.schema([*SUITE_SCHEMA, _field("suite", pa.string(), "", "the suite at its suite seed: robustness, or robustness-seed<N> at another seed (--suite-seed)")])
+"""The store index's suite table: every run's suite rows, each with the suite (and seed) it came from."""
+
 
 def factor_values(config_dict: dict[str, Any], run_id: str) -> dict[str, Any]:
     """The config columns of a run's rows, from its saved config (older configs lack some fields)."""
