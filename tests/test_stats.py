@@ -137,6 +137,10 @@ def test_seeds_that_all_agree_keep_the_uncertainty_of_their_tests():
 
     rate, (lo, hi) = rate_interval([1.0, 1.0, 1.0, 1.0], 40, 40)  # 4 seeds × 10 tests, all parked
     assert rate == 1.0 and hi == 1.0 and lo == pytest.approx(wilson_interval(40, 40)[0]) and lo < 0.92
-    same = difference_of_units([0.5, 0.5, 0.5], [0.7, 0.7, 0.7])
-    assert np.isnan(same.p_value) and decided(same, holm([same.p_value])[0]) == INCONCLUSIVE  # no spread: nothing to test against
-    assert np.isnan(paired_difference({0: 1.0, 1: 2.0}, {0: 0.5, 1: 1.5}).p_value)  # every seed differs by exactly 0.5
+    same = difference_of_units([0.5, 0.5, 0.5], [0.7, 0.7, 0.7])  # no spread: the exact permutation test, 2 of the C(6, 3) = 20 splits
+    assert same.p_value == pytest.approx(2 / 20) and decided(same, holm([same.p_value])[0]) == INCONCLUSIVE
+    apart = difference_of_units([1.0] * 6, [0.0] * 6)  # every seed parked against none: resolved, 2 / C(12, 6)
+    assert apart.p_value == pytest.approx(2 / 924) and decided(apart, apart.p_value, expect_negative=False) == SUPPORTED
+    shifted = paired_difference({s: s + 0.5 for s in range(6)}, {s: float(s) for s in range(6)})  # every seed 0.5 apart: the sign test
+    assert shifted.p_value == pytest.approx(2 * 0.5**6) and shifted.paired
+    assert equivalence(difference_of_units([0.0] * 4, [0.0] * 4, level=0.90), margin=0.1) == NOT_SHOWN_EQUIVALENT  # no spread shows nothing

@@ -300,7 +300,11 @@ def held_out_folder(held_out_store, tmp_path_factory):
     return source
 
 
-@pytest.mark.parametrize("case", ["not parquet", "null success", "unknown scenario", "markdown in a label", "no learned tests", "a selection seed", "manifest command"])
+@pytest.mark.parametrize(
+    "case",
+    ["not parquet", "null success", "unknown scenario", "markdown in a label", "no learned tests", "a selection seed", "manifest command",
+     "negative indicator", "a test twice", "huge seeds", "controller as a list"],
+)
 def test_a_damaged_held_out_folder_is_refused_in_one_line_and_writes_nothing(held_out_folder, tmp_path, case):
     import shutil
 
@@ -320,10 +324,21 @@ def test_a_damaged_held_out_folder_is_refused_in_one_line_and_writes_nothing(hel
         _damage(folder, "suite-tests.parquet", lambda t, pa: column(t, pa, "kind", ["controller"] * t.num_rows))
     elif case == "a selection seed":
         _damage(folder, "suite-tests.parquet", lambda t, pa: column(t, pa, "seed", [2] * t.num_rows))
+    elif case == "negative indicator":
+        _damage(folder, "validation-tests.parquet", lambda t, pa: column(t, pa, "J_xy", [-1.0] * t.num_rows))
+    elif case == "a test twice":
+        _damage(folder, "suite-tests.parquet", lambda t, pa: pa.concat_tables([t, t.slice(0, 1)]))
+    elif case == "huge seeds":
+        for name in ("suite-tests.parquet", "validation-tests.parquet"):  # seeds far apart: reported as they are, nothing built from their range
+            _damage(folder, name, lambda t, pa: column(t, pa, "seed", [{10: 4, 11: 2**62}.get(s, s) for s in t["seed"].to_pylist()]))
     else:
         manifest = json.loads((folder / "tables" / "manifest.json").read_text())
-        (folder / "tables" / "manifest.json").write_text(json.dumps(manifest | {"commands": ["```\n# injected"]}))
+        change = {"commands": ["```\n# injected"]} if case == "manifest command" else {"controller": ["aicardi"]}
+        (folder / "tables" / "manifest.json").write_text(json.dumps(manifest | change))
     out = runner.invoke(app, ["report", "--from", str(folder)])
+    if case == "huge seeds":
+        assert out.exit_code == 0 and "Training seeds 4, 4611686018427387904 (2 per input and engine)" in (folder / "report.md").read_text(), out.output
+        return
     assert out.exit_code == 4 and len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.output, out.output
     assert not (folder / "report.md").exists() and not (folder / "report.json").exists()
 

@@ -70,6 +70,8 @@ def test_held_out_seeds_start_where_first_seed_says_and_older_sweeps_keep_their_
     ran = CliRunner().invoke(app, ["sweep", "--inputs", "U", "--costs", "c8", "--noises", "gaussian", "--deltas", "1.0", "--seeds", "2", "--first-seed", "10", "--store", str(tmp_path)])
     assert ran.exit_code == 0, ran.output
     assert [c.seed for c in seen["spec"].configs()] == [10, 11]
+    paper = CliRunner().invoke(app, ["sweep", "--paper", "--first-seed", "10", "--store", str(tmp_path)])
+    assert paper.exit_code == 2 and "--paper is the paper's grid, seeds 0–3" in paper.stderr
     bad = CliRunner().invoke(app, ["sweep", "--first-seed", "-1", "--store", str(tmp_path)])
     assert bad.exit_code == 2 and "--first-seed must be a whole number from 0 to 1,000,000,000, got -1" in bad.stderr, bad.output
 

@@ -42,7 +42,7 @@ def report(
         if json_output:
             print_json(rebuilt)
         else:
-            stderr_console.print(f"Held-out report of {', '.join(rebuilt['recipes'])} rebuilt from {from_folder / 'tables'} → {(out or from_folder) / 'report.md'}")
+            stderr_console.print(f"Held-out report of {', '.join(rebuilt['recipes'])} rebuilt from {from_folder / 'tables'} → {(out or from_folder) / 'report.md'}", markup=False)
         return
     if held_out:
         from ddrive.evaluate.suites import check_suite_seed
@@ -59,7 +59,7 @@ def report(
         if json_output:
             print_json(judged)
         else:
-            stderr_console.print(f"Held-out report of {', '.join(judged['recipes'])} at suite seed {suite_seed} → {target / 'report.md'} (tables in {target / 'tables'})")
+            stderr_console.print(f"Held-out report of {', '.join(judged['recipes'])} at suite seed {suite_seed} → {target / 'report.md'} (tables in {target / 'tables'})", markup=False)
         return
     if rewards:
         from ddrive.report.reward_study import build_reward_report

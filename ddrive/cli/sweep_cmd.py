@@ -54,6 +54,7 @@ def sweep(
     """Train and validate every run of a grid; rerun the same command to resume it."""
     from ddrive.cli.common import check_int, options_named, print_json, stderr_console, sweep_progress
     from ddrive.cli.run_cmd import check_logged_steps, check_output_options
+    from ddrive.errors import ConfigError
     from ddrive.learn.recipes import recipe_cost
     from ddrive.pipeline import TrainOptions
     from ddrive.runs.validation import check_tests
@@ -70,6 +71,8 @@ def sweep(
         only = named.pop() if len(named) == 1 else None
         costs = only or "c1,c2,c3,c4,c5,c6,c7,c8"
     with options_named(SWEEP_NAMES):
+        if paper and first_seed:
+            raise ConfigError("--paper is the paper's grid, seeds 0–3; give the axes and --seeds with --first-seed instead")
         if paper:
             spec = SweepSpec(profile=profile, recipes=tuple(_split(recipes)), overrides=switches)
         else:

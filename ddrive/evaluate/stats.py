@@ -231,8 +231,9 @@ def difference_of_units(first: Sequence[float] | np.ndarray, second: Sequence[fl
         return Difference(diff, (float("nan"), float("nan")), float("nan"), (int(a.size), int(b.size)), False)
     va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
     se = float(np.sqrt(va + vb))
-    if se <= _ROUNDING * max(float(np.abs(a).max()), float(np.abs(b).max())):  # no spread to test against: nothing is resolved (units that agree exactly are a degenerate sample)
-        return Difference(diff, (diff, diff), float("nan"), (int(a.size), int(b.size)), False)
+    if se <= _ROUNDING * max(float(np.abs(a).max()), float(np.abs(b).max())):  # no spread: the exact permutation test
+        p = 1.0 if diff == 0 else min(1.0, 2.0 / math.comb(int(a.size + b.size), int(a.size)))  # the observed split is the most extreme one
+        return Difference(diff, (diff, diff), p, (int(a.size), int(b.size)), False)
     df = float((va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1)))
     half = t_quantile(level, df) * se
     return Difference(diff, (diff - half, diff + half), float(2 * t.sf(abs(diff) / se, df)), (int(a.size), int(b.size)), False)
@@ -249,8 +250,9 @@ def paired_difference(a: Mapping[Any, float], b: Mapping[Any, float], level: flo
     if d.size < 2:
         return Difference(diff, (float("nan"), float("nan")), float("nan"), (int(d.size), int(d.size)), True)
     se = float(d.std(ddof=1) / np.sqrt(d.size))
-    if se <= _ROUNDING * float(max(np.abs([*a.values(), *b.values()]))):  # every seed differs by exactly the same: no spread to test against
-        return Difference(diff, (diff, diff), float("nan"), (int(d.size), int(d.size)), True)
+    if se <= _ROUNDING * float(max(np.abs([*a.values(), *b.values()]))):  # every seed differs by exactly the same: the exact sign test
+        p = 1.0 if diff == 0 else min(1.0, 2.0 * 0.5 ** int(d.size))
+        return Difference(diff, (diff, diff), p, (int(d.size), int(d.size)), True)
     half = t_quantile(level, d.size - 1) * se
     return Difference(diff, (diff - half, diff + half), float(2 * t.sf(abs(diff) / se, d.size - 1)), (int(d.size), int(d.size)), True)
 
@@ -274,7 +276,7 @@ def decided(difference: Difference, adjusted_p: float, expect_negative: bool = T
     """A claim's verdict from its corrected test: ``supported`` when the adjusted p is below α and
     the difference has the claimed sign, ``contradicted`` when it is below α with the other sign,
     else ``inconclusive``."""
-    if not np.isfinite(adjusted_p) or adjusted_p >= alpha or difference.difference == 0:
+    if not np.isfinite(adjusted_p) or adjusted_p >= alpha or not np.isfinite(difference.difference) or difference.difference == 0:
         return INCONCLUSIVE
     return SUPPORTED if (difference.difference < 0) == expect_negative else CONTRADICTED
 
@@ -286,7 +288,7 @@ def equivalence(difference_at_90: Difference, margin: float) -> str:
     """Schuirmann's (1987) two one-sided tests at α = 5 % each: ``equivalent`` when the 90 %
     interval of the difference lies wholly inside (−margin, margin), the margin stated in advance."""
     lo, hi = difference_at_90.interval
-    if not (np.isfinite(lo) and np.isfinite(hi)):
+    if not (np.isfinite(lo) and np.isfinite(hi)) or lo == hi:  # a degenerate sample (no spread) shows nothing
         return NOT_SHOWN_EQUIVALENT
     return EQUIVALENT if -margin < lo and hi < margin else NOT_SHOWN_EQUIVALENT
 

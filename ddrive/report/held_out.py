@@ -50,8 +50,8 @@ SELECTION_SEEDS = range(4)
 """The training seeds the recipes were chosen on (docs/results/robust-recipe): never held out."""
 LABEL = re.compile(r"[a-z0-9][a-z0-9+_-]{0,199}")
 """A recipe's canonical name or a controller's, as the tables may hold it."""
-COMMAND = re.compile(r"[A-Za-z0-9 ._/=+,:@-]{1,500}")
-"""A command line the manifest may name: no quotes, backticks, newlines or markup."""
+MAX_COMMAND = 500
+"""The longest command line the manifest may name; it is printable text without a backtick (it goes into a code block)."""
 MAX_TESTS = 100_000
 
 
@@ -171,8 +171,13 @@ def read_tables(folder: Path) -> tuple[dict[str, Any], dict[str, dict[str, np.nd
         except FileNotFoundError:
             raise NotFoundError(f"{tables / name} does not exist") from None
         data[name] = _columns(table_from_bytes(raw, tables / name, COLUMNS), tables / name, validation=name.startswith("validation"))
-    if not (data["suite-tests.parquet"]["kind"] == "learned").any():
+    suite, validation = data["suite-tests.parquet"], data["validation-tests.parquet"]
+    if not (suite["kind"] == "learned").any():
         raise CorruptArtifactError(f"{tables / 'suite-tests.parquet'} holds no learned policy's tests")
+    learned = [(set(t["label"][t["kind"] == "learned"].tolist()), set(t["delta"][t["kind"] == "learned"].tolist())) for t in (suite, validation)]
+    controllers = set(suite["label"][suite["kind"] == "controller"].tolist()) | set(validation["label"][validation["kind"] == "controller"].tolist())
+    if (validation["kind"] == "learned").any() and learned[0] != learned[1] or not controllers <= {manifest["controller"]}:
+        raise CorruptArtifactError(f"{tables}: the two tables are of different recipes, δ or controllers, or of another controller than the manifest's")
     return manifest, data
 
 
@@ -188,14 +193,18 @@ def _manifest(path: Path) -> dict[str, Any]:
     problems = [
         (not _whole(seed, 0, MAX_SUITE_SEED) or seed == SUITE_SEED, "suite_seed: a whole number, not the default suite seed"),
         (not _whole(tests, 1, MAX_TESTS), f"tests_per_scenario: a whole number from 1 to {MAX_TESTS:,}"),
-        (manifest.get("controller") not in CONTROLLERS, f"controller: one of {sorted(CONTROLLERS)}"),
+        (not isinstance(manifest.get("controller"), str) or manifest["controller"] not in CONTROLLERS, f"controller: one of {sorted(CONTROLLERS)}"),
         (not isinstance(manifest.get("robot", "paper"), str) or not LABEL.fullmatch(manifest.get("robot", "paper")), "robot: a preset's name"),
-        (not isinstance(commands, list) or len(commands) > 20 or not all(isinstance(c, str) and COMMAND.fullmatch(c) for c in commands), "commands: up to 20 plain command lines"),
+        (not isinstance(commands, list) or len(commands) > 20 or not all(_plain_command(c) for c in commands), "commands: up to 20 plain command lines"),
     ]
     bad = [what for failed, what in problems if failed]
     if bad:
         raise CorruptArtifactError(f"{path} is not a held-out report's manifest: {bad[0]}")
     return manifest
+
+
+def _plain_command(command: Any) -> bool:
+    return isinstance(command, str) and 0 < len(command) <= MAX_COMMAND and command.isprintable() and "`" not in command
 
 
 def _whole(value: Any, low: int, high: int) -> bool:
@@ -229,8 +238,11 @@ def _columns(table: Any, path: Path, validation: bool) -> dict[str, np.ndarray]:
         raise CorruptArtifactError(f"{path} holds more than one recipe or δ; a held-out report judges one")
     if np.isin(out["seed"][learned], list(SELECTION_SEEDS)).any():
         raise CorruptArtifactError(f"{path} holds tests of training seeds 0–3, the seeds the recipes were chosen on")
-    if not np.isfinite(out["delta"]).all() or any(np.isnan(out[n]).any() for n in INDICATORS):
-        raise CorruptArtifactError(f"{path} holds a δ that is not a finite number, or an indicator that is not a number")
+    if not np.isfinite(out["delta"]).all() or not all((np.isfinite(out[n]) & (out[n] >= 0)).all() for n in INDICATORS):
+        raise CorruptArtifactError(f"{path} holds a δ that is not a finite number, or an indicator that is not a finite number ≥ 0")
+    keys = np.rec.fromarrays([out["kind"], out["engine"], out["input_type"], out["seed"], out["scenario"], out["test"]])
+    if len(np.unique(keys)) != len(keys):
+        raise CorruptArtifactError(f"{path} holds one test twice (the same engine, input, seed, scenario and test)")
     return out
 
 
@@ -323,7 +335,7 @@ def _num(x: float | None) -> str:
 def render(manifest: dict[str, Any], result: dict[str, Any]) -> str:
     """The report as Markdown; nothing in it depends on the machine or the time."""
     seeds = result["seeds"]
-    seed_text = f"{seeds[0]}–{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1)) else ", ".join(map(str, seeds))
+    seed_text = f"{seeds[0]}–{seeds[-1]}" if len(seeds) == seeds[-1] - seeds[0] + 1 else ", ".join(map(str, seeds))
     lines = [
         f"# {', '.join(result['recipes'])} on held-out seeds and starts", "",
         f"Training seeds {seed_text} ({len(seeds)} per input and engine) and the robustness suite at suite seed {result['suite_seed']}, "

@@ -1,6 +1,6 @@
 """The reward study's rankings again, from its committed per-seed scores alone (issue 28).
 
-    python docs/results/reward-study/reanalysis.py            # prints reanalysis.md's text
+    python docs/results/reward-study/reanalysis.py            # writes reanalysis.md and prints it
 
 rewards.json holds every run's score (its success on the 1,000 held-out nominal starts) per
 seed and input. The published ranking cut its tiers where a P(A > B) interval excluded ½, pair
