@@ -227,3 +227,19 @@ def test_a_report_on_a_full_disk_names_the_file_and_leaves_no_empty_figure(store
     assert outcome.exit_code == 8, outcome.output
     assert "fig2_open_loop.png" in outcome.output and "No space left on device" in outcome.output
     assert not (out / "fig2_open_loop.png").exists() and not list(out.glob(".*tmp-*"))
+
+
+def test_heavy_tails_get_each_seeds_median_and_iqm_over_all_its_tests(tmp_path):
+    """Seed 0 has tests 1, 2, 3 (c8) and 4, 5, 1e15 (c3, an escape-sized value); seed 1 has 1, 2, 4.
+    Seed 0: median 3.5, IQM (25 % cut: one value from each end) mean(2, 3, 4, 5) = 3.5; seed 1:
+    median 2, IQM of 3 values (nothing cut) 7/3. The mean is decided by the 1e15."""
+    store = Store(tmp_path / "store")
+    make_run(store, "U", "c8", "gaussian", 0.8, 0, [1, 2, 3])
+    make_run(store, "U", "c3", "ou", 0.8, 0, [4, 5, 1e15])
+    make_run(store, "U", "c8", "gaussian", 0.8, 1, [1, 2, 4])
+    report = build_report(store, tmp_path / "out")
+    row = next(t for t in report.tables if t.name == "table4").row(input_type="U")
+    robust = row.robust["J_xy"]
+    assert robust["median"] == pytest.approx((3.5 + 2) / 2) and robust["iqm"] == pytest.approx((3.5 + 7 / 3) / 2)
+    assert row.ours["J_xy"] == pytest.approx((2 + (4 + 5 + 1e15) / 3) / 2 / 2 + 7 / 3 / 2)  # the mean is the escape's
+    assert "## Heavy tails: IQM and median over all tests" in report.markdown.read_text()

@@ -16,7 +16,6 @@ from ddrive.evaluate.stats import (
     decided,
     difference_of_units,
     equivalence,
-    first_of_each,
     holm,
     paired_difference,
     seed_mean,
@@ -126,10 +125,6 @@ def test_equivalence_needs_the_90_percent_interval_inside_the_margin():
     assert equivalence(close, margin=0.005) == NOT_SHOWN_EQUIVALENT
     few = difference_of_units([1.0, 1.5], [1.2, 0.7], level=0.90)  # contains 0, and is wide: no claim of agreement
     assert few.interval[0] < 0 < few.interval[1] and equivalence(few, margin=0.25) == NOT_SHOWN_EQUIVALENT
-
-
-def test_exact_copies_count_once():
-    assert first_of_each(["a", "b", "a", "c", "b"]).tolist() == [True, True, False, True, False]
 
 
 def test_seeds_that_all_agree_keep_the_uncertainty_of_their_tests():

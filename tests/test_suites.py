@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from ddrive.cli import app
 from ddrive.evaluate.controllers import AicardiController
 from ddrive.evaluate.indicators import evaluation_start_states, validate_starts
-from ddrive.evaluate.stats import bootstrap_means, difference_interval, mean_with_interval, verdict, wilson_interval
+from ddrive.evaluate.stats import bootstrap_means, mean_with_interval, wilson_interval
 from ddrive.evaluate.suites import ROBUSTNESS, SUITES, Scenario, plant, region_grid, run_scenario, scenarios
 from ddrive.learn.config import TrainConfig
 from ddrive.learn.policy import ActorPolicy
@@ -57,10 +57,6 @@ def test_the_bootstrap_resamples_runs_then_tests():
     assert mean == pytest.approx(2.0, abs=0.01) and lo <= 1.01 and hi >= 2.99
     replicates = bootstrap_means(seeds)
     assert set(np.round(replicates, 0)) <= {1.0, 2.0, 3.0}
-    assert verdict(difference_interval([np.zeros(100)], [np.ones(100)])[1]) == "supported"
-    assert verdict(difference_interval([np.ones(100)], [np.zeros(100)])[1]) == "contradicted"
-    noisy = np.random.default_rng(5).normal(size=(2, 30))
-    assert verdict(difference_interval([noisy[0]], [noisy[1]])[1]) == "inconclusive"
 
 
 def test_the_suites_have_the_named_scenarios_and_refuse_others():

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
@@ -20,7 +20,8 @@ def report(
     rewards: Annotated[bool, typer.Option("--rewards", help="A reward study instead: rewards.md ranks the costs of each recipe by the IQM of their runs' success (held-out nominal starts where every run has a robustness suite, else validation), with bootstrap intervals and P(A beats B) for every pair of costs.")] = False,
     held_out: Annotated[bool, typer.Option("--held-out", help="Judge the store's recipe on held-out starts instead: needs --suite-seed (the robustness suite run with ddrive eval --suite-seed); writes <out>/tables (the tests, Parquet) and report.md from them, per engine, beside the controller.")] = False,
     suite_seed: Annotated[int | None, typer.Option(help="With --held-out: the suite seed of the held-out starts, from 0 to 2^63 − 1 and not the default 20261216.", show_default=False)] = None,
-    from_folder: Annotated[Path | None, typer.Option("--from", help="Rebuild a report from the tables committed in FOLDER/tables alone, without a store or any training (e.g. docs/results/held-out); writes into --out, default FOLDER.", show_default=False)] = None,
+    tables: Annotated[bool, typer.Option("--tables", help="Commit what the report rests on: write <out>/tables (every run's record, the tables and validation paths the report reads, Parquet with zstd, and a manifest with their checksums), then build the report from those tables alone, so that ddrive report --from <out> rebuilds it byte for byte. For the paper's report, --recipes and --rewards (--held-out always writes its tables).")] = False,
+    from_folder: Annotated[Path | None, typer.Option("--from", metavar="FOLDER", help="Rebuild a report from the tables committed in FOLDER/tables alone (written by --tables or --held-out), without a store or any training, e.g. docs/results/held-out; writes into --out, default FOLDER.", show_default=False)] = None,
     json_output: JsonOption = False,
 ) -> None:
     """Rebuild the paper's Tables 4–7, claims and Figures 2–8 from every validated run of a store."""
@@ -31,18 +32,43 @@ def report(
 
     if sum((recipes, rewards, held_out, from_folder is not None)) > 1:
         raise ConfigError("--recipes, --rewards, --held-out and --from are different reports; choose one")
+    if tables and (held_out or from_folder is not None):
+        raise ConfigError("--tables publishes a report built from a store; --held-out writes its tables anyway and --from reads them")
     if (held_out or from_folder is not None) and where:
         raise ConfigError("--where filters the paper's report; --held-out and --from take every test of their tables")
     if suite_seed is not None and not held_out:
         raise ConfigError("--suite-seed picks the held-out starts of --held-out: give --held-out too")
     if from_folder is not None:
-        from ddrive.report.held_out import build_from
+        from ddrive.report.held_out import build_from, is_held_out
+        from ddrive.report.published import rebuild
 
-        rebuilt = build_from(from_folder, out)
+        if is_held_out(from_folder):
+            rebuilt = build_from(from_folder, out)
+            what = f"Held-out report of {', '.join(rebuilt['recipes'])}"
+        else:
+            rebuilt = rebuild(from_folder, out)
+            what = f"The {rebuilt['report']} report"
         if json_output:
             print_json(rebuilt)
         else:
-            stderr_console.print(f"Held-out report of {', '.join(rebuilt['recipes'])} rebuilt from {from_folder / 'tables'} → {(out or from_folder) / 'report.md'}", markup=False)
+            stderr_console.print(f"{what} rebuilt from {from_folder / 'tables'} → {out or from_folder}", markup=False)
+        return
+    if tables:
+        from ddrive.report.published import publish
+
+        if out is None:
+            raise ConfigError("--tables writes a folder to commit: give it with --out")
+        kind = "rewards" if rewards else "recipes" if recipes else "paper"
+        shown_out = str(out) if not out.is_absolute() else "OUT"  # no machine paths in a report
+        options = {"folder": shown_out, "controller": controller} | ({"focus": focus, "where": ",".join(where or [])} if kind == "paper" else {})
+        flags = {"rewards": " --rewards", "recipes": " --recipes", "paper": ""}[kind]
+        extra = (f" --focus {focus}" if focus != "U,c8,gaussian,0.8" else "") + "".join(f" --where {w}" for w in where or []) if kind == "paper" else ""
+        command = f"ddrive report{flags} --tables --controller {controller}{extra} --store STORE --out {shown_out}"
+        published = publish(Store(store), out, kind, options, command)
+        if json_output:
+            print_json(published)
+        else:
+            stderr_console.print(f"The {kind} report and the tables it rests on → {out} (rebuild it with ddrive report --from {shown_out})", markup=False)
         return
     if held_out:
         from ddrive.evaluate.suites import check_suite_seed
@@ -84,6 +110,8 @@ def report(
         else:
             stderr_console.print(f"Recipe comparison of {len(summary['rows'])} configurations → {target / 'recipes.md'}")
         return
+    from ddrive.report.build import parse_focus
+
     focus_config = parse_focus(focus)
     root = Store(store)
     result = build_report(root, out or root.folder("report"), where or [], focus_config, controller)
@@ -95,23 +123,3 @@ def report(
     verdicts = Counter(c.verdict for c in result.claims)
     tally = ", ".join(f"{n} {v}" for v, n in sorted(verdicts.items()))
     stderr_console.print(f"Report of {result.n_runs} runs ({result.n_tests} tests), {len(result.claims)} claims: {tally} → {result.markdown}, {result.html}")
-
-
-def parse_focus(text: str) -> dict[str, Any]:
-    """``"U,c8,gaussian,0.8"`` → the focus configuration as the tests table holds it; each part must
-    be one of its choices (input type, cost, noise, δ), else a ConfigError that lists them."""
-    from ddrive.errors import ConfigError
-    from ddrive.learn.noise import NoiseKind
-    from ddrive.sim.model import InputType
-    from ddrive.sim.rewards import check_cost, check_delta
-
-    parts = [p.strip() for p in text.split(",")]
-    if len(parts) != 4:
-        raise ConfigError(f"--focus needs input,cost,noise,delta, got {text!r}")
-    try:
-        return {
-            "input_type": InputType.parse(parts[0]).value, "cost": check_cost(parts[1]),
-            "noise": NoiseKind.parse(parts[2]).value, "delta": check_delta(parts[3]),
-        }
-    except ConfigError as error:
-        raise ConfigError(f"--focus: {error}") from None

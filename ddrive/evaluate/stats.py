@@ -12,8 +12,8 @@
 - A difference of two groups is Welch's t over independent units, or a paired t over the seeds
   both share (``difference_of_units``, ``paired_difference``); claims are decided by Holm's
   correction over a report's family (``holm``, ``decided``), agreement by TOST (``equivalence``).
-- ``bootstrap_means``, ``difference_interval`` and ``verdict``, the two-level bootstrap of
-  before issue 28, stay for the tests that compare against them; it covers 81–85 % with 4 seeds.
+- ``bootstrap_means`` and ``mean_with_interval``, the two-level bootstrap (runs, then tests), for
+  one run's tests; over several runs it covers 81–85 % with 4 seeds, so seeds use the t-interval.
 
 Every draw comes from an explicit generator seeded by ``BOOTSTRAP_SEED``: the same data give
 the same intervals.
@@ -91,29 +91,6 @@ def mean_with_interval(groups: Sequence[np.ndarray], rng: np.random.Generator | 
     if pooled.size == 0:
         return float("nan"), (float("nan"), float("nan"))
     return float(pooled.mean()), percentile_interval(bootstrap_means(groups, rng=rng))
-
-
-def difference_interval(a: Sequence[np.ndarray], b: Sequence[np.ndarray], rng: np.random.Generator | None = None) -> tuple[float, tuple[float, float]]:
-    """mean(a) − mean(b) and its interval, each side bootstrapped on its own (runs, then tests)."""
-    rng = rng if rng is not None else np.random.default_rng(BOOTSTRAP_SEED)
-    mean_a, _ = mean_with_interval(a, rng)
-    mean_b, _ = mean_with_interval(b, rng)
-    replicates = bootstrap_means(a, rng=rng) - bootstrap_means(b, rng=rng)
-    return mean_a - mean_b, percentile_interval(replicates)
-
-
-def verdict(interval: tuple[float, float], expect_negative: bool = True) -> str:
-    """``supported`` when the whole interval of a difference lies on the side the claim expects,
-    ``contradicted`` when it lies wholly on the other side, else ``inconclusive``."""
-    lo, hi = interval
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        return INCONCLUSIVE
-    below, above = hi < 0, lo > 0
-    if (below and expect_negative) or (above and not expect_negative):
-        return SUPPORTED
-    if below or above:
-        return CONTRADICTED
-    return INCONCLUSIVE
 
 
 def combine(verdicts: Sequence[str]) -> str:
@@ -291,17 +268,6 @@ def equivalence(difference_at_90: Difference, margin: float) -> str:
     if not (np.isfinite(lo) and np.isfinite(hi)) or lo == hi:  # a degenerate sample (no spread) shows nothing
         return NOT_SHOWN_EQUIVALENT
     return EQUIVALENT if -margin < lo and hi < margin else NOT_SHOWN_EQUIVALENT
-
-
-def first_of_each(keys: Sequence[str]) -> np.ndarray:
-    """True where a key (a run's actor checksum) appears for the first time: exact copies (runs
-    that learned the same bits, as cells that never reach the goal region do) count once."""
-    seen: set[str] = set()
-    keep = np.zeros(len(keys), dtype=bool)
-    for i, key in enumerate(keys):
-        keep[i] = key not in seen
-        seen.add(key)
-    return keep
 
 
 # --- aggregates over runs, as rliable defines them (Agarwal et al., 2021) ---------------------

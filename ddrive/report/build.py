@@ -11,7 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from ddrive.errors import CorruptArtifactError, NotFoundError
+from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
 from ddrive.evaluate.controllers import make_controller
 from ddrive.evaluate.indicators import validate
 from ddrive.report.dataset import load_episodes, load_tests, parse_where
@@ -21,11 +21,10 @@ from ddrive.report.robustness import suite_sections
 from ddrive.runs.validation import max_tests
 from ddrive.sim.env import RobotSpec
 from ddrive.sim.model import InputType
-from ddrive.store import mcap_log
 from ddrive.store.artifacts import ACTOR_FILE
 from ddrive.store.files import Store, atomic_write_bytes
 from ddrive.store.inventory import verify_store
-from ddrive.store.record import RunRecord, readable_records
+from ddrive.store.sources import RunSource, StoreSource, as_source
 
 log = logging.getLogger("ddrive")
 
@@ -61,19 +60,23 @@ class Report:
         }
 
 
-def build_report(store: Store, out: Path, where_items: list[str] | None = None, focus: dict[str, Any] | None = None, controller: str = "aicardi") -> Report:
-    """Read every validated run of the store (optionally filtered) and write the report into ``out``."""
+def build_report(
+    store: Store | RunSource, out: Path, where_items: list[str] | None = None, focus: dict[str, Any] | None = None, controller: str = "aicardi", rebuild: str | None = None
+) -> Report:
+    """Read every validated run of the store or packed tables (optionally filtered) and write the
+    report into ``out``; ``rebuild``, the command that rebuilds it from committed tables, is named on the page."""
     from ddrive.report.figures import draw_all
 
+    source = as_source(store)
     where = parse_where(where_items or [])
-    damaged = verify_store(store).problems
+    damaged = verify_store(source.store).problems if isinstance(source, StoreSource) else []
     for problem in damaged:
         log.warning("%s: %s (see ddrive store verify)", problem["file"], problem["problem"])
-    tests = load_tests(store, where)
+    tests = load_tests(source, where)
     if tests.num_rows == 0:
-        raise NotFoundError(f"no validation tests in store {store.root} match --where {' '.join(where_items or [])}")
-    episodes = load_episodes(store, where)
-    runs = [(folder, record) for folder, record in readable_records(store) if record.recipe == "paper"]
+        raise NotFoundError(f"no validation tests in {source.label} match --where {' '.join(where_items or [])}")
+    episodes = load_episodes(source, where)
+    runs = [(folder, record) for folder, record in source.records() if record.recipe == "paper"]
     actors = {record.run_id: record.artifacts[ACTOR_FILE].sha256 for _, record in runs if ACTOR_FILE in record.artifacts}
     data = StoreTests(tests, {record.run_id: int(record.config["steps"]) for _, record in runs if "steps" in record.config}, actors)
     tables = paper_tables(data)
@@ -83,19 +86,19 @@ def build_report(store: Store, out: Path, where_items: list[str] | None = None, 
         raise CorruptArtifactError(f"the store's test tables number a test {n_tests - 1}, beyond the {max_tests()} tests a validation holds; check them with ddrive store verify")
     references = reference_rows(tests, controller, n_tests)
     focus = focus or DEFAULT_FOCUS
-    trajectories = {"label": _label(focus), "tests": focus_trajectories(store, tests, focus)}
+    trajectories = {"label": _label(focus), "tests": focus_trajectories(source, tests, focus)}
     out.mkdir(parents=True, exist_ok=True)
     figures = draw_all(out, trajectories, episodes)
     in_report = set(tests["run_id"].to_pylist())
-    sections = suite_sections([r for r in runs if r[1].run_id in in_report], controller, lambda rec: {"input_type": rec.config["input_type"], "delta": rec.config["delta"]}, out)
+    sections = suite_sections(source, [r for r in runs if r[1].run_id in in_report], controller, lambda rec: {"input_type": rec.config["input_type"], "delta": rec.config["delta"]}, out)
     for section in sections:
         if "figure" in section:
             figures[f"region {section['group']['input_type']} δ={section['group']['delta']}"] = section["figure"]
     n_runs = len(in_report)
     reported = [r for r in in_report if r in actors]
-    meta = {"store": str(store.root), "where": where_items or [], "runs": n_runs, "tests": tests.num_rows, "focus": _label(focus),
+    meta = {"store": source.label, "where": where_items or [], "runs": n_runs, "tests": tests.num_rows, "focus": _label(focus),
             "seeds": len(set(tests["seed"].to_pylist())), "steps": sorted({data.steps[r] for r in in_report if r in data.steps}),
-            "family": family, "copies": len(reported) - len({actors[r] for r in reported})}
+            "family": family, "copies": len(reported) - len({actors[r] for r in reported})} | ({"rebuild": rebuild} if rebuild else {})
     markdown = out / "report.md"
     atomic_write_bytes(markdown, render_markdown(meta, tables, claims, references, sections, figures, out).encode())
     page = out / "report.html"
@@ -121,8 +124,8 @@ def reference_rows(tests: pa.Table, controller: str, n_tests: int) -> list[dict[
     return rows
 
 
-def focus_trajectories(store: Store, tests: pa.Table, focus: dict[str, Any]) -> list[dict[str, np.ndarray]]:
-    """The validation trajectories of every run of the focus configuration, read from their MCAP logs."""
+def focus_trajectories(source: RunSource, tests: pa.Table, focus: dict[str, Any]) -> list[dict[str, np.ndarray]]:
+    """The validation trajectories of every run of the focus configuration, read from their logs."""
     mask = None
     for key, value in focus.items():
         term = pc.equal(tests[key], value)
@@ -130,10 +133,8 @@ def focus_trajectories(store: Store, tests: pa.Table, focus: dict[str, Any]) -> 
     run_ids = sorted(set(tests.filter(mask)["run_id"].to_pylist())) if mask is not None else []
     out = []
     for run_id in run_ids:
-        folder = store.run_dir(run_id)
         try:
-            data = RunRecord.read(folder).verified_bytes(folder, "eval/tests.mcap")
-            points = mcap_log.step_points(data, folder / "eval/tests.mcap")
+            points = source.paths(*source.record(run_id))
         except (CorruptArtifactError, NotFoundError) as error:
             log.warning("%s; its trajectories are left out of Fig. 5-7", error)
             continue
@@ -144,3 +145,22 @@ def focus_trajectories(store: Store, tests: pa.Table, focus: dict[str, Any]) -> 
                 t[key].append(message[key])
         out += [{k: np.array(v) for k, v in t.items()} for _, t in sorted(per_test.items())]
     return out
+
+
+def parse_focus(text: str) -> dict[str, Any]:
+    """``"U,c8,gaussian,0.8"`` → the focus configuration as the tests table holds it; each part must
+    be one of its choices (input type, cost, noise, δ), else a ConfigError that lists them."""
+    from ddrive.learn.noise import NoiseKind
+    from ddrive.sim.model import InputType
+    from ddrive.sim.rewards import check_cost, check_delta
+
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 4:
+        raise ConfigError(f"--focus needs input,cost,noise,delta, got {text!r}")
+    try:
+        return {
+            "input_type": InputType.parse(parts[0]).value, "cost": check_cost(parts[1]),
+            "noise": NoiseKind.parse(parts[2]).value, "delta": check_delta(parts[3]),
+        }
+    except ConfigError as error:
+        raise ConfigError(f"--focus: {error}") from None

@@ -6,15 +6,14 @@ import logging
 import math
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.dataset as ds
 
 from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError
-from ddrive.store.artifacts import read_table
 from ddrive.store.files import Store
-from ddrive.store.record import readable_records
+from ddrive.store.sources import RunSource, as_source
 from ddrive.store.tables import EPISODES_SCHEMA, TESTS_SCHEMA
 
 log = logging.getLogger("ddrive")
@@ -51,63 +50,62 @@ def _filter(where: dict[str, list]):
     return expression
 
 
-def verified_files(store: Store, relative: str, tell: bool = True) -> list[Path]:
-    """The ``relative`` file of every run of the paper's recipe that has it and whose checksum
+def paper_tables(source: RunSource, relative: str, tell: bool = True) -> list[Any]:
+    """The ``relative`` table of every run of the paper's recipe that has it and whose checksum
     verifies; damaged ones are reported and left out, runs of other recipes are counted and
     left out (``ddrive report --recipes`` compares recipes). With ``tell``, says so in the log,
     and warns when the runs come from more than one engine."""
-    files, other_recipes, engines = [], 0, Counter[str]()
-    for folder, record in readable_records(store):
+    tables, other_recipes, engines = [], 0, Counter[str]()
+    for folder, record in source.records():
         if record.recipe != "paper":
             other_recipes += 1
             continue
         if relative not in record.artifacts:
             continue
         try:
-            read_table(folder, record, relative)  # its checksum, a regular file, and a Parquet table
+            tables.append((folder / relative, source.table(folder, record, relative)))  # its checksum, and a Parquet table
         except (CorruptArtifactError, NotFoundError) as error:
             log.warning("%s; the run is left out of the report", error)
             continue
-        files.append(folder / relative)
         engines[record.engine] += 1
     if tell and other_recipes:
         log.info("%d runs of other recipes than paper are left out of the paper's tables (see ddrive report --recipes)", other_recipes)
     if tell and len(engines) > 1:
         counts = ", ".join(f"{n} of the {engine} engine" for engine, n in sorted(engines.items()))
         log.warning("the tables average runs of several engines (%s), which are different runs of the same configurations; keep one store per engine", counts)
-    return files
+    return tables
 
 
-def load_tests(store: Store, where: dict[str, list] | None = None) -> pa.Table:
-    """Every validation test of the store (one row per test), as one table."""
-    files = verified_files(store, "eval/tests.parquet")
-    if not files:
-        raise NotFoundError(f"no validated runs in store {store.root}: run ddrive eval or ddrive sweep first")
-    return _scan(files, TESTS_SCHEMA, where)
+def load_tests(source: Store | RunSource, where: dict[str, list] | None = None) -> pa.Table:
+    """Every validation test of the source's paper runs (one row per test), as one table."""
+    source = as_source(source)
+    tables = paper_tables(source, "eval/tests.parquet")
+    if not tables:
+        raise NotFoundError(f"no validated runs in {source.label}: run ddrive eval or ddrive sweep first")
+    return _scan(tables, TESTS_SCHEMA, where)
 
 
-def load_episodes(store: Store, where: dict[str, list] | None = None) -> pa.Table:
-    """Every training episode of the store, as one table (empty if none)."""
-    files = verified_files(store, "train/episodes.parquet", tell=False)
-    if not files:
+def load_episodes(source: Store | RunSource, where: dict[str, list] | None = None) -> pa.Table:
+    """Every training episode of the source's paper runs, as one table (empty if none)."""
+    source = as_source(source)
+    tables = paper_tables(source, "train/episodes.parquet", tell=False)
+    if not tables:
         return EPISODES_SCHEMA.empty_table()
-    return _scan(files, EPISODES_SCHEMA, where)
+    return _scan(tables, EPISODES_SCHEMA, where)
 
 
-def _scan(files: list[Path], schema: pa.Schema, where: dict[str, list] | None) -> pa.Table:
-    """The rows of ``files`` in ``schema`` that ``where`` keeps. A file whose columns do not
-    convert to the schema is left out with a warning (each file is tried alone only then)."""
-    try:
-        return ds.dataset([str(f) for f in files], format="parquet", schema=schema).to_table(filter=_filter(where or {}))
-    except (pa.ArrowException, OSError, ValueError) as together:
-        first = str(together).splitlines()[0][:200]
-        good = []
-        for f in files:
-            try:
-                ds.dataset([str(f)], format="parquet", schema=schema).to_table(filter=_filter(where or {}))
-                good.append(f)
-            except (pa.ArrowException, OSError, ValueError) as error:
-                log.warning("%s is not a table of ddrive's (%s); the run is left out of the report", f, str(error).splitlines()[0][:200])
-        if len(good) == len(files):
-            raise CorruptArtifactError(f"the tables of the store's runs cannot be read together: {first}") from None
-        return _scan(good, schema, where) if good else schema.empty_table()
+def _scan(tables: list[tuple[Path, pa.Table]], schema: pa.Schema, where: dict[str, list] | None) -> pa.Table:
+    """The rows of the runs' ``tables`` in ``schema`` (a column a table lacks is null) that
+    ``where`` keeps. A table whose columns do not convert to the schema is left out with a warning."""
+    good = []
+    for path, table in tables:
+        try:
+            columns = [table[f.name].cast(f.type) if f.name in table.column_names else pa.nulls(table.num_rows, f.type) for f in schema]
+            good.append(pa.Table.from_arrays(columns, schema=schema))
+        except (pa.ArrowException, ValueError, TypeError) as error:
+            log.warning("%s is not a table of ddrive's (%s); the run is left out of the report", path, str(error).splitlines()[0][:200])
+    if not good:
+        return schema.empty_table()
+    together = pa.concat_tables(good)
+    expression = _filter(where or {})
+    return together if expression is None else together.filter(expression)

@@ -35,6 +35,7 @@ from ddrive.evaluate.suites import MAX_SUITE_SEED, SUITE_SEED, scenarios, suite_
 from ddrive.learn.engines import ENGINES
 from ddrive.store.artifacts import TESTS_PARQUET, read_table, table_from_bytes
 from ddrive.store.files import Store, atomic_write_bytes, plain_numbers
+from ddrive.store.sources import manifest_of, plain_command
 from ddrive.store.untrusted import check_inside, read_json, read_regular
 
 SUITE = "robustness"
@@ -50,8 +51,6 @@ SELECTION_SEEDS = range(4)
 """The training seeds the recipes were chosen on (docs/results/robust-recipe): never held out."""
 LABEL = re.compile(r"[a-z0-9][a-z0-9+_-]{0,199}")
 """A recipe's canonical name or a controller's, as the tables may hold it."""
-MAX_COMMAND = 500
-"""The longest command line the manifest may name; it is printable text without a backtick (it goes into a code block)."""
 MAX_TESTS = 100_000
 
 
@@ -181,13 +180,17 @@ def read_tables(folder: Path) -> tuple[dict[str, Any], dict[str, dict[str, np.nd
     return manifest, data
 
 
-def _manifest(path: Path) -> dict[str, Any]:
+def is_held_out(folder: Path) -> bool:
+    """Whether ``folder/tables`` is a held-out report's (else another report's, or nothing)."""
     try:
-        manifest = read_json(path, MAX_MANIFEST_BYTES)
+        manifest = read_json(folder / "tables" / "manifest.json", MAX_MANIFEST_BYTES)
     except FileNotFoundError:
-        raise NotFoundError(f"{path} does not exist: not a folder that ddrive report --held-out wrote") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        raise CorruptArtifactError(f"{path} is not a held-out report's manifest (format {FORMAT})")
+        raise NotFoundError(f"{folder / 'tables' / 'manifest.json'} does not exist: not a folder of committed tables (ddrive report --tables or --held-out writes one)") from None
+    return isinstance(manifest, dict) and manifest.get("format") == FORMAT
+
+
+def _manifest(path: Path) -> dict[str, Any]:
+    manifest = manifest_of(path, FORMAT, "a held-out report's manifest")
     seed, tests = manifest.get("suite_seed"), manifest.get("tests_per_scenario")
     commands = manifest.get("commands")
     problems = [
@@ -195,16 +198,12 @@ def _manifest(path: Path) -> dict[str, Any]:
         (not _whole(tests, 1, MAX_TESTS), f"tests_per_scenario: a whole number from 1 to {MAX_TESTS:,}"),
         (not isinstance(manifest.get("controller"), str) or manifest["controller"] not in CONTROLLERS, f"controller: one of {sorted(CONTROLLERS)}"),
         (not isinstance(manifest.get("robot", "paper"), str) or not LABEL.fullmatch(manifest.get("robot", "paper")), "robot: a preset's name"),
-        (not isinstance(commands, list) or len(commands) > 20 or not all(_plain_command(c) for c in commands), "commands: up to 20 plain command lines"),
+        (not isinstance(commands, list) or len(commands) > 20 or not all(plain_command(c) for c in commands), "commands: up to 20 plain command lines"),
     ]
     bad = [what for failed, what in problems if failed]
     if bad:
         raise CorruptArtifactError(f"{path} is not a held-out report's manifest: {bad[0]}")
     return manifest
-
-
-def _plain_command(command: Any) -> bool:
-    return isinstance(command, str) and 0 < len(command) <= MAX_COMMAND and command.isprintable() and "`" not in command
 
 
 def _whole(value: Any, low: int, high: int) -> bool:

@@ -97,6 +97,34 @@ def table_cells(table: Table) -> tuple[list[str], list[list[str]], list[Row]]:
     return header, rows, missing
 
 
+ROBUST_TABLES = ("table4", "table5", "table6", "table7")
+
+
+def robust_cells(table: Table) -> tuple[list[str], list[list[str]]]:
+    """The rows of a paper table as the IQM and the median of every indicator over all tests
+    (escapes included), each the mean over seeds with its 95 % interval, and the escape rate."""
+    header = [*table.columns, "seeds", "escaped (95 % CI over seeds)"]
+    for name in INDICATORS:
+        header += [f"J_{name[2:]} IQM (±95 %)", f"J_{name[2:]} median (±95 %)"]
+    rows = []
+    for r in table.rows:
+        if not r.n:
+            continue
+        cells = [str(r.key[c]) for c in table.columns] + [str(r.seeds), rate(r.escape_rate, r.escape_ci)]
+        for name in INDICATORS:
+            stats = r.robust.get(name, {})
+            cells += [plus_minus(stats.get("iqm"), stats.get("iqm_ci95")), plus_minus(stats.get("median"), stats.get("median_ci95"))]
+        rows.append(cells)
+    return header, rows
+
+
+ROBUST_EXPLAIN = (
+    "Means are decided by their largest values: a test that leaves the world ends with a huge J. Here every indicator over all tests, "
+    "escapes included and counted as outcomes: the interquartile mean (the mean of the middle half) and the median of each seed's tests, "
+    "averaged over seeds with the 95 % t-interval over seeds (docs/evaluation.md#heavy-tails)."
+)
+
+
 def _interval(interval: Any) -> str:
     return "—" if not interval else f"{100 * interval[0]:.1f}–{100 * interval[1]:.1f} %"
 
@@ -153,7 +181,8 @@ def _meta_line(meta: dict[str, Any]) -> str:
     steps = ", ".join(f"{s:,}" for s in meta["steps"])
     copies = meta.get("copies", 0)
     return (
-        f"Store `{meta['store']}`{where}: {_count(meta['runs'], 'run')} ({_count(meta['seeds'], 'seed')}, {steps or '—'} transitions each), "
+        (f"Rebuilt from the committed tables with `{meta['rebuild']}`. " if meta.get("rebuild") else "")
+        + f"From `{meta['store']}`{where}: {_count(meta['runs'], 'run')} ({_count(meta['seeds'], 'seed')}, {steps or '—'} transitions each), "
         f"{_count(meta['tests'], 'validation test')}. "
         + (f"{_count(copies, 'run')} learned exactly another run's actor; within a group such copies count once. " if copies else "No two runs learned the same actor. ")
         + f"The claims are one family of {_count(meta.get('family', 0), 'comparison')}, Holm-corrected."
@@ -185,6 +214,9 @@ def render_markdown(meta, tables, claims, references, sections, figures, out: Pa
         lines += _markdown_table(header, rows)
         if missing:
             lines += ["", _missing_line(missing)]
+    lines += ["", "## Heavy tails: IQM and median over all tests", "", ROBUST_EXPLAIN]
+    for table in (t for t in tables if t.name in ROBUST_TABLES):
+        lines += ["", f"### {table.title}", ""] + _markdown_table(*robust_cells(table))
     if sections:
         lines += ["", "## Robustness", ""]
         for section in sections:
@@ -234,6 +266,10 @@ def render_html(meta, tables, claims, references, sections, figures) -> str:
         parts.append(_grouped_table(table, header, rows))
         if missing:
             parts.append(f"<p>{html.escape(_missing_line(missing))}</p>")
+    parts.append(f"<h2>Heavy tails: IQM and median over all tests</h2><p>{_inline(ROBUST_EXPLAIN)}</p>")
+    for table in (t for t in tables if t.name in ROBUST_TABLES):
+        parts.append(f"<h3>{html.escape(table.title)}</h3>")
+        parts.append(_html_table(*robust_cells(table)))
     if sections:
         parts.append("<h2>Robustness</h2>")
         for section in sections:

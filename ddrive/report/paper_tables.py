@@ -5,7 +5,7 @@ family of comparisons (``ddrive.evaluate.stats``)."""
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
@@ -24,6 +24,7 @@ from ddrive.evaluate.stats import (
     decided,
     difference_of_units,
     holm,
+    iqm,
     paired_difference,
     rate_interval,
     rate_with_interval,
@@ -92,6 +93,13 @@ class StoreTests:
             by_seed.setdefault(int(seeds[here][0]), []).append(float(values[here].mean()))
         return {seed: float(np.mean(v)) for seed, v in sorted(by_seed.items())}
 
+    def per_seed_of_tests(self, mask: np.ndarray, column: str, statistic: Callable[[np.ndarray], float]) -> dict[int, float]:
+        """Each seed's ``statistic`` (a median, an IQM) of ``column`` over every test of its distinct
+        runs in ``mask``: escapes and all, so nothing is conditioned on the outcome."""
+        distinct = np.isin(self.columns["run_id"], self.runs(mask)[0]) & mask
+        seeds, values = self.columns["seed"][distinct], self.columns[column][distinct].astype(float)
+        return {int(seed): float(statistic(values[seeds == seed])) for seed in sorted(set(seeds.tolist()))}
+
 
 @dataclass
 class Row:
@@ -113,6 +121,9 @@ class Row:
     escape_test_ci: tuple[float, float] | None = None
     copies: int = 0
     """Runs left out as exact copies of another run of the group (the same actor bytes)."""
+    robust: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per indicator, ``median`` and ``iqm``: the mean over seeds of each seed's median (IQM) over
+    all its tests, with the t-interval over seeds (``median_ci95``, ``iqm_ci95``)."""
     runs: int = 0
     seeds: int = 0
     steps: list[int] = field(default_factory=list)
@@ -131,6 +142,7 @@ class Row:
             "ours": self.ours, "ours_ci95": self.ours_ci, "paper": self.paper, "ratio": self.ratio,
             "success_rate": self.success_rate, "success_ci95": self.success_ci, "escape_rate": self.escape_rate, "escape_ci95": self.escape_ci,
             "success_test_noise_ci95": self.success_test_ci, "escape_test_noise_ci95": self.escape_test_ci, "copies": self.copies,
+            "robust": self.robust,
         }
 
 
@@ -148,6 +160,10 @@ class Table:
         return next((r for r in self.rows if all(r.key.get(k) == v for k, v in key.items())), None)
 
 
+ROBUST_STATISTICS: dict[str, Callable[[np.ndarray], float]] = {"median": lambda v: float(np.median(v)), "iqm": iqm}
+"""Statistics that heavy tails (the unbounded profile's escaped tests, 10¹⁰ and more) do not decide."""
+
+
 def group_row(tests: StoreTests, key: dict[str, Any], paper: list[float] | None = None) -> Row:
     """The row of the tests that match ``key``: means and rates over seeds with their t-intervals;
     a group without tests has n = 0 and no values."""
@@ -162,6 +178,11 @@ def group_row(tests: StoreTests, key: dict[str, Any], paper: list[float] | None 
     success, escaped = tests.columns["success"][distinct].astype(bool), tests.columns["escaped"][distinct].astype(bool)
     row.success_rate, row.success_ci = rate_interval(list(tests.per_seed(mask, "success").values()), int(success.sum()), int(success.size))
     row.escape_rate, row.escape_ci = rate_interval(list(tests.per_seed(mask, "escaped").values()), int(escaped.sum()), int(escaped.size))
+    for name in INDICATORS:
+        row.robust[name] = {}
+        for label, statistic in ROBUST_STATISTICS.items():
+            value, interval = unit_interval(list(tests.per_seed_of_tests(mask, name, statistic).values()), bounds=NON_NEGATIVE)
+            row.robust[name] |= {label: value, f"{label}_ci95": interval}
     row.success_test_ci = rate_with_interval(success)[1]
     row.escape_test_ci = rate_with_interval(escaped)[1]
     row.runs, row.seeds = len(runs), len(set(tests.columns["seed"][distinct].tolist()))

@@ -17,19 +17,18 @@ from ddrive.learn.engines import label_suffix
 from ddrive.learn.recipes import canonical_name
 from ddrive.sim.env import RobotSpec
 from ddrive.sim.model import InputType
-from ddrive.store import mcap_log
-from ddrive.store.artifacts import read_table
 from ddrive.store.files import Store, atomic_write_bytes
-from ddrive.store.record import RunRecord, readable_records
+from ddrive.store.record import RunRecord
+from ddrive.store.sources import RunSource, as_source
 
 log = logging.getLogger("ddrive")
 
 INDICATOR_KEYS = ("mean_J_xy", "mean_J_q", "mean_J_qk", "mean_J_a")
 
 
-def validated_runs(store: Store) -> list[tuple[Path, RunRecord, dict[str, Any]]]:
-    """(folder, record, its ``eval``) of every run of the store that is done and validated."""
-    return [(folder, record, record.eval) for folder, record in readable_records(store) if record.done and record.eval]
+def validated_runs(store: Store | RunSource) -> list[tuple[Path, RunRecord, dict[str, Any]]]:
+    """(folder, record, its ``eval``) of every run of the store (or source) that is done and validated."""
+    return [(folder, record, record.eval) for folder, record in as_source(store).records() if record.done and record.eval]
 
 
 def group_key(record: RunRecord) -> tuple:
@@ -47,23 +46,23 @@ def recipe_label(record: RunRecord, robot: bool = True) -> str:
     return canonical_name(record.recipe) + label_suffix(record.engine) + (f" [{preset}]" if named else "")
 
 
-def recipe_rows(store: Store) -> list[dict[str, Any]]:
+def recipe_rows(source: RunSource) -> list[dict[str, Any]]:
     """One row per (recipe, input, cost, noise, δ): the mean over seeds of every indicator,
     success and escape rates, and the training cost in transitions, ΔT steps and seconds."""
     groups: dict[tuple, list[tuple[Path, RunRecord, dict[str, Any]]]] = {}
-    for folder, record, evaluated in validated_runs(store):
+    for folder, record, evaluated in validated_runs(source):
         group = groups.setdefault(group_key(record), [])
         if all(other.config["seed"] != record.config["seed"] for _, other, _ in group):  # one run per seed
             group.append((folder, record, evaluated))
     if not groups:
-        raise NotFoundError(f"no validated runs in store {store.root}")
+        raise NotFoundError(f"no validated runs in {source.label}")
     rows = []
     for key, runs in sorted(groups.items()):
         records, evals = [record for _, record, _ in runs], [evaluated for _, _, evaluated in runs]
         c = records[0].config
         row = dict(zip(("recipe", "input_type", "cost", "noise", "delta"), key[:5], strict=True)) | {"robot": c.get("robot_preset", "paper")}
         row |= {"seeds": len(runs), "tests": sum(e["tests"] for e in evals)}
-        tests = [t for folder, record, _ in runs if (t := _tests(folder, record)) is not None]
+        tests = [t for folder, record, _ in runs if (t := _tests(source, folder, record)) is not None]
         if tests:  # every figure from the tests themselves, with 95 % intervals over seeds, then tests
             row |= {k: v for k, v in summary(tests).items() if k not in ("tests", "runs")}
         else:
@@ -86,10 +85,10 @@ class _RunTests:
     escaped: np.ndarray
 
 
-def _tests(folder: Path, record: RunRecord) -> _RunTests | None:
+def _tests(source: RunSource, folder: Path, record: RunRecord) -> _RunTests | None:
     """A run's validation tests from its verified table (None, with a warning, if it is damaged)."""
     try:
-        table = read_table(folder, record, "eval/tests.parquet", [*INDICATORS, "success", "escaped"])
+        table = source.table(folder, record, "eval/tests.parquet", [*INDICATORS, "success", "escaped"])
     except (CorruptArtifactError, NotFoundError) as error:
         log.warning("%s; its row uses the means in its record", error)
         return None
@@ -126,7 +125,7 @@ def curve_rows(rows: list[dict[str, Any]], input_type: str) -> list[dict[str, An
     return best + [r for r in mine if r["recipe"] == "paper" and r not in best]
 
 
-def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Path:
+def learning_curves(source: RunSource, rows: list[dict[str, Any]], path: Path) -> Path:
     """Training-episode success (the episode ended in Q_s) against simulated time, per recipe and input."""
     from ddrive.report.figures import pyplot, save_figure
 
@@ -136,10 +135,9 @@ def learning_curves(store: Store, rows: list[dict[str, Any]], path: Path) -> Pat
         for row in curve_rows(rows, input_type):
             curves = []
             for run_id in row["run_ids"]:
-                folder = store.run_dir(run_id)
                 try:
-                    record = RunRecord.read(folder)
-                    table = read_table(folder, record, "train/episodes.parquet", ["first_step", "in_goal"])
+                    folder, record = source.record(run_id)
+                    table = source.table(folder, record, "train/episodes.parquet", ["first_step", "in_goal"])
                 except (CorruptArtifactError, NotFoundError) as error:
                     log.warning("%s; left out of the learning curves", error)
                     continue
@@ -168,7 +166,7 @@ def _trailing_mean(values: np.ndarray, window: int) -> np.ndarray:
     return (sums[i] - sums[np.maximum(i - window, 0)]) / np.minimum(i, window)
 
 
-def trajectories(store: Store, row: dict[str, Any], path: Path) -> Path:
+def trajectories(source: RunSource, row: dict[str, Any], path: Path) -> Path:
     """The validation paths of every seed of one row."""
     from ddrive.report.figures import pyplot, save_figure
 
@@ -176,9 +174,7 @@ def trajectories(store: Store, row: dict[str, Any], path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(5.5, 5.5))
     for run_id in row["run_ids"]:
         try:
-            folder = store.run_dir(run_id)
-            data = RunRecord.read(folder).verified_bytes(folder, "eval/tests.mcap")
-            points = mcap_log.step_points(data, folder / "eval/tests.mcap")
+            points = source.paths(*source.record(run_id))
         except (CorruptArtifactError, NotFoundError) as error:
             log.warning("%s; left out of the trajectories", error)
             continue
@@ -194,32 +190,34 @@ def trajectories(store: Store, row: dict[str, Any], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def build_recipe_report(store: Store, out: Path, controller: str = "aicardi") -> dict[str, Any]:
-    """Write recipes.md, its figures and recipes.json into ``out``; return the rows."""
+def build_recipe_report(store: Store | RunSource, out: Path, controller: str = "aicardi", rebuild: str | None = None) -> dict[str, Any]:
+    """Write recipes.md, its figures and recipes.json into ``out``; return the rows. ``rebuild``:
+    the command that rebuilds it from committed tables, named on the page."""
     import json
 
     from ddrive.report.robustness import suite_sections
 
-    rows = recipe_rows(store)
+    source = as_source(store)
+    rows = recipe_rows(source)
     n_tests = max(r["tests"] // r["seeds"] for r in rows)
     references = controller_rows({(r["input_type"], r["delta"], *([r["robot"]] if r["robot"] != "paper" else [])) for r in rows}, n_tests, controller)
     out.mkdir(parents=True, exist_ok=True)
-    figures = {"learning": learning_curves(store, rows, out / "recipes-learning.png")}
+    figures = {"learning": learning_curves(source, rows, out / "recipes-learning.png")}
     for input_type in ("U", "Omega"):
         candidates = [r for r in rows if r["input_type"] == input_type]
         if candidates:
             best = max(candidates, key=lambda r: (r["success_rate"], -r["mean_J_xy"]))
-            figures[f"best-{input_type}"] = trajectories(store, best, out / f"recipes-best-{input_type}.png")
+            figures[f"best-{input_type}"] = trajectories(source, best, out / f"recipes-best-{input_type}.png")
     chosen = {run_id for r in rows for run_id in r["run_ids"]}
-    runs = [(folder, record) for folder, record in readable_records(store) if record.run_id in chosen]
-    sections = suite_sections(runs, controller, _section_group, out)
+    runs = [(folder, record) for folder, record in source.records() if record.run_id in chosen]
+    sections = suite_sections(source, runs, controller, _section_group, out)
     for section in sections:
         if "figure" in section:
             figures["region " + " ".join(str(v) for v in section["group"].values())] = section["figure"]
-    atomic_write_bytes(out / "recipes.md", _markdown(rows, references, sections, figures, out).encode())
+    atomic_write_bytes(out / "recipes.md", _markdown(rows, references, sections, figures, out, rebuild).encode())
     result = {
         "rows": [{k: v for k, v in r.items() if k != "run_ids"} for r in rows], "references": references,
-        "robustness": [{k: (str(v) if k == "figure" else v) for k, v in s.items()} for s in sections], "figures": {k: str(v) for k, v in figures.items()},
+        "robustness": [{k: (str(Path(v).relative_to(out)) if k == "figure" else v) for k, v in s.items()} for s in sections], "figures": {k: str(Path(v).relative_to(out)) for k, v in figures.items()},
     }
     atomic_write_bytes(out / "recipes.json", (json.dumps(result, indent=1) + "\n").encode())
     return result
@@ -231,11 +229,12 @@ def _section_group(record: RunRecord) -> dict[str, Any]:
     return {"recipe": recipe_label(record), "input_type": c["input_type"], "cost": c["cost"], "delta": c["delta"]} | ({"robot": robot} if robot != "paper" else {})
 
 
-def _markdown(rows: list[dict], references: list[dict], sections: list[dict], figures: dict[str, Path], out: Path) -> str:
+def _markdown(rows: list[dict], references: list[dict], sections: list[dict], figures: dict[str, Path], out: Path, rebuild: str | None = None) -> str:
     from ddrive.report.page import _markdown_table, _section_cells, _section_title, figure_text, plus_minus, rate
 
     lines = [
         "# Recipes", "",
+        *([f"Rebuilt from the committed tables with `{rebuild}`.", ""] if rebuild else []),
         "Each row: the runs (seeds) of one recipe and configuration, validated on the paper's start states with the default limits. "
         "Means and rates over seeds, with the half-width of their 95 % t-interval over seeds (a rate's also contains the pooled tests' Wilson interval; docs/evaluation.md#intervals).", "",
     ]

@@ -19,6 +19,7 @@ types as tasks (``ddrive.evaluate.stats``):
 from __future__ import annotations
 
 import json
+import logging
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,9 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from ddrive.errors import NotFoundError
+from ddrive.errors import CorruptArtifactError, NotFoundError
 from ddrive.report.recipe_study import recipe_label, validated_runs
+from ddrive.runs.suite_runs import suite_file
 from ddrive.store.files import Store, atomic_write_bytes, plain_numbers
+from ddrive.store.record import RunRecord
+from ddrive.store.sources import RunSource, as_source
+
+log = logging.getLogger("ddrive")
 
 SCENARIO = "nominal"
 SUITE = "robustness"
@@ -50,23 +56,40 @@ class RunScore:
     """``suite`` (the held-out nominal scenario) or ``validation``."""
 
 
-def run_scores(store: Store) -> list[RunScore]:
-    """Every validated run's score; each recipe's runs from the suite if all of them have it."""
+def run_scores(source: RunSource) -> list[RunScore]:
+    """Every validated run's score; each recipe's runs from their suite tests if all of them have them."""
     found: list[tuple[str, dict, dict, dict | None]] = []
-    for _, record, evaluated in validated_runs(store):
-        nominal = next((s for s in record.suites.get(SUITE, {}).get("scenarios", []) if s["scenario"] == SCENARIO), None)
-        found.append((recipe_label(record, robot=False), record.config, evaluated, nominal))
+    for folder, record, evaluated in validated_runs(source):
+        found.append((recipe_label(record, robot=False), record.config, evaluated, _nominal(source, folder, record)))
     if not found:
-        raise NotFoundError(f"no validated runs in store {store.root}")
+        raise NotFoundError(f"no validated runs in {source.label}")
     with_suite = {label for label, *_ in found} - {label for label, _, _, nominal in found if nominal is None}
     scores = []
     for label, c, evaluated, nominal in found:
-        source = nominal if label in with_suite and nominal is not None else evaluated
+        chosen = nominal if label in with_suite and nominal is not None else evaluated
         scores.append(RunScore(
-            label, c["input_type"], c["cost"], int(c["seed"]), float(source["success_rate"]), int(source["tests"]),
-            float(source["mean_J_xy"]), float(source["mean_J_qk"]), "suite" if source is nominal else "validation",
+            label, c["input_type"], c["cost"], int(c["seed"]), float(chosen["success_rate"]), int(chosen["tests"]),
+            float(chosen["mean_J_xy"]), float(chosen["mean_J_qk"]), "suite" if chosen is nominal else "validation",
         ))
     return scores
+
+
+def _nominal(source: RunSource, folder: Path, record: RunRecord) -> dict[str, float] | None:
+    """The run's success rate, tests and mean J_xy and J_qk on the suite's nominal scenario, from
+    its tests; None if it has no such suite table (a damaged one is reported)."""
+    if suite_file(SUITE) not in record.artifacts:
+        return None
+    try:
+        table = source.table(folder, record, suite_file(SUITE), ["scenario", "success", "J_xy", "J_qk"])
+        keep = np.asarray(table["scenario"].to_numpy(zero_copy_only=False)) == SCENARIO
+        success = np.asarray(table["success"].to_numpy(zero_copy_only=False), dtype=bool)[keep]
+        costs = {name: np.asarray(table[name].to_numpy(zero_copy_only=False), dtype=float)[keep] for name in ("J_xy", "J_qk")}
+    except (CorruptArtifactError, NotFoundError, ValueError, TypeError) as error:
+        log.warning("%s; the run is scored on its validation tests", error)
+        return None
+    if not keep.any():
+        return None
+    return {"success_rate": float(success.mean()), "tests": int(keep.sum()), "mean_J_xy": float(costs["J_xy"].mean()), "mean_J_qk": float(costs["J_qk"].mean())}
 
 
 def score_matrix(scores: list[RunScore], cost: str, tasks: list[str], field: str = "success") -> np.ndarray:
@@ -167,14 +190,17 @@ def tiers(order: list[str], pairs: dict[str, dict]) -> list[list[str]]:
     return out
 
 
-def build_reward_report(store: Store, out: Path) -> dict[str, Any]:
-    """Write rewards.md, rewards.json and one figure per recipe into ``out``; return the study."""
-    sections = study(run_scores(store))
+def build_reward_report(store: Store | RunSource, out: Path, rebuild: str | None = None) -> dict[str, Any]:
+    """Write rewards.md, rewards.json and one figure per recipe into ``out``; return the study.
+    ``rebuild``: the command the page names to rebuild it (default: from the store)."""
+    source = as_source(store)
+    sections = study(run_scores(source))
     out.mkdir(parents=True, exist_ok=True)
     figures = {s["title"]: _figure(s, out) for s in sections}
     result = {"sections": sections}
     atomic_write_bytes(out / "rewards.json", (json.dumps(plain_numbers(result), indent=1, allow_nan=False) + "\n").encode())
-    atomic_write_bytes(out / "rewards.md", _markdown(sections, figures, store, out).encode())
+    command = rebuild or f"ddrive report --rewards --store {source.label} --out {out}"
+    atomic_write_bytes(out / "rewards.md", _markdown(sections, figures, source.label, command).encode())
     return result
 
 
@@ -201,8 +227,8 @@ def _pct(x: float) -> str:
     return f"{100 * x:.1f} %"
 
 
-def _markdown(sections: list[dict[str, Any]], figures: dict[str, Path], store: Store, out: Path) -> str:
-    lines = ["# Reward study", "", f"From the store `{store.root}`; regenerate with `ddrive report --rewards --store {store.root} --out {out}`.", ""]
+def _markdown(sections: list[dict[str, Any]], figures: dict[str, Path], label: str, command: str) -> str:
+    lines = ["# Reward study", "", f"From `{label}`; regenerate with `{command}`.", ""]
     for s in sections:
         source = "the held-out nominal scenario of `ddrive eval --suite robustness`" if s["score_source"] == ["suite"] else "the validation tests"
         lines += [f"## {s['title']}", "", f"Each run's score is its success rate on {source}; tasks: {', '.join(s['tasks'])}.", ""]

@@ -23,6 +23,7 @@ from ddrive.evaluate.suites import SUITES, region_grid, run_scenario
 from ddrive.runs.suite_runs import suite_file
 from ddrive.sim.model import InputType
 from ddrive.store.record import RunRecord
+from ddrive.store.sources import RunSource
 
 log = logging.getLogger("ddrive")
 
@@ -37,11 +38,9 @@ class _Tests:
     starts: np.ndarray
 
 
-def _read(folder: Path, record: RunRecord, suite: str) -> dict[str, _Tests] | None:
-    from ddrive.store.artifacts import read_table
-
+def _read(source: RunSource, folder: Path, record: RunRecord, suite: str) -> dict[str, _Tests] | None:
     try:
-        table = read_table(folder, record, suite_file(suite), ["scenario", *INDICATORS, "success", "escaped", "start_theta", "start_x", "start_y"])
+        table = source.table(folder, record, suite_file(suite), ["scenario", *INDICATORS, "success", "escaped", "start_theta", "start_x", "start_y"])
     except (CorruptArtifactError, NotFoundError) as error:
         log.warning("%s; left out of the robustness section", error)
         return None
@@ -61,7 +60,7 @@ def _read(folder: Path, record: RunRecord, suite: str) -> dict[str, _Tests] | No
 
 
 def suite_sections(
-    runs: Sequence[tuple[Path, RunRecord]], controller: str, group: Callable[[RunRecord], dict[str, Any]], out: Path | None = None
+    source: RunSource, runs: Sequence[tuple[Path, RunRecord]], controller: str, group: Callable[[RunRecord], dict[str, Any]], out: Path | None = None
 ) -> list[dict[str, Any]]:
     """One section per suite and group of runs that ran it: per scenario, the group pooled and the
     controller, each with 95 % intervals; region maps are drawn into ``out``."""
@@ -72,7 +71,7 @@ def suite_sections(
             if suite in record.suites:
                 groups.setdefault(tuple(sorted(group(record).items())), []).append((folder, record))
         for key, members in sorted(groups.items()):
-            read = [(record, tests) for folder, record in members if (tests := _read(folder, record, suite)) is not None]
+            read = [(record, tests) for folder, record in members if (tests := _read(source, folder, record, suite)) is not None]
             if read:
                 sections.append(_section(suite, dict(key), read, controller, out))
     return sections

@@ -159,7 +159,7 @@ def read_table(folder: Path, record: RunRecord, relative: str, columns: Sequence
     return table_from_bytes(record.verified_bytes(folder, relative), folder / relative, columns)
 
 
-def table_from_bytes(data: bytes, where: Path, columns: Sequence[str] = ()) -> Any:
+def table_from_bytes(data: bytes, where: Path, columns: Sequence[str] = (), max_rows: int = MAX_TABLE_ROWS) -> Any:
     """Untrusted Parquet bytes as a pyarrow Table with ``columns``, its footer bounded before any
     column is read (rows, columns, unpacked bytes); else CorruptArtifactError naming ``where``."""
     import pyarrow as pa
@@ -168,10 +168,10 @@ def table_from_bytes(data: bytes, where: Path, columns: Sequence[str] = ()) -> A
     try:
         meta = pq.ParquetFile(io.BytesIO(data)).metadata
         unpacked = sum(meta.row_group(i).total_byte_size for i in range(meta.num_row_groups))
-        if meta.num_rows > MAX_TABLE_ROWS or meta.num_columns > MAX_TABLE_COLUMNS or unpacked > MAX_TABLE_BYTES:
+        if meta.num_rows > max_rows or meta.num_columns > MAX_TABLE_COLUMNS or unpacked > MAX_TABLE_BYTES:
             raise CorruptArtifactError(
                 f"{where} holds {meta.num_rows} rows of {meta.num_columns} columns ({unpacked} bytes unpacked), "
-                f"more than a ddrive table ({MAX_TABLE_ROWS} rows, {MAX_TABLE_COLUMNS} columns, {MAX_TABLE_BYTES} bytes); refused"
+                f"more than a ddrive table ({max_rows} rows, {MAX_TABLE_COLUMNS} columns, {MAX_TABLE_BYTES} bytes); refused"
             )
         table = pq.read_table(io.BytesIO(data))
     except (pa.ArrowException, OSError, ValueError) as error:

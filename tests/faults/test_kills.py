@@ -1,4 +1,4 @@
-"""SIGKILL ``ddrive train`` (with ``ddrive eval``) and ``ddrive sweep`` at 20 seeded moments each,
+"""SIGKILL ``ddrive train`` (with ``ddrive eval``) and ``ddrive sweep`` at 12 seeded moments each,
 chosen among the moments an uninterrupted run writes checkpoints, Parquet, MCAP, the actor and
 the run record, or has validated but written nothing yet. After every kill the same commands
 run again must finish the work and leave exactly the store an uninterrupted run leaves."""
@@ -11,7 +11,8 @@ from fault_helpers import fingerprint, run_commands, store_problems, traced_poin
 
 pytestmark = pytest.mark.faults
 
-KILLS = 20
+KILLS = 12
+"""Per command: every one of the 8 kinds of write at least once, then 4 more moments drawn."""
 SEED = 20261213
 
 

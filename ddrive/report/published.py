@@ -1,0 +1,66 @@
+"""Reports that commit the tables they rest on (``ddrive report --tables``) and rebuild from them
+alone (``ddrive report --from FOLDER``), byte for byte.
+
+``publish`` builds a report from a store once to learn what it reads, packs exactly that into
+``OUT/tables`` (``ddrive.store.sources.pack``), and builds the report again from the pack alone,
+so that what is published is what ``rebuild`` makes from the committed files on any machine.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+from ddrive.errors import ConfigError, CorruptArtifactError
+from ddrive.store.files import Store
+from ddrive.store.sources import REPORTS, PackedSource, RunSource, StoreSource, pack, plain_command
+from ddrive.store.untrusted import check_inside
+
+FIRST_PASS = ".first-pass"
+"""The folder below OUT where the report is first built from the store (removed afterwards)."""
+
+
+def publish(store: Store, out: Path, report: str, options: dict[str, str], command: str) -> dict[str, Any]:
+    """Build ``report`` (paper, recipes or rewards) with ``options`` from ``store``, commit what it
+    read as ``out/tables``, and write the report into ``out`` from those tables alone."""
+    if report not in REPORTS:
+        raise ConfigError(f"--tables publishes one of the reports {', '.join(REPORTS)}, not {report!r}")
+    if not plain_command(command):
+        raise ConfigError("the report's command is not a plain command line")
+    out.mkdir(parents=True, exist_ok=True)
+    first = check_inside(out, out / FIRST_PASS)
+    if first.is_symlink():
+        raise CorruptArtifactError(f"{first} is a symbolic link; ddrive never writes through one")
+    source = StoreSource(store)
+    try:
+        _build(report, source, first, options, rebuild=None)
+        pack(source, out, report, options, [command])
+    finally:
+        if first.is_dir() and not first.is_symlink():
+            shutil.rmtree(first)
+    return rebuild(out)
+
+
+def rebuild(folder: Path, out: Path | None = None) -> dict[str, Any]:
+    """The report of ``folder/tables`` written into ``out`` (default ``folder``); its summary."""
+    source = PackedSource(folder)
+    manifest = source.manifest
+    return _build(manifest["report"], source, out or folder, manifest["options"], rebuild=f"ddrive report --from {manifest['options'].get('folder', 'FOLDER')}")
+
+
+def _build(report: str, source: RunSource, out: Path, options: dict[str, str], rebuild: str | None) -> dict[str, Any]:
+    controller = options.get("controller", "aicardi")
+    if report == "rewards":
+        from ddrive.report.reward_study import build_reward_report
+
+        return {"report": report} | build_reward_report(source, out, rebuild=rebuild)
+    if report == "recipes":
+        from ddrive.report.recipe_study import build_recipe_report
+
+        return {"report": report} | build_recipe_report(source, out, controller, rebuild=rebuild)
+    from ddrive.report.build import build_report, parse_focus
+
+    where = [w for w in options.get("where", "").split(",") if w]
+    result = build_report(source, out, where, parse_focus(options.get("focus", "U,c8,gaussian,0.8")), controller, rebuild=rebuild)
+    return {"report": report} | result.to_dict()

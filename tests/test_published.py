@@ -1,0 +1,154 @@
+"""Reports that commit their tables (``ddrive report --tables``) rebuild from them alone, byte for
+byte (``ddrive report --from``), and a pack is untrusted input (issue 28)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from test_report import make_run
+from typer.testing import CliRunner
+
+from ddrive.cli import app
+from ddrive.store.files import Store
+from ddrive.store.sources import PackedSource, StoreSource
+
+runner = CliRunner()
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """Four short validated runs of two costs, each with the nominal suite scenario."""
+    from ddrive.learn.config import TrainConfig
+    from ddrive.pipeline import evaluate_run, train_population
+
+    root = tmp_path_factory.mktemp("published")
+    store = Store(root / "store")
+    configs = [TrainConfig(cost=c, seed=s, steps=300) for c in ("c1", "c8") for s in (0, 1)]
+    for result in train_population(configs, store):
+        evaluate_run(result.run_id, store, 3)
+    done = runner.invoke(app, ["eval", *[c.run_id for c in configs], "--store", str(store.root), "--suite", "robustness", "--scenario", "nominal", "--tests", "20"])
+    assert done.exit_code == 0, done.output
+    return store
+
+
+@pytest.fixture
+def synthetic(tmp_path):
+    store = Store(tmp_path / "store")
+    make_run(store, "U", "c8", "gaussian", 0.8, 0, [1, 2, 3], success=[True, False, True], mcap=True)
+    make_run(store, "U", "c8", "gaussian", 0.8, 1, [1, 2, 4], success=[True, True, True], mcap=True)
+    make_run(store, "U", "c3", "ou", 0.8, 0, [4, 5, 6])
+    return store
+
+
+def _publish(store: Store, out: Path, *flags: str) -> None:
+    done = runner.invoke(app, ["report", *flags, "--tables", "--store", str(store.root), "--out", str(out)])
+    assert done.exit_code == 0, done.output
+
+
+def _rebuild(folder: Path, out: Path):
+    return runner.invoke(app, ["report", "--from", str(folder), "--out", str(out)])
+
+
+def test_the_papers_report_rebuilds_from_its_tables_byte_for_byte(synthetic, tmp_path):
+    _publish(synthetic, tmp_path / "pub")
+    moved = tmp_path / "elsewhere" / "copy"  # another folder, without the store
+    shutil.copytree(tmp_path / "pub" / "tables", moved / "tables")
+    shutil.rmtree(synthetic.root)
+    done = _rebuild(moved, moved)
+    assert done.exit_code == 0, done.output
+    published, rebuilt = _files(tmp_path / "pub"), _files(moved)
+    assert published.keys() == rebuilt.keys() and "report.md" in rebuilt and "fig5_trajectories.png" in rebuilt
+    assert all(published[name] == rebuilt[name] for name in published), [n for n in published if published[n] != rebuilt[n]]
+    text = rebuilt["report.md"].decode()
+    assert "ddrive report --from OUT" in text and str(tmp_path) not in text  # no machine path
+
+
+def test_the_pack_holds_what_the_report_read_and_pandas_reads_it(synthetic, tmp_path):
+    import pandas as pd
+
+    _publish(synthetic, tmp_path / "pub")
+    tables = tmp_path / "pub" / "tables"
+    runs = pd.read_parquet(tables / "runs.parquet")
+    assert sorted(runs["run_id"]) == sorted(synthetic.run_ids())
+    tests = pd.read_parquet(tables / "eval-tests.parquet")
+    assert len(tests) == 9 and set(tests["run_id"]) == set(runs["run_id"])
+    by_run = tests.groupby("run_id")["J_xy"].apply(list).to_dict()
+    assert sorted(by_run.values()) == [[1.0, 2.0, 3.0], [1.0, 2.0, 4.0], [4.0, 5.0, 6.0]]
+    paths = pd.read_parquet(tables / "paths.parquet")
+    assert set(paths["run_id"]) == {r for r in runs["run_id"] if r.startswith("U-c8")}  # only the focus runs' paths
+    manifest = json.loads((tables / "manifest.json").read_text())
+    assert manifest["report"] == "paper" and manifest["tables"]["eval-tests.parquet"] == hashlib.sha256((tables / "eval-tests.parquet").read_bytes()).hexdigest()
+
+
+def test_the_recipe_and_reward_reports_rebuild_from_their_tables(trained, tmp_path):
+    for flag, page in (("--recipes", "recipes.md"), ("--rewards", "rewards.md")):
+        _publish(trained, tmp_path / flag, flag)
+        done = _rebuild(tmp_path / flag, tmp_path / f"again{flag}")
+        assert done.exit_code == 0, done.output
+        published, rebuilt = _files(tmp_path / flag), _files(tmp_path / f"again{flag}")
+        assert all(rebuilt[name] == published[name] for name in rebuilt) and page in rebuilt
+    study = json.loads((tmp_path / "--rewards" / "rewards.json").read_text())
+    assert study["sections"][0]["score_source"] == ["suite"]  # scored on the suite's tests, which the pack holds
+    assert "eval-suite-robustness.parquet" in json.loads((tmp_path / "--rewards" / "tables" / "manifest.json").read_text())["tables"]
+
+
+def test_a_packed_source_reads_like_the_store(synthetic, tmp_path):
+    _publish(synthetic, tmp_path / "pub")
+    store, packed = StoreSource(synthetic), PackedSource(tmp_path / "pub")
+    assert [r.run_id for _, r in store.records()] == [r.run_id for _, r in packed.records()]
+    for (folder, record), (pfolder, precord) in zip(store.records(), packed.records(), strict=True):
+        assert store.table(folder, record, "eval/tests.parquet").equals(packed.table(pfolder, precord, "eval/tests.parquet"))
+
+
+def _retable(path: Path, change) -> None:
+    table = pq.read_table(path)
+    pq.write_table(change(table), path, compression="zstd")
+
+
+@pytest.mark.parametrize("damage", ["checksum", "record", "manifest", "symlink"])
+def test_a_damaged_or_forged_pack_is_refused_without_a_traceback(synthetic, tmp_path, damage):
+    _publish(synthetic, tmp_path / "pub")
+    tables = tmp_path / "pub" / "tables"
+    manifest = json.loads((tables / "manifest.json").read_text())
+    if damage == "checksum":
+        _retable(tables / "eval-tests.parquet", lambda t: t.set_column(t.column_names.index("J_xy"), "J_xy", pa.array([0.0] * t.num_rows)))
+    elif damage == "record":  # a record whose run id is not its row's
+        def swap(t):
+            records = t["record"].to_pylist()
+            data = json.loads(records[0])
+            data["run_id"] = "x" + data["run_id"]
+            return t.set_column(t.column_names.index("record"), "record", pa.array([json.dumps(data), *records[1:]]))
+        _retable(tables / "runs.parquet", swap)
+        manifest["tables"]["runs.parquet"] = hashlib.sha256((tables / "runs.parquet").read_bytes()).hexdigest()
+        (tables / "manifest.json").write_text(json.dumps(manifest))
+    elif damage == "manifest":
+        manifest["tables"]["../../etc/passwd"] = "0" * 64
+        (tables / "manifest.json").write_text(json.dumps(manifest))
+    else:
+        outside = tmp_path / "outside.parquet"
+        shutil.move(tables / "eval-tests.parquet", outside)
+        (tables / "eval-tests.parquet").symlink_to(outside)
+    done = _rebuild(tmp_path / "pub", tmp_path / "again")
+    assert done.exit_code != 0 and "Traceback" not in done.output, done.output
+    expected = {"checksum": "checksum", "record": "run record", "manifest": "manifest", "symlink": "link"}[damage]
+    assert expected in done.output, done.output
+    assert not (tmp_path / "again" / "report.md").exists()
+
+
+def test_tables_needs_an_out_folder_and_does_not_mix_with_from(synthetic, tmp_path):
+    missing = runner.invoke(app, ["report", "--tables", "--store", str(synthetic.root)])
+    assert missing.exit_code == 2 and "--out" in missing.output
+    both = runner.invoke(app, ["report", "--tables", "--from", str(tmp_path), "--out", str(tmp_path)])
+    assert both.exit_code == 2 and "--tables" in both.output
+    nothing = _rebuild(tmp_path / "nowhere", tmp_path / "x")
+    assert nothing.exit_code != 0 and "manifest.json does not exist" in nothing.output
