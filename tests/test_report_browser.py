@@ -1,6 +1,7 @@
-"""The HTML report in a real headless browser (Chromium): at 360 px and at 1280 px the page never
+"""The HTML report in a real headless browser (Chromium): at 360, 800 and 1,400 px the page never
 scrolls sideways (wide tables scroll inside their own box), no number wraps onto a second line,
-and a screenshot is taken at each width."""
+Tables 4–7 fit whole at 1,400 px, a phone shows the figures at a width their labels can be read
+at, and a screenshot is taken at each width (in the test's output folder)."""
 
 from __future__ import annotations
 
@@ -29,7 +30,10 @@ window.addEventListener('load', () => {
   document.body.setAttribute('data-overflow', String(doc.scrollWidth - window.innerWidth));
   document.body.setAttribute('data-cell-ratio', String(Math.max(...heights) / Math.min(...heights)));
   document.body.setAttribute('data-scrolling-boxes', String(boxes.filter(b => b.scrollWidth > b.clientWidth + 1).length));
-  document.body.setAttribute('data-images', String([...document.images].filter(i => i.naturalWidth > 0 && i.getBoundingClientRect().width <= window.innerWidth).length));
+  document.body.setAttribute('data-images', String([...document.images].filter(i => i.naturalWidth > 0).length));
+  document.body.setAttribute('data-narrowest-image', String(Math.min(...[...document.images].map(i => i.getBoundingClientRect().width))));
+  const paper = ['table4', 'table5', 'table6', 'table7'].map(n => document.getElementById('box-' + n));
+  document.body.setAttribute('data-paper-tables-scrolling', String(paper.filter(b => b && b.scrollWidth > b.clientWidth + 1).length));
 });
 </script>"""
 
@@ -55,14 +59,17 @@ def _in_chromium(page, width: int, tmp_path, name: str) -> dict[str, float]:
     return {k: float(v) for k, v in values.items()}
 
 
-@pytest.mark.parametrize("width", [360, 1280])
+@pytest.mark.parametrize("width", [360, 800, 1400])
 def test_the_page_reads_at_phone_and_desktop_widths(report, width, tmp_path):
     seen = _in_chromium(report.html, width, tmp_path, f"report-{width}")
     assert seen["overflow"] <= 0, f"the page scrolls sideways by {seen['overflow']} px at {width} px"
     assert seen["cell-ratio"] < 1.5, "a table cell wrapped onto a second line"
-    assert seen["images"] == len(report.figures)  # every figure loaded and fits the width
+    assert seen["images"] == len(report.figures)  # every figure loaded
+    assert seen["narrowest-image"] >= min(600, width - 40), "a figure is drawn too small to read its labels"
     if width == 360:
         assert seen["scrolling-boxes"] >= 1  # the wide tables scroll inside their box instead
+    if width == 1400:
+        assert seen["paper-tables-scrolling"] == 0, "Tables 4-7 do not fit a 1,400 px window"
 
 
 def test_the_page_has_what_a_reader_needs(report):
@@ -70,5 +77,6 @@ def test_the_page_has_what_a_reader_needs(report):
     assert "<meta name='viewport' content='width=device-width, initial-scale=1'>" in page
     assert "alt='fig2'" not in page and "alt='Fig. 8: mean reward per training episode" in page
     assert "<th colspan='3'>J̄_xy</th>" in page  # ours, paper and ratio grouped under their indicator
-    assert "93 combinations have no tests" in page and page.count("<tr>") < 80  # not 96 rows of 'missing'
+    assert "<details><summary>93 combinations have no tests</summary>" in page and page.count("<tr>") < 120  # folded, not 96 rows of 'missing'
+    assert "break-all" not in page  # words are broken only where they do not fit ("pape / r")
     assert "4e-06 ±" in page or "4.0e-06" not in page  # exponents stay in one cell (white-space: nowrap)

@@ -38,7 +38,8 @@ def _usage_failure(error: Exception) -> typer.Exit:
         typer.echo(where.get_help())
         return typer.Exit(2)
     hint = f" (see {where.command_path} --help)" if where is not None else ""
-    return _fail(f"{error.format_message()}{hint}", 2)  # type: ignore[attr-defined]
+    message = error.format_message().replace("Value error, ", "")  # type: ignore[attr-defined]  # Typer's pydantic wording
+    return _fail(f"{message}{hint}", 2)
 
 
 class ErrorBoundaryGroup(TyperGroup):
@@ -73,11 +74,29 @@ app = typer.Typer(
     name="ddrive",
     help="Teach a differential-drive robot to park at a goal pose with DDPG (Bernat et al., 2022).",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,  # --install-completion / --show-completion for bash, zsh, fish, PowerShell
     pretty_exceptions_enable=False,
     rich_markup_mode=None,  # plain help pages: wrapped at the terminal's width, no option name cut
     context_settings={"help_option_names": ["-h", "--help"]},
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            typer.echo(f"ddrive {version('ddrive')}")
+        except PackageNotFoundError:  # run from a source tree that was never installed
+            typer.echo("ddrive (not installed)")
+        raise typer.Exit()
+
+
+@app.callback()
+def _top(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True, help="Print ddrive's version and exit."),
+) -> None:
+    """Teach a differential-drive robot to park at a goal pose with DDPG (Bernat et al., 2022)."""
 
 
 def _register_commands() -> None:

@@ -6,12 +6,13 @@ from typing import Annotated
 
 import typer
 
+from ddrive.cli.help import PanelCommand
 from ddrive.sim.model import InputType, Profile
 
 app = typer.Typer(help="Explore the robot environment: roll out actions, see states and rewards.", no_args_is_help=True, rich_markup_mode=None)
 
 
-@app.command(short_help="Roll out a constant action: states and rewards.")
+@app.command(short_help="Roll out a constant action: states and rewards.", cls=PanelCommand)
 def rollout(
     action: Annotated[str, typer.Option(help="The constant action 'a0,a1' in the input type's units: [ω rad/s, v m/s] for U, [ω_R, ω_L] rad/s for Omega; each at most 1e6 in magnitude, so that every reward is finite.")] = "0.5,0.2",
     input_type: Annotated[InputType, typer.Option("--input", help="Input type: U (yaw rate, speed) or Omega (wheel speeds).")] = InputType.U,
@@ -54,6 +55,7 @@ def rollout(
 
 
 def _print_rollout_table(result, every: int) -> None:
+    from rich import box
     from rich.table import Table
 
     from ddrive.cli.common import stdout_console
@@ -62,9 +64,10 @@ def _print_rollout_table(result, every: int) -> None:
     table = Table(
         title=f"{result.input_type}, {result.cost}, δ={result.delta}, {result.profile}: constant action {result.action}",
         caption="θ in rad; x, y, d in m; ω in rad/s; v in m/s; r = reward of the step into the row's state",
+        box=box.SIMPLE_HEAD, collapse_padding=True, pad_edge=False,  # no vertical rules: nine numeric columns fit in 80 characters
     )
     for column in ("k", "θ", "x", "y", "ω", "v", "r", "d", "in Q_s"):
-        table.add_column(column, justify="right")
+        table.add_column(column, justify="right", no_wrap=True, overflow="fold")  # a number is shown whole or not cut
     rows = result.rows
     for row in rows:
         if row["k"] % stride and row is not rows[-1]:

@@ -105,13 +105,14 @@ def _ci(values: list[float], digits: str = ".3g") -> str:
 
 
 def _print_validation(result: Any) -> None:
+    from rich import box
     from rich.table import Table
 
     from ddrive.cli.common import stdout_console
 
-    table = Table(title=f"Validation of {result.run_id}", caption="d_N in m, α_N in rad; lower J is better; ok: the final state is in Q_s")
+    table = Table(title=f"Validation of {result.run_id}", caption="d_N in m, α_N in rad; lower J is better; ok: the final state is in Q_s", box=box.SIMPLE_HEAD)
     for column in ("test", "N", "J_xy", "J_q", "J_qk", "J_a", "d_N", "α_N", "result"):
-        table.add_column(column, justify="right")
+        table.add_column(column, justify="right", no_wrap=True)
     for row in result.rows:
         outcome = "ok" if row["success"] else ("escaped" if row["escaped"] else "")
         table.add_row(
@@ -121,7 +122,8 @@ def _print_validation(result: Any) -> None:
     m = result.means
     table.add_section()
     table.add_row("mean", "", f"{m['mean_J_xy']:.3g}", f"{m['mean_J_q']:.3g}", f"{m['mean_J_qk']:.3g}", f"{m['mean_J_a']:.3g}", "", "", "")
-    table.add_row("95 % CI", "", *(_ci(m[f"mean_{n}_ci95"]) for n in ("J_xy", "J_q", "J_qk", "J_a")), "", "", "")
+    for end, label in ((0, "95 % CI from"), (1, "to")):  # one number a cell: the row never wraps in 80 columns
+        table.add_row(label, "", *(f"{m[f'mean_{n}_ci95'][end]:.3g}" for n in ("J_xy", "J_q", "J_qk", "J_a")), "", "", "")
     stdout_console.print(table)
     stdout_console.print(_rates_line(m))
 

@@ -24,20 +24,48 @@ class PanelCommand(TyperCommand):
             for paragraph in text.split("\n\n"):
                 formatter.write(_wrap(" ".join(paragraph.split()), formatter.width - formatter.current_indent - 2, " " * (formatter.current_indent + 2)) + "\n")
 
+    def collect_usage_pieces(self, ctx: Any) -> list[str]:
+        """``[OPTIONS] RUN`` (``[RUN...]`` when optional and repeatable), never ``{RUN}``."""
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if isinstance(param, TyperArgument):
+                pieces.append(argument_name(param) if param.required else f"[{argument_name(param)}]")
+        return pieces
+
     def format_options(self, ctx: Any, formatter: Any) -> None:
         sections: dict[str, list[tuple[str, str]]] = {}
         arguments = []
         for param in self.get_params(ctx):
+            if not isinstance(param, TyperArgument) and param.metavar is None and not getattr(param, "is_flag", False):
+                param.metavar = readable_type(param, ctx)
             record = param.get_help_record(ctx)
             if record is None:
                 continue
             if isinstance(param, TyperArgument):
-                arguments.append(record)
+                arguments.append((argument_name(param), record[1]))  # the name alone, without a Python type
                 continue
             sections.setdefault(getattr(param, "rich_help_panel", None) or "Options", []).append(record)
         for name, records in ([("Arguments", arguments)] if arguments else []) + list(sections.items()):
             with formatter.section(name):
                 write_definitions(formatter, records)
+
+
+TYPE_WORDS = {"int": "INTEGER", "float": "NUMBER", "str": "TEXT", "path": "PATH", "file": "FILE", "directory": "FOLDER"}
+"""A value's Python type as its help page names it."""
+
+
+def readable_type(param: Any, ctx: Any) -> str:
+    """An option's value as a user reads it: INTEGER, NUMBER, TEXT, PATH, or its choices [U|Omega]."""
+    label = param.display_type(ctx).strip("<>")
+    if label.startswith("list[") and label.endswith("]"):  # a repeatable option: one value at a time
+        label = label[5:-1]
+    return f"[{label}]" if "|" in label else TYPE_WORDS.get(label, label.upper())
+
+
+def argument_name(param: Any) -> str:
+    """``RUN``, or ``RUN...`` for an argument that takes several."""
+    name = param.metavar or param.name.upper()
+    return name if param.nargs == 1 or name.endswith("...") else f"{name}..."
 
 
 def _wrap(text: str, width: int, indent: str) -> str:

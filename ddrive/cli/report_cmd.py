@@ -14,7 +14,7 @@ def report(
     store: StoreOption = DEFAULT_STORE,
     out: Annotated[Path | None, typer.Option(help="Output folder for report.md, report.html and the figures (default: <store>/report).")] = None,
     where: Annotated[list[str] | None, typer.Option(metavar="KEY=VALUE", help="Keep only tests with KEY=VALUE (input, cost, noise, delta, seed, profile); repeat it, values of one key are OR-ed.")] = None,
-    focus: Annotated[str, typer.Option(help="The configuration of Fig. 5–7, as input,cost,noise,delta: U or Omega, c1 … c8, gaussian or ou, 0.8, 1.0 or 1.2.")] = "U,c8,gaussian,0.8",
+    focus: Annotated[str | None, typer.Option(metavar="INPUT,COST,NOISE,DELTA", help="The configuration of Fig. 5–7, e.g. U,c8,gaussian,0.8 (U or Omega, c1 … c8, gaussian or ou, 0.8, 1.0 or 1.2); the store's runs must have it. Default: the paper's U,c8,gaussian,0.8 if they have it, else the first configuration they have.", show_default=False)] = None,
     controller: Annotated[str, typer.Option(help="The classical reference controller shown beside the learned policies.")] = "aicardi",
     recipes: Annotated[bool, typer.Option("--recipes", help="Compare recipes instead: recipes.md with success, indicators and training cost per recipe beside the reference controller, learning curves and the best trajectories.")] = False,
     rewards: Annotated[bool, typer.Option("--rewards", help="A reward study instead: rewards.md ranks the costs of each recipe by the IQM of their runs' success (held-out nominal starts where every run has a robustness suite, else validation), with bootstrap intervals and P(A beats B) for every pair of costs.")] = False,
@@ -60,9 +60,9 @@ def report(
             raise ConfigError("--tables writes a folder to commit: give it with --out")
         kind = "rewards" if rewards else "recipes" if recipes else "paper"
         shown_out = str(out) if not out.is_absolute() else "OUT"  # no machine paths in a report
-        options = {"folder": shown_out, "controller": controller} | ({"focus": focus, "where": ",".join(where or [])} if kind == "paper" else {})
+        options = {"folder": shown_out, "controller": controller} | ({"focus": focus or "", "where": ",".join(where or [])} if kind == "paper" else {})
         flags = {"rewards": " --rewards", "recipes": " --recipes", "paper": ""}[kind]
-        extra = (f" --focus {focus}" if focus != "U,c8,gaussian,0.8" else "") + "".join(f" --where {w}" for w in where or []) if kind == "paper" else ""
+        extra = (f" --focus {focus}" if focus else "") + "".join(f" --where {w}" for w in where or []) if kind == "paper" else ""
         command = f"ddrive report{flags} --tables --controller {controller}{extra} --store STORE --out {shown_out}"
         published = publish(Store(store), out, kind, options, command)
         if json_output:
@@ -112,7 +112,7 @@ def report(
         return
     from ddrive.report.build import parse_focus
 
-    focus_config = parse_focus(focus)
+    focus_config = parse_focus(focus) if focus else None
     root = Store(store)
     result = build_report(root, out or root.folder("report"), where or [], focus_config, controller)
     if json_output:

@@ -109,4 +109,18 @@ def _report_training(result, json_output: bool) -> None:
     elif result.resumed_from:
         stderr_console.print(f"Resumed run {result.run_id} from step {result.resumed_from}.")
     stderr_console.print(f"[bold]{result.run_id}[/] trained in {result.train_seconds:.1f} s → {result.path}")
-    stderr_console.print(f"Validate it with: ddrive eval {result.run_id} --store {result.path.parent.parent}")
+    if validated(result.path):
+        stderr_console.print(f"It is validated already: ddrive store show {result.run_id} --store {result.path.parent.parent}")
+    else:
+        stderr_console.print(f"Validate it with: ddrive eval {result.run_id} --store {result.path.parent.parent}")
+
+
+def validated(folder: Path) -> bool:
+    """Whether the run in ``folder`` has a validation in its record (an unreadable record: no)."""
+    from ddrive.errors import DDriveError
+    from ddrive.store.record import RunRecord
+
+    try:
+        return bool(RunRecord.read(folder).eval)
+    except DDriveError:
+        return False

@@ -6,12 +6,13 @@ from typing import Annotated
 
 import typer
 
+from ddrive.cli.help import PanelCommand
 from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
 app = typer.Typer(help="Inspect and look after an artifact store: ls, show, verify, index, gc.", no_args_is_help=True, rich_markup_mode=None)
 
 
-@app.command("ls", short_help="List the runs with their status and results.")
+@app.command("ls", short_help="List the runs with their status and results.", cls=PanelCommand)
 def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """List the runs of the store with their status, progress and validation summary."""
     from rich.markup import escape
@@ -36,7 +37,7 @@ def list_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = F
     stdout_console.print(table)
 
 
-@app.command("show", short_help="Show a run's record and whether its files verify.")
+@app.command("show", short_help="Show a run's record and whether its files verify.", cls=PanelCommand)
 def show_command(
     run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest'.", metavar="RUN", show_default=False)],
     store: StoreOption = DEFAULT_STORE,
@@ -56,7 +57,7 @@ def show_command(
     stdout_console.print_json(json.dumps(record))
 
 
-@app.command("verify", short_help="Check every checksum of the store (exit 4 on damage).")
+@app.command("verify", short_help="Check every checksum of the store (exit 4 on damage, cls=PanelCommand).")
 def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """Check every run record and every checksum; exit 4 if anything is damaged."""
     from rich.markup import escape
@@ -79,7 +80,7 @@ def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption =
         raise CorruptArtifactError(f"{len(report.problems)} damaged files in store {store}")
 
 
-@app.command("index", short_help="Rebuild the store's tables for pandas, polars and duckdb.")
+@app.command("index", short_help="Rebuild the store's tables for pandas, polars and duckdb.", cls=PanelCommand)
 def index_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """Rebuild <store>/index/{runs,tests,episodes,suites}.parquet from every run's verified files:
     one file per kind, with every config column, for pandas, polars and duckdb (docs/artifacts.md)."""
@@ -96,7 +97,7 @@ def index_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = 
     stderr_console.print(f"Indexed {report.runs} runs: {rows}{skipped} → {report.folder}")
 
 
-@app.command("gc", short_help="Remove finished runs' checkpoints and temporary files.")
+@app.command("gc", short_help="Remove finished runs' checkpoints and temporary files.", cls=PanelCommand)
 def gc_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """Remove checkpoints of finished runs and leftover temporary files; say how much space it freed."""
     from ddrive.cli.common import print_json, stderr_console

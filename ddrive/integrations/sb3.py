@@ -18,14 +18,20 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from ddrive.sim.gym_vector import DiffDriveVectorEnv
 
+INFO_KEYS = ("d", "alpha", "in_goal", "is_success")
+"""What each robot's info carries: its distance and heading error, whether it is in Q_s, and
+``is_success`` (the same, which SB3 logs as a success rate at an episode's end)."""
+
 
 class SB3VecEnv(VecEnv):
     """SB3's view of ``DiffDriveVectorEnv(**kwargs)``: done is terminated or truncated, the last
     observation of an ended episode is ``info["terminal_observation"]`` and a time limit is flagged
-    as ``info["TimeLimit.truncated"]``, as SB3 bootstraps on it."""
+    as ``info["TimeLimit.truncated"]``, as SB3 bootstraps on it. Each info carries ``INFO_KEYS``
+    (an ended robot's of its episode's last state); ``render()`` tiles the robots' drawings."""
 
     def __init__(self, num_envs: int = 1, seed: int = 0, **kwargs: Any) -> None:
         self.env = DiffDriveVectorEnv(num_envs=num_envs, **kwargs)
+        self.render_mode = self.env.render_mode
         super().__init__(num_envs, self.env.single_observation_space, self.env.single_action_space)
         self._seed = seed
         self._actions: np.ndarray | None = None
@@ -40,10 +46,18 @@ class SB3VecEnv(VecEnv):
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         assert self._actions is not None, "step_async comes first"
         obs, rewards, terminated, truncated, info = self.env.step(self._actions)
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for i in np.flatnonzero(terminated | truncated):
-            infos[i] = {"terminal_observation": info["final_obs"][i], "TimeLimit.truncated": bool(truncated[i] and not terminated[i])}
-        return obs, rewards.astype(np.float32), terminated | truncated, infos
+        ended = terminated | truncated
+        infos: list[dict[str, Any]] = []
+        for i in range(self.num_envs):
+            source = info["final_info"] if ended[i] else info
+            infos.append({key: source[key][i].item() for key in INFO_KEYS})
+            if ended[i]:
+                infos[i] |= {"terminal_observation": info["final_obs"][i], "TimeLimit.truncated": bool(truncated[i] and not terminated[i])}
+        return obs, rewards.astype(np.float32), ended, infos
+
+    def get_images(self) -> list[np.ndarray | None]:
+        frames = self.env.render()
+        return list(frames) if frames is not None else [None] * self.num_envs
 
     def close(self) -> None:
         self.env.close()
@@ -52,6 +66,8 @@ class SB3VecEnv(VecEnv):
         return len(list(self._get_indices(indices)))
 
     def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        if attr_name == "render_mode":  # asked by VecEnv's constructor, before self.env is read otherwise
+            return [self.env.render_mode] * self._count(indices)
         return [getattr(self.env, attr_name)] * self._count(indices)
 
     def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:

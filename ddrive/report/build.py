@@ -85,7 +85,7 @@ def build_report(
     if not 0 < n_tests <= max_tests():  # the controller's reference is validated on as many tests
         raise CorruptArtifactError(f"the store's test tables number a test {n_tests - 1}, beyond the {max_tests()} tests a validation holds; check them with ddrive store verify")
     references = reference_rows(tests, controller, n_tests)
-    focus = focus or DEFAULT_FOCUS
+    focus = choose_focus(tests, focus)
     trajectories = {"label": _label(focus), "tests": focus_trajectories(source, tests, focus)}
     out.mkdir(parents=True, exist_ok=True)
     figures = draw_all(out, trajectories, episodes)
@@ -104,6 +104,22 @@ def build_report(
     page = out / "report.html"
     atomic_write_bytes(page, render_html(meta, tables, claims, references, sections, figures).encode())
     return Report(tables, claims, references, figures, markdown, page, tests.num_rows, n_runs, damaged, sections)
+
+
+def choose_focus(tests: pa.Table, asked: dict[str, Any] | None) -> dict[str, Any]:
+    """The configuration of Fig. 5–7: ``asked``, which the tests must have (else ConfigError naming
+    the ones they have); without one, the paper's if the tests have it, else the first they have."""
+    keys = list(DEFAULT_FOCUS)
+    present = sorted(set(zip(*(tests[k].to_pylist() for k in keys), strict=True)))
+    wanted = asked or DEFAULT_FOCUS
+    if tuple(wanted[k] for k in keys) in present:
+        return wanted
+    if asked is not None:
+        shown = ", ".join(",".join(str(v) for v in p) for p in present[:12]) + (f" and {len(present) - 12} more" if len(present) > 12 else "")
+        raise ConfigError(f"--focus {','.join(str(v) for v in asked.values())}: no validated run has that configuration; the report's runs have {shown}")
+    chosen = dict(zip(keys, present[0], strict=True))
+    log.warning("no run has the paper's configuration of Fig. 5-7 (%s); they show %s (choose with --focus)", _label(DEFAULT_FOCUS), _label(chosen))
+    return chosen
 
 
 def _label(focus: dict[str, Any]) -> str:

@@ -236,12 +236,16 @@ def _markdown_table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 STYLE = (
-    "body{font-family:sans-serif;max-width:1200px;margin:0 auto;padding:1em;line-height:1.4}"
+    # the text keeps a readable measure; tables and figures may use the whole window
+    "body{font-family:sans-serif;margin:0 auto;padding:1em;line-height:1.4;max-width:1800px}"
+    "p,li,summary,h1,h2,h3{max-width:75em}"
     ".scroll{overflow-x:auto;max-width:100%;margin:1em 0}"
     "table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ccc;padding:3px 6px;text-align:right;white-space:nowrap}"
-    "th{background:#f3f3f3}td:first-child,th:first-child{text-align:left}"
+    "th{background:#f3f3f3;white-space:normal;min-width:3.5em}td:first-child,th:first-child{text-align:left}"
     ".supported{color:#070}.contradicted{color:#a00}.inconclusive,.not-enough-data{color:#777}"
-    "img{max-width:100%;height:auto}code{word-break:break-all}"
+    "figure{margin:1em 0}img{max-width:100%;height:auto}code{overflow-wrap:anywhere}"
+    # on a phone a figure keeps a width its labels can be read at, and scrolls inside its box
+    "@media (max-width:700px){figure .scroll img{max-width:none;width:640px}}"
 )
 
 
@@ -264,8 +268,8 @@ def render_html(meta, tables, claims, references, sections, figures) -> str:
         header, rows, missing = table_cells(table)
         parts.append(f"<h2>{html.escape(table.title)}</h2>")
         parts.append(_grouped_table(table, header, rows))
-        if missing:
-            parts.append(f"<p>{html.escape(_missing_line(missing))}</p>")
+        if missing:  # folded: a long list of empty combinations would fill a phone's screen
+            parts.append(f"<details><summary>{len(missing)} combinations have no tests</summary><p>{html.escape(_missing_line(missing))}</p></details>")
     parts.append(f"<h2>Heavy tails: IQM and median over all tests</h2><p>{_inline(ROBUST_EXPLAIN)}</p>")
     for table in (t for t in tables if t.name in ROBUST_TABLES):
         parts.append(f"<h3>{html.escape(table.title)}</h3>")
@@ -279,7 +283,7 @@ def render_html(meta, tables, claims, references, sections, figures) -> str:
     for name, path in figures.items():
         data = base64.b64encode(path.read_bytes()).decode()
         text = html.escape(figure_text(name), quote=True)
-        parts.append(f"<figure><img alt='{text}' src='data:image/png;base64,{data}'><figcaption>{text}</figcaption></figure>")
+        parts.append(f"<figure><div class='scroll'><img alt='{text}' src='data:image/png;base64,{data}'></div><figcaption>{text}</figcaption></figure>")
     parts.append("</body></html>")
     return "\n".join(parts) + "\n"
 
@@ -305,4 +309,4 @@ def _grouped_table(table: Table, header: list[str], rows: list[list[str]]) -> st
     top += "<th rowspan='2'>success (95 % CI over seeds)</th><th rowspan='2'>escaped (95 % CI over seeds)</th><th rowspan='2'>success: test noise only (Wilson)</th>"
     sub = "".join("<th>ours ±95 %</th>" + ("<th>paper</th><th>ratio</th>" if per == 3 else "") for _ in INDICATORS)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
-    return f"<div class='scroll'><table><tr>{top}</tr><tr>{sub}</tr>{body}</table></div>"
+    return f"<div class='scroll' id='box-{table.name}'><table><tr>{top}</tr><tr>{sub}</tr>{body}</table></div>"

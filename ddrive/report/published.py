@@ -62,5 +62,6 @@ def _build(report: str, source: RunSource, out: Path, options: dict[str, str], r
     from ddrive.report.build import build_report, parse_focus
 
     where = [w for w in options.get("where", "").split(",") if w]
-    result = build_report(source, out, where, parse_focus(options.get("focus", "U,c8,gaussian,0.8")), controller, rebuild=rebuild)
+    focus = options.get("focus", "")
+    result = build_report(source, out, where, parse_focus(focus) if focus else None, controller, rebuild=rebuild)
     return {"report": report} | result.to_dict()

@@ -180,10 +180,12 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._state.astype(np.float32)
 
     def _info(self, omega_v: np.ndarray) -> dict[str, Any]:
+        reached = bool(in_goal(self._state, self.robot.spec.delta))
         return {
             "d": float(distance(self._state)),
             "alpha": float(heading_error(self._state)),
-            "in_goal": bool(in_goal(self._state, self.robot.spec.delta)),
+            "in_goal": reached,
+            "is_success": reached,  # SB3's and RL Zoo's name: read at an episode's end, it is the paper's success
             "omega_v": np.asarray(omega_v, dtype=float),
         }
 

@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ddrive.errors import ConfigError
+from ddrive.errors import ConfigError, choice_error
 from ddrive.sim.env import BatchedDiffDrive
 from ddrive.sim.gym_env import real_actions, robot_spaces
 from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, distance, heading_error, wrap_heading
@@ -26,7 +26,7 @@ from ddrive.sim.robot_options import RobotOptions
 class DiffDriveVectorEnv(VectorEnv):
     """``num_envs`` robots of one input type, cost, δ, profile and spawn, stepped as one batch."""
 
-    metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / DEFAULT_PARAMS.dt), "autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(
         self,
@@ -39,9 +39,13 @@ class DiffDriveVectorEnv(VectorEnv):
         params: DiffDriveParams = DEFAULT_PARAMS,
         normalize_actions: bool = False,
         max_episode_steps: int | None = None,
+        render_mode: str | None = None,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ConfigError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise choice_error("render mode", render_mode, [None, *self.metadata["render_modes"]])
+        self.render_mode = render_mode
         robot = RobotOptions.parse(params, input_type=input_type, cost=cost, delta=delta, profile=profile, spawn=spawn)
         if max_episode_steps is not None and max_episode_steps != params.max_episode_steps:
             robot = replace(robot, params=replace(params, max_episode_steps=int(max_episode_steps)))
@@ -52,6 +56,8 @@ class DiffDriveVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, num_envs)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self._env: BatchedDiffDrive | None = None
+        self._state = np.zeros((num_envs, 3))
+        self._trails: list[list[tuple[float, float]]] = [[] for _ in range(num_envs)]
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Every robot starts a new episode: robot i's episodes are those of seed ``seed + i``
@@ -67,6 +73,7 @@ class DiffDriveVectorEnv(VectorEnv):
             given = np.asarray(given, dtype=float)
             given = wrap_heading(given) if given.ndim and given.shape[-1] == 3 and np.isfinite(given).all() else given
         state = self._env.reset(given)
+        self._remember(state, np.ones(self.num_envs, dtype=bool))
         return state.astype(np.float32), self._info(state, np.zeros((self.num_envs, 2)))
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -75,6 +82,7 @@ class DiffDriveVectorEnv(VectorEnv):
         actions = real_actions(actions, (self.num_envs, 2), "actions")  # exactly (num_envs, 2), real and finite
         out = self._env.step(np.asarray(actions, dtype=float) * self._scale)
         ended = out.terminated | out.truncated
+        self._remember(out.state, ended)
         # as SyncVectorEnv's same-step autoreset: a restarted robot's info is its reset's, the step's goes to final_info
         info = self._info(out.state, np.where(ended[:, None], 0.0, out.omega_v))
         if ended.any():
@@ -87,11 +95,31 @@ class DiffDriveVectorEnv(VectorEnv):
             info |= {"final_obs": final_obs, "_final_obs": ended.copy(), "final_info": final_info, "_final_info": ended.copy()}
         return out.state.astype(np.float32), out.reward.astype(np.float64), out.terminated.copy(), out.truncated.copy(), info
 
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        """Each robot's top-down drawing with its path since its episode began (``render_mode="rgb_array"``)."""
+        if self.render_mode is None:
+            return None
+        from ddrive.sim.render import draw
+
+        return tuple(draw(self._state[i], np.array(self._trails[i]), self.robot.spec.delta, self.params) for i in range(self.num_envs))
+
+    def _remember(self, state: np.ndarray, restarted: np.ndarray) -> None:
+        """Keep each robot's state and path for ``render`` (a restarted robot's path starts anew)."""
+        self._state = np.asarray(state, dtype=float).copy()
+        if self.render_mode is None:
+            return
+        for i in range(self.num_envs):
+            if restarted[i]:
+                self._trails[i] = []
+            self._trails[i].append((float(self._state[i, 1]), float(self._state[i, 2])))
+
     def _info(self, state: np.ndarray, omega_v: np.ndarray) -> dict[str, Any]:
         from ddrive.sim.rewards import in_goal
 
         every = np.ones(self.num_envs, dtype=bool)
+        reached = in_goal(state, self.robot.spec.delta)
         return {
             "d": distance(state), "_d": every, "alpha": heading_error(state), "_alpha": every,
-            "in_goal": in_goal(state, self.robot.spec.delta), "_in_goal": every.copy(), "omega_v": np.asarray(omega_v, dtype=float), "_omega_v": every.copy(),
+            "in_goal": reached, "_in_goal": every.copy(), "is_success": reached.copy(), "_is_success": every.copy(),
+            "omega_v": np.asarray(omega_v, dtype=float), "_omega_v": every.copy(),
         }

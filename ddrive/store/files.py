@@ -381,7 +381,10 @@ def file_lock(path: Path, wait: bool, what: str) -> Iterator[None]:
     """Hold the lock file ``path``; if another process holds it, raise BusyError (or wait)."""
     from filelock import FileLock, Timeout
 
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise WriteError(f"cannot lock {what}: {error.strerror or error}: {path.parent}") from None
     if path.is_symlink():  # planted: the lock would truncate what it points to, so only the link goes
         log.warning("%s is a symbolic link, which ddrive never makes; removed the link", path)
         path.unlink(missing_ok=True)
@@ -392,6 +395,8 @@ def file_lock(path: Path, wait: bool, what: str) -> Iterator[None]:
         lock.acquire(timeout=-1 if wait else 0)
     except Timeout:
         raise BusyError(f"{what} is being written by another process") from None
+    except OSError as error:  # a read-only or full file system: a failed write, as every other
+        raise WriteError(f"cannot lock {what}: {error.strerror or error}: {path}") from None
     try:
         yield
     finally:
