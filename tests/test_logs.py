@@ -124,3 +124,69 @@ def test_the_layout_ships_with_the_package_and_lands_beside_each_store(trained_s
     assert json.loads((store.root / "foxglove-layout.json").read_text()) == layout
     referenced = {layout["layout"]["first"], layout["layout"]["second"]["first"], layout["layout"]["second"]["second"]["first"], layout["layout"]["second"]["second"]["second"]}
     assert referenced == set(layout["configById"])  # every panel is placed, and every placed panel is configured
+
+
+def test_play_writes_a_gif_of_every_test_and_a_log_whose_path_foxglove_reads(trained_store, tmp_path):
+    """``ddrive play``: the GIF has each test's every stride-th state and its last (the stride from
+    --speed and --fps: 4 × 1/25 s = 32 steps of 5 ms), the log has the validation log's steps, and
+    its /robot/path segments join consecutive drawn points and parse with Foxglove's own schema."""
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from ddrive.cli import app
+
+    pytest.importorskip("foxglove_schemas_protobuf", reason="Foxglove's schema package (pip install foxglove-schemas-protobuf) is needed")
+    store, result = trained_store
+    out = tmp_path / "play" / "run.gif"
+    done = CliRunner().invoke(app, ["play", result.run_id, "--store", str(store.root), "--out", str(out), "--tests", "2", "--json"])
+    assert done.exit_code == 0, done.output
+    messages = _messages(out.with_suffix(".mcap"))
+    steps = [m[3] for m in messages if m[0] == "/ddrive/step"]
+    lengths = [max(s["k"] for s in steps if s["test"] == t) for t in (0, 1)]  # N of each test, from the log
+    expected_frames = sum(len(range(0, n, 32)) + 1 for n in lengths)
+    with Image.open(out) as gif:
+        assert gif.n_frames == expected_frames
+    paths = [m for m in messages if m[0] == "/robot/path"]
+    for _, schema_name, _, message in paths:
+        _official(schema_name, message)
+    for test in (0, 1):
+        segments = [m[3]["entities"][0]["lines"][0]["points"] for m in paths if m[3]["entities"] and m[3]["entities"][0]["id"].startswith(f"path-{test}-")]
+        assert all(a[1] == b[0] for a, b in zip(segments, segments[1:], strict=False))  # one continuous line
+        drawn = [(s["x"], s["y"]) for s in steps if s["test"] == test and s["k"] % 10 == 0]
+        assert [(seg[1]["x"], seg[1]["y"]) for seg in segments] == drawn[1:]  # a segment every 10 steps, to where the robot was
+    assert [m[3]["deletions"][0]["type"] for m in paths if m[3]["deletions"]] == [1, 1]  # each test's path starts anew
+
+
+def test_play_refuses_what_it_cannot_write(trained_store, tmp_path):
+    from typer.testing import CliRunner
+
+    from ddrive.cli import app
+
+    store, result = trained_store
+    base = ["play", result.run_id, "--store", str(store.root)]
+    for args, message in (
+        (["--out", str(tmp_path / "x.avi")], "must end in .gif or .mp4"),
+        (["--out", str(tmp_path / "x.gif"), "--start", "0,9,0"], "outside the world"),
+        (["--out", str(tmp_path / "x.gif"), "--tests", "0"], "--tests must be from 1 to 50"),
+        (["--out", str(tmp_path / "x.gif"), "--start", "0,nan,0"], "finite"),
+    ):
+        done = CliRunner().invoke(app, [*base, *args])
+        assert done.exit_code == 2 and message in done.output and "Traceback" not in done.output, (args, done.output)
+        assert not (tmp_path / "x.gif").exists()
+
+
+def test_play_writes_an_mp4_that_ffmpeg_reads_back(trained_store, tmp_path):
+    iio = pytest.importorskip("imageio.v3", reason="an MP4 needs imageio with ffmpeg: pip install 'ddrive[video]' (.ci/run installs it)")
+    from PIL import Image
+    from typer.testing import CliRunner
+
+    from ddrive.cli import app
+
+    store, result = trained_store
+    gif, mp4 = tmp_path / "run.gif", tmp_path / "run.mp4"
+    for out in (gif, mp4):
+        done = CliRunner().invoke(app, ["play", result.run_id, "--store", str(store.root), "--out", str(out), "--tests", "1", "--speed", "8"])
+        assert done.exit_code == 0, done.output
+    frames = iio.imread(mp4)  # every frame, decoded by ffmpeg
+    with Image.open(gif) as reference:
+        assert len(frames) == reference.n_frames and frames.shape[1:] == (256, 256, 3)

@@ -104,6 +104,7 @@ def _register_commands() -> None:
         env_cmd,
         eval_cmd,
         export_cmd,
+        play_cmd,
         report_cmd,
         run_cmd,
         store_cmd,
@@ -117,6 +118,7 @@ def _register_commands() -> None:
         ("sweep", sweep_cmd.sweep, "Train and validate a grid of runs (rerun to resume)."),
         ("report", report_cmd.report, "The paper's tables and figures, or a recipe comparison."),
         ("export", export_cmd.export, "A run's actor as ONNX, TorchScript or C, checked."),
+        ("play", play_cmd.play, "Watch a trained run park: a GIF or MP4, and a log with its path."),
     ):
         app.command(name=name, cls=PanelCommand, short_help=short_help)(function)
     app.add_typer(store_cmd.app, name="store")

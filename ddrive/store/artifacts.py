@@ -226,8 +226,9 @@ def tests_parquet(config: TrainConfig, validation: Validation) -> bytes:
     return table_bytes(build_table(TESTS_SCHEMA, columns, factor_values(config.to_dict(), config.run_id)))
 
 
-def tests_mcap(config: TrainConfig, validation: Validation, eval_seed: int) -> bytes:
-    """Every step of every test: test i's step k is logged at (i·(T + 1) + k)·ΔT."""
+def tests_mcap(config: TrainConfig, validation: Validation, eval_seed: int, trail_every: int = 0) -> bytes:
+    """Every step of every test: test i's step k is logged at (i·(T + 1) + k)·ΔT (with
+    ``trail_every`` > 0, also the path travelled: ``mcap_log.write_steps``)."""
     from ddrive.store import mcap_log
 
     traj = validation.trajectories
@@ -249,5 +250,6 @@ def tests_mcap(config: TrainConfig, validation: Validation, eval_seed: int) -> b
         rewards=rewards,
         dt=config.robot.dt,
         metadata={"run_id": config.run_id, "kind": "validation tests", "eval_seed": str(eval_seed)},
+        trail_every=trail_every,
         **_scene(config),
     )

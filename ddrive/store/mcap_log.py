@@ -137,6 +137,16 @@ def footprint_scene(half_track: float, wheel_radius: float) -> dict:
     return {"deletions": [], "entities": [_entity(BASE, "robot", True, cubes=[body], cylinders=wheels, arrows=[heading])]}
 
 
+def _trail_update(t: int, test: int, k: int, last: tuple[float, float, float] | None, point: tuple[float, float]) -> dict:
+    """One more segment of the path, in ``odom``; a new test's first point clears the last test's path."""
+    stamp = {"sec": t // 1_000_000_000, "nsec": t % 1_000_000_000}
+    if last is None or last[0] != test:
+        return {"deletions": [{"timestamp": stamp, "type": 1, "id": ""}], "entities": []}
+    line = {"type": 0, "pose": _IDENTITY, "thickness": 0.01, "scale_invariant": False, "color": _colour(0.12, 0.47, 0.71), "colors": [], "indices": [],
+            "points": [{"x": last[1], "y": last[2], "z": 0.005}, {"x": point[0], "y": point[1], "z": 0.005}]}
+    return {"deletions": [], "entities": [_entity(ODOM, f"path-{test}-{k}", False, lines=[line]) | {"timestamp": stamp}]}
+
+
 def _json_number(value: float) -> str:
     """A finite float as JSON (Python's shortest repr), NaN as null."""
     return "null" if math.isnan(value) else repr(value)
@@ -156,8 +166,12 @@ def write_steps(
     delta: float = 0.8,
     robot: tuple[float, float] = (0.026, 0.033),
     world: tuple[float, float] = (2.5, 2.5),
+    trail_every: int = 0,
 ) -> bytes:
     """An MCAP file's bytes: the scenes and map → odom once, then one message per step topic for each row.
+
+    With ``trail_every`` > 0, ``/robot/path`` (``foxglove.SceneUpdate``) draws the path travelled:
+    every ``trail_every`` steps one segment more, a new test's path replacing the last one's.
 
     ``index_name`` is ``"episode"`` or ``"test"``; ``log_step`` is the step count whose
     ``·ΔT`` is the log time; NaN actions and rewards are written as null. ``delta`` draws the
@@ -183,8 +197,14 @@ def write_steps(
     add(tf, log_time=start, publish_time=start, sequence=0, data=json.dumps(fixed).encode())
     add(channels["/goal"], log_time=start, publish_time=start, sequence=0, data=json.dumps(goal_scene(delta, *world)).encode())
     add(channels["/robot/footprint"], log_time=start, publish_time=start, sequence=0, data=json.dumps(footprint_scene(robot[1], robot[0])).encode())
+    path = writer.register_channel(topic="/robot/path", message_encoding="json", schema_id=writer.register_schema(
+        name="foxglove.SceneUpdate", encoding="jsonschema", data=json.dumps(schemas()["/goal"]).encode())) if trail_every > 0 else None
+    last: tuple[float, float, float] | None = None  # the test and point the path was drawn to
     for row, (i, kk, s, theta, x, y, a0, a1, omega, v, r) in enumerate(zip(*columns, strict=True)):
         t = int(round(s * dt * 1e9))
+        if path is not None and (last is None or last[0] != i or int(kk) % trail_every == 0):
+            add(path, log_time=t, publish_time=t, sequence=row, data=json.dumps(_trail_update(t, int(i), int(kk), last, (x, y))).encode())
+            last = (i, x, y)
         stamp = f'{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}'
         position = f'{{"x":{x!r},"y":{y!r},"z":0.0}}'
         rotation = f'{{"x":0.0,"y":0.0,"z":{math.sin(theta / 2)!r},"w":{math.cos(theta / 2)!r}}}'
