@@ -17,6 +17,10 @@ RUN_PANEL = "The run"
 OUTPUT_PANEL = "Store, checkpoints and output"
 
 StoreOption = Annotated[Path, typer.Option("--store", help="The artifact store folder; runs go to <store>/runs/<run_id>/.", rich_help_panel=OUTPUT_PANEL)]
+TensorBoardOption = Annotated[Path | None, typer.Option(
+    "--tensorboard", metavar="FOLDER", rich_help_panel=OUTPUT_PANEL, show_default=False,
+    help="Write live training scalars there for TensorBoard (tensorboard --logdir FOLDER): episode return, success, losses, mean Q, σ and steps/s, per run and for the population. Needs pip install 'ddrive[live]'. Off by default.",
+)]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout and nothing else.", rich_help_panel=OUTPUT_PANEL)]
 InputOption = Annotated[InputType, typer.Option("--input", help="Input type: U ([ω, v]) or Omega ([ω_R, ω_L]).", rich_help_panel=RUN_PANEL)]
 DeltaOption = Annotated[float, typer.Option(help="Goal-vicinity factor δ: 0.8, 1.0 or 1.2 (d_s = 0.05·δ m, α_s = 30°·δ).", rich_help_panel=RUN_PANEL)]
@@ -38,6 +42,7 @@ def train(
     checkpoint_every: Annotated[int, typer.Option(help="Save a resumable checkpoint every N steps (N from 1 to 2**63−1); rerun the same command after a kill to resume.", rich_help_panel=OUTPUT_PANEL)] = 10_000,
     log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap (k from 1 to 2**63−1).", rich_help_panel=OUTPUT_PANEL)] = 10,
     log_all: Annotated[bool, typer.Option("--log-all", help="Log every training episode to MCAP (same as --log-every 1).", rich_help_panel=OUTPUT_PANEL)] = False,
+    tensorboard: TensorBoardOption = None,
     json_output: JsonOption = False,
     *,
     switches: dict[str, Any],
@@ -59,7 +64,7 @@ def train(
             profile=profile, spawn=spawn, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),
         )
     check_logged_steps(config.steps, log_every)
-    options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every)
+    options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every, tensorboard=live_folder(tensorboard, store))
     with training_progress() as on_progress:
         result = train_run(config, Store(store), options, on_progress)
     _report_training(result, json_output)
@@ -113,6 +118,16 @@ def _report_training(result, json_output: bool) -> None:
         stderr_console.print(f"It is validated already: ddrive store show {result.run_id} --store {result.path.parent.parent}")
     else:
         stderr_console.print(f"Validate it with: ddrive eval {result.run_id} --store {result.path.parent.parent}")
+
+
+def live_folder(tensorboard: Path | None, store: Path) -> str | None:
+    """``--tensorboard``'s folder, checked (``ddrive.runs.live.check_folder``), or None."""
+    if tensorboard is None:
+        return None
+    from ddrive.runs.live import _summary_writer, check_folder
+
+    _summary_writer()  # TensorBoard is installed, before any run trains
+    return check_folder(tensorboard, store)
 
 
 def validated(folder: Path) -> bool:

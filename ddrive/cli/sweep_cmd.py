@@ -7,7 +7,7 @@ from typing import Annotated, Any
 
 import typer
 
-from ddrive.cli.run_cmd import DEFAULT_STORE, OUTPUT_PANEL, JsonOption, StoreOption
+from ddrive.cli.run_cmd import DEFAULT_STORE, OUTPUT_PANEL, JsonOption, StoreOption, TensorBoardOption, live_folder
 from ddrive.cli.switches import PANEL as SWITCH_PANEL
 from ddrive.cli.switches import SWITCH_NAMES, with_switches
 from ddrive.learn.noise import NoiseKind
@@ -47,6 +47,7 @@ def sweep(
     store: StoreOption = DEFAULT_STORE,
     checkpoint_every: Annotated[int, typer.Option(help="Checkpoint every run every N steps (N from 1 to 2**63−1); rerun the same command to resume.", rich_help_panel=OUTPUT_PANEL)] = 10_000,
     log_every: Annotated[int, typer.Option(help="Log every k-th training episode of each run to MCAP (k from 1 to 2**63−1).", rich_help_panel=OUTPUT_PANEL)] = 50,
+    tensorboard: TensorBoardOption = None,
     json_output: JsonOption = False,
     *,
     switches: dict[str, Any],
@@ -85,7 +86,7 @@ def sweep(
             check_tests(tests, robot)
     check_logged_steps(spec.steps, log_every)
     index, count = parse_shard(shard)
-    options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every)
+    options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every, tensorboard=live_folder(tensorboard, store))
     with sweep_progress() as on_progress:
         result = run_sweep(spec, Store(store), jobs, index, count, tests, options, backend.value, address, on_progress)
     if json_output:

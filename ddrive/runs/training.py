@@ -59,6 +59,8 @@ class TrainOptions:
     """Log every k-th training episode to MCAP; 1 logs all of them."""
     threads: int | None = 1
     """torch threads; None leaves torch's default."""
+    tensorboard: str | None = None
+    """A folder for live TensorBoard scalars (``ddrive.runs.live``); None writes none."""
 
     def __post_init__(self) -> None:
         if self.checkpoint_every < 1:
@@ -270,7 +272,15 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
     started, start_step = time.perf_counter(), trainer.step
     total = trainer.total_steps
 
+    live = None
+    if options.tensorboard is not None:
+        from ddrive.runs.live import TensorBoardLog
+
+        live = TensorBoardLog(Path(options.tensorboard), [m.config.run_id for m in members])
+
     def report(t: PopulationTrainer) -> None:
+        if live is not None:
+            live.write(t, (t.step - start_step) / max(time.perf_counter() - started, 1e-9))
         if on_progress is None:
             return
         elapsed = max(time.perf_counter() - started, 1e-9)
@@ -279,12 +289,16 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
         on_progress(Progress(t.step, total, episodes, float(np.mean(recent)) if recent else None, (t.step - start_step) / elapsed, len(members)))
 
     report(trainer)
-    while not trainer.done:
-        next_checkpoint = min(total, (trainer.step // options.checkpoint_every + 1) * options.checkpoint_every)
-        trainer.run(next_checkpoint, on_progress=report)
-        for i, (member, state) in enumerate(zip(members, trainer.member_states(), strict=True)):
-            if trainer.failed[i] is None:
-                _write_checkpoint(member, trainer.step, state)
+    try:
+        while not trainer.done:
+            next_checkpoint = min(total, (trainer.step // options.checkpoint_every + 1) * options.checkpoint_every)
+            trainer.run(next_checkpoint, on_progress=report if (on_progress or live) else None)
+            for i, (member, state) in enumerate(zip(members, trainer.member_states(), strict=True)):
+                if trainer.failed[i] is None:
+                    _write_checkpoint(member, trainer.step, state)
+    finally:
+        if live is not None:
+            live.close()
     step_tables = trainer.recorder.step_tables()
     for i, member in enumerate(members):
         reason = trainer.failed[i]

@@ -91,7 +91,7 @@ def run_sweep(
 
             jobs = connect(address)
     options = options or TrainOptions(log_every=SWEEP_LOG_EVERY)
-    options = TrainOptions(options.checkpoint_every, options.log_every, threads=max(1, cores // jobs))
+    options = TrainOptions(options.checkpoint_every, options.log_every, threads=max(1, cores // jobs), tensorboard=options.tensorboard)
     store.ensure_writable()
     configs = shard(spec.configs(), shard_index, shard_count)
     from ddrive.learn.engines import prepare_engines

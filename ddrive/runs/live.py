@@ -1,0 +1,89 @@
+"""Live training metrics that TensorBoard reads (``ddrive train|sweep --tensorboard DIR``).
+
+While a population trains, every progress tick (each 250 transitions) writes, for each run into
+``DIR/<run_id>/`` and for the whole population into ``DIR/population-<n>-<id>/``:
+
+- ``train/episode_return``, ``train/success`` and ``train/episode_length``: the means over the
+  training episodes that ended since the last tick (success: the episode ended in Q_s);
+- ``loss/critic`` and ``loss/actor``: the last update's losses;
+- ``q/mean``: the critic's mean value of the actor's actions on the last batch, −``loss/actor``
+  (DDPG's and TD3's actor loss is −mean Q);
+- ``noise/sigma``: the exploration σ at this step, the mean over the action's components;
+- ``time/steps_per_second``: transitions per second of the population.
+
+The x axis is the transition. It reads the trainer's state and never draws a random number, so a
+run is the same, bit for bit, with and without it; the event files hold wall-clock times and
+live outside the store's run folders. TensorBoard comes with ``pip install 'ddrive[live]'``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ddrive.errors import ConfigError
+from ddrive.learn.noise import annealed_sigma
+
+FLUSH_SECONDS = 10
+"""Event files are flushed this often, so that TensorBoard sees a run while it trains."""
+
+
+def _summary_writer() -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        raise ConfigError("--tensorboard needs TensorBoard: pip install 'ddrive[live]'") from None
+    return SummaryWriter
+
+
+def check_folder(folder: Path, store_root: Path) -> str:
+    """``folder`` as an absolute path for the workers, unless it lies in the store's run folders
+    (whose every file is an artifact with a checksum); a ConfigError then."""
+    absolute, runs = folder.expanduser().resolve(), (store_root / "runs").expanduser().resolve()
+    if absolute == runs or runs in absolute.parents:
+        raise ConfigError(f"--tensorboard {folder} lies inside the store's runs/ folder; give another folder (e.g. <store>/tensorboard)")
+    if absolute.exists() and not absolute.is_dir():
+        raise ConfigError(f"--tensorboard {folder} exists and is not a folder")
+    return str(absolute)
+
+
+class TensorBoardLog:
+    """One event folder per run and one for the population, written at each progress tick."""
+
+    def __init__(self, folder: Path, run_ids: list[str]) -> None:
+        writer = _summary_writer()
+        self.writers = [writer(str(folder / run_id), flush_secs=FLUSH_SECONDS) for run_id in run_ids]
+        population = hashlib.sha256("\n".join(run_ids).encode()).hexdigest()[:8]
+        self.population = writer(str(folder / f"population-{len(run_ids)}-{population}"), flush_secs=FLUSH_SECONDS) if len(run_ids) > 1 else None
+        self.seen = [0] * len(run_ids)
+        """Each run's episodes already written."""
+
+    def write(self, trainer: Any, steps_per_second: float) -> None:
+        """The scalars of ``trainer`` (a ``PopulationTrainer``) at its current step."""
+        step = int(trainer.step)
+        critic, actor = (np.asarray(loss.detach().numpy(), dtype=float) for loss in trainer.last_losses)
+        noise = trainer.noise
+        sigma = annealed_sigma(noise.sigma, noise.anneal_steps, step, noise.floor).mean(axis=1)
+        rows = []
+        for m, writer in enumerate(self.writers):
+            scalars = {"loss/critic": critic[m], "loss/actor": actor[m], "q/mean": -actor[m], "noise/sigma": sigma[m]}
+            new = trainer.recorder.rows[m][self.seen[m] :]
+            self.seen[m] += len(new)
+            if new:
+                scalars |= {"train/episode_return": np.mean([r[3] for r in new]), "train/success": np.mean([r[8] for r in new]), "train/episode_length": np.mean([r[2] for r in new])}
+            for name, value in scalars.items():
+                writer.add_scalar(name, float(value), step)
+            rows.append(scalars)
+        if self.population is not None:
+            for name in sorted({n for r in rows for n in r}):
+                self.population.add_scalar(name, float(np.mean([r[name] for r in rows if name in r])), step)
+            self.population.add_scalar("time/steps_per_second", float(steps_per_second), step)
+        else:
+            self.writers[0].add_scalar("time/steps_per_second", float(steps_per_second), step)
+
+    def close(self) -> None:
+        for writer in [*self.writers, *([self.population] if self.population is not None else [])]:
+            writer.close()
