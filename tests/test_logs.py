@@ -152,8 +152,8 @@ def test_play_writes_a_gif_of_every_test_and_a_log_whose_path_foxglove_reads(tra
     for test in (0, 1):
         segments = [m[3]["entities"][0]["lines"][0]["points"] for m in paths if m[3]["entities"] and m[3]["entities"][0]["id"].startswith(f"path-{test}-")]
         assert all(a[1] == b[0] for a, b in zip(segments, segments[1:], strict=False))  # one continuous line
-        drawn = [(s["x"], s["y"]) for s in steps if s["test"] == test and s["k"] % 10 == 0]
-        assert [(seg[1]["x"], seg[1]["y"]) for seg in segments] == drawn[1:]  # a segment every 10 steps, to where the robot was
+        drawn = [(s["x"], s["y"]) for s in steps if s["test"] == test and (s["k"] % 10 == 0 or s["k"] == lengths[test])]
+        assert [(seg[1]["x"], seg[1]["y"]) for seg in segments] == drawn[1:]  # a segment every 10 steps and to the end, to where the robot was
     assert [m[3]["deletions"][0]["type"] for m in paths if m[3]["deletions"]] == [1, 1]  # each test's path starts anew
 
 
@@ -169,6 +169,7 @@ def test_play_refuses_what_it_cannot_write(trained_store, tmp_path):
         (["--out", str(tmp_path / "x.gif"), "--start", "0,9,0"], "outside the world"),
         (["--out", str(tmp_path / "x.gif"), "--tests", "0"], "--tests must be from 1 to 50"),
         (["--out", str(tmp_path / "x.gif"), "--start", "0,nan,0"], "finite"),
+        (["--out", str(tmp_path / "x.gif"), "--tests", "50", "--speed", "0.1"], "frames, more than 4,000"),  # refused before drawing
     ):
         done = CliRunner().invoke(app, [*base, *args])
         assert done.exit_code == 2 and message in done.output and "Traceback" not in done.output, (args, done.output)

@@ -152,3 +152,71 @@ def test_tables_needs_an_out_folder_and_does_not_mix_with_from(synthetic, tmp_pa
     assert both.exit_code == 2 and "--tables" in both.output
     nothing = _rebuild(tmp_path / "nowhere", tmp_path / "x")
     assert nothing.exit_code != 0 and "manifest.json does not exist" in nothing.output
+
+
+def test_a_pack_holds_every_run_the_report_used_even_by_its_record_alone(trained, tmp_path):
+    """Runs without the suite are scored on their records' validation means: the pack must hold
+    them too, and the report from the pack is the report from the store."""
+    from ddrive.learn.config import TrainConfig
+    from ddrive.pipeline import evaluate_run, train_population
+    from ddrive.report.reward_study import build_reward_report
+
+    store = Store(tmp_path / "store")
+    shutil.copytree(trained.root, store.root)
+    for result in train_population([TrainConfig(cost="c3", seed=s, steps=300) for s in (0, 1)], store):
+        evaluate_run(result.run_id, store, 3)  # validated, without the suite
+    direct = build_reward_report(store, tmp_path / "direct")
+    _publish(store, tmp_path / "pub", "--rewards")
+    packed = json.loads((tmp_path / "pub" / "rewards.json").read_text())
+    assert packed == json.loads(json.dumps(direct, default=float)) or packed == json.loads((tmp_path / "direct" / "rewards.json").read_text())
+    assert packed["sections"][0]["score_source"] == ["validation"] and {r["cost"] for r in packed["sections"][0]["rows"]} == {"c1", "c3", "c8"}
+
+
+def _forge(tmp_path, synthetic, change_runs=None, change_manifest=None):
+    _publish(synthetic, tmp_path / "pub")
+    tables = tmp_path / "pub" / "tables"
+    manifest = json.loads((tables / "manifest.json").read_text())
+    if change_runs:
+        _retable(tables / "runs.parquet", change_runs)
+        manifest["tables"]["runs.parquet"] = hashlib.sha256((tables / "runs.parquet").read_bytes()).hexdigest()
+    if change_manifest:
+        change_manifest(manifest, tables)
+    (tables / "manifest.json").write_text(json.dumps(manifest))
+    return _rebuild(tmp_path / "pub", tmp_path / "again")
+
+
+def test_a_forged_pack_cannot_count_a_run_twice_or_crash_the_reader(synthetic, tmp_path):
+    def twice(t):
+        return pa.concat_tables([t, t.set_column(0, "run_id", pa.array(["zz/" + r for r in t["run_id"].to_pylist()]))]) if t.column_names[0] == "run_id" else t
+
+    done = _forge(tmp_path / "a", synthetic, change_runs=twice)
+    assert done.exit_code == 4 and "is not a run id" in done.output
+    done = _forge(tmp_path / "b", synthetic, change_manifest=lambda m, _: m.update(tables=5))
+    assert done.exit_code == 4 and "manifest" in done.output and "Traceback" not in done.output
+
+
+def test_a_pack_of_millions_of_cheap_rows_is_refused_before_it_is_read(synthetic, tmp_path):
+    def huge(manifest, tables):
+        rows = 1_200_000
+        pq.write_table(pa.table({"run_id": pa.array(["x"] * rows), "J_xy": pa.array([0.0] * rows)}), tables / "eval-tests.parquet", compression="zstd")
+        manifest["tables"]["eval-tests.parquet"] = hashlib.sha256((tables / "eval-tests.parquet").read_bytes()).hexdigest()
+
+    done = _forge(tmp_path, synthetic, change_manifest=huge)
+    assert done.exit_code == 4 and "rows" in done.output and "refused" in done.output
+
+
+def test_a_test_table_with_an_empty_seed_is_left_out_not_a_traceback(synthetic, tmp_path):
+    def empty_seed(manifest, tables):
+        _retable(tables / "eval-tests.parquet", lambda t: t.set_column(t.column_names.index("seed"), "seed", pa.array([None] * t.num_rows, pa.int64())))
+        manifest["tables"]["eval-tests.parquet"] = hashlib.sha256((tables / "eval-tests.parquet").read_bytes()).hexdigest()
+
+    done = _forge(tmp_path, synthetic, change_manifest=empty_seed)
+    assert done.exit_code == 3 and "Traceback" not in done.output and "no readable validation tests" in done.output
+
+
+def test_tables_takes_a_focus_and_a_folder_as_a_user_types_them(synthetic, tmp_path):
+    out = tmp_path / "my out"
+    done = runner.invoke(app, ["report", "--tables", "--store", str(synthetic.root), "--out", str(out), "--focus", "U, c8, gaussian, 0.8"])
+    assert done.exit_code == 0, done.output
+    assert json.loads((out / "tables" / "manifest.json").read_text())["options"]["focus"] == "U,c8,gaussian,0.8"
+    assert _rebuild(out, tmp_path / "again").exit_code == 0

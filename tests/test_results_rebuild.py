@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from ddrive.cli import app
@@ -30,11 +31,24 @@ def test_the_sb3_crosscheck_rebuilds_from_its_results(tmp_path):
     assert (tmp_path / "generated.md").read_bytes() == (RESULTS / "sb3-crosscheck" / "generated.md").read_bytes()
 
 
-def test_the_reward_study_reanalysis_is_its_committed_text(tmp_path):
-    folder = tmp_path / "reward-study"
-    folder.mkdir()
-    for name in ("rewards.json", "reanalysis.py"):
-        shutil.copy(RESULTS / "reward-study" / name, folder / name)
-    done = subprocess.run([sys.executable, str(folder / "reanalysis.py")], capture_output=True, text=True, cwd=ROOT)
-    assert done.returncode == 0, done.stderr
-    assert (folder / "reanalysis.md").read_bytes() == (RESULTS / "reward-study" / "reanalysis.md").read_bytes()
+PUBLISHED = sorted(p.parent.parent for p in RESULTS.glob("**/tables/manifest.json") if '"ddrive-results/1"' in p.read_text())
+"""Every committed folder that ``ddrive report --tables`` wrote."""
+
+
+@pytest.mark.parametrize("folder", PUBLISHED, ids=lambda p: str(p.relative_to(RESULTS)))
+def test_each_published_report_rebuilds_from_its_tables_alone(folder, tmp_path):
+    """``ddrive report --from FOLDER`` in another folder, without a store: every page and JSON
+    file is the committed one, byte for byte (the figures are drawn again; their PNG bytes
+    depend on the matplotlib version, so they are checked for being there)."""
+    shutil.copytree(folder / "tables", tmp_path / "tables")
+    out = CliRunner().invoke(app, ["report", "--from", str(tmp_path)])
+    assert out.exit_code == 0, out.output
+    committed = {p.name for p in folder.iterdir() if p.suffix in (".md", ".json", ".png") and p.name != "README.md"}
+    rebuilt = {p.name for p in tmp_path.iterdir() if p.suffix in (".md", ".json", ".png")}
+    assert committed <= rebuilt, f"not rebuilt: {sorted(committed - rebuilt)}"
+    for name in sorted(n for n in committed if not n.endswith(".png")):
+        assert (tmp_path / name).read_bytes() == (folder / name).read_bytes(), f"{name}: rebuild it with ddrive report --from {folder.relative_to(ROOT)}"
+
+
+def test_at_least_the_reward_study_is_published():
+    assert RESULTS / "reward-study" in PUBLISHED

@@ -60,9 +60,12 @@ def report(
             raise ConfigError("--tables writes a folder to commit: give it with --out")
         kind = "rewards" if rewards else "recipes" if recipes else "paper"
         shown_out = str(out) if not out.is_absolute() else "OUT"  # no machine paths in a report
-        options = {"folder": shown_out, "controller": controller} | ({"focus": focus or "", "where": ",".join(where or [])} if kind == "paper" else {})
+        from ddrive.report.build import parse_focus
+
+        shown_focus = ",".join(str(v) for v in parse_focus(focus).values()) if focus else ""
+        options = {"folder": shown_out, "controller": controller} | ({"focus": shown_focus, "where": ",".join(where or [])} if kind == "paper" else {})
         flags = {"rewards": " --rewards", "recipes": " --recipes", "paper": ""}[kind]
-        extra = (f" --focus {focus}" if focus else "") + "".join(f" --where {w}" for w in where or []) if kind == "paper" else ""
+        extra = (f" --focus {shown_focus}" if focus else "") + "".join(f" --where {w}" for w in where or []) if kind == "paper" else ""
         command = f"ddrive report{flags} --tables --controller {controller}{extra} --store STORE --out {shown_out}"
         published = publish(Store(store), out, kind, options, command)
         if json_output:

@@ -57,7 +57,7 @@ def show_command(
     stdout_console.print_json(json.dumps(record))
 
 
-@app.command("verify", short_help="Check every checksum of the store (exit 4 on damage, cls=PanelCommand).")
+@app.command("verify", short_help="Check every checksum of the store (exit 4 on damage).", cls=PanelCommand)
 def verify_command(store: StoreOption = DEFAULT_STORE, json_output: JsonOption = False) -> None:
     """Check every run record and every checksum; exit 4 if anything is damaged."""
     from rich.markup import escape

@@ -74,7 +74,7 @@ def build_report(
         log.warning("%s: %s (see ddrive store verify)", problem["file"], problem["problem"])
     tests = load_tests(source, where)
     if tests.num_rows == 0:
-        raise NotFoundError(f"no validation tests in {source.label} match --where {' '.join(where_items or [])}")
+        raise NotFoundError(f"no validation tests in {source.label} match --where {' '.join(where_items)}" if where_items else f"no readable validation tests in {source.label}")
     episodes = load_episodes(source, where)
     runs = [(folder, record) for folder, record in source.records() if record.recipe == "paper"]
     actors = {record.run_id: record.artifacts[ACTOR_FILE].sha256 for _, record in runs if ACTOR_FILE in record.artifacts}

@@ -18,6 +18,8 @@ from ddrive.store.tables import EPISODES_SCHEMA, TESTS_SCHEMA
 
 log = logging.getLogger("ddrive")
 
+KEYS = ("run_id", "input_type", "cost", "noise", "delta", "seed")
+"""The columns that say which run and configuration a row is of: never empty."""
 FILTERABLE = {"input_type": str, "cost": str, "noise": str, "delta": float, "seed": int, "profile": str}
 ALIASES = {"input": "input_type"}
 
@@ -101,6 +103,9 @@ def _scan(tables: list[tuple[Path, pa.Table]], schema: pa.Schema, where: dict[st
     for path, table in tables:
         try:
             columns = [table[f.name].cast(f.type) if f.name in table.column_names else pa.nulls(table.num_rows, f.type) for f in schema]
+            missing = [f.name for f, c in zip(schema, columns, strict=True) if f.name in KEYS and c.null_count]
+            if missing:
+                raise ValueError(f"its column {missing[0]!r} has empty values")
             good.append(pa.Table.from_arrays(columns, schema=schema))
         except (pa.ArrowException, ValueError, TypeError) as error:
             log.warning("%s is not a table of ddrive's (%s); the run is left out of the report", path, str(error).splitlines()[0][:200])

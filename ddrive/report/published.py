@@ -14,7 +14,7 @@ from typing import Any
 
 from ddrive.errors import ConfigError, CorruptArtifactError
 from ddrive.store.files import Store
-from ddrive.store.sources import REPORTS, PackedSource, RunSource, StoreSource, pack, plain_command
+from ddrive.store.sources import REPORTS, PackedSource, RunSource, StoreSource, pack, plain_command, plain_options
 from ddrive.store.untrusted import check_inside
 
 FIRST_PASS = ".first-pass"
@@ -26,8 +26,8 @@ def publish(store: Store, out: Path, report: str, options: dict[str, str], comma
     read as ``out/tables``, and write the report into ``out`` from those tables alone."""
     if report not in REPORTS:
         raise ConfigError(f"--tables publishes one of the reports {', '.join(REPORTS)}, not {report!r}")
-    if not plain_command(command):
-        raise ConfigError("the report's command is not a plain command line")
+    if not plain_command(command) or not plain_options(options):
+        raise ConfigError("--tables writes the report's options and command into its manifest: --out, --focus and --where must be plain text without a backtick")
     out.mkdir(parents=True, exist_ok=True)
     first = check_inside(out, out / FIRST_PASS)
     if first.is_symlink():
@@ -46,7 +46,10 @@ def rebuild(folder: Path, out: Path | None = None) -> dict[str, Any]:
     """The report of ``folder/tables`` written into ``out`` (default ``folder``); its summary."""
     source = PackedSource(folder)
     manifest = source.manifest
-    return _build(manifest["report"], source, out or folder, manifest["options"], rebuild=f"ddrive report --from {manifest['options'].get('folder', 'FOLDER')}")
+    try:
+        return _build(manifest["report"], source, out or folder, manifest["options"], rebuild=f"ddrive report --from {manifest['options'].get('folder', 'FOLDER')}")
+    except ConfigError as error:  # the options are the manifest's, not the user's
+        raise CorruptArtifactError(f"{source.tables_dir / 'manifest.json'} holds options ddrive refuses ({error})") from None
 
 
 def _build(report: str, source: RunSource, out: Path, options: dict[str, str], rebuild: str | None) -> dict[str, Any]:

@@ -53,13 +53,13 @@ def check_folder(folder: Path, store_root: Path) -> str:
 class TensorBoardLog:
     """One event folder per run and one for the population, written at each progress tick."""
 
-    def __init__(self, folder: Path, run_ids: list[str]) -> None:
+    def __init__(self, folder: Path, run_ids: list[str], episodes_before: list[int] | None = None) -> None:
         writer = _summary_writer()
         self.writers = [writer(str(folder / run_id), flush_secs=FLUSH_SECONDS) for run_id in run_ids]
         population = hashlib.sha256("\n".join(run_ids).encode()).hexdigest()[:8]
         self.population = writer(str(folder / f"population-{len(run_ids)}-{population}"), flush_secs=FLUSH_SECONDS) if len(run_ids) > 1 else None
-        self.seen = [0] * len(run_ids)
-        """Each run's episodes already written."""
+        self.seen = list(episodes_before or [0] * len(run_ids))
+        """Each run's episodes already written (a resumed run's from before its checkpoint count as written)."""
 
     def write(self, trainer: Any, steps_per_second: float) -> None:
         """The scalars of ``trainer`` (a ``PopulationTrainer``) at its current step."""

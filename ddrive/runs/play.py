@@ -26,8 +26,8 @@ from ddrive.store.record import RunRecord
 
 FORMATS = (".gif", ".mp4")
 MAX_TESTS = 50
-MAX_FRAMES = 20_000
-"""A bound on the frames of one video (about 1.3 GB of 256 × 256 RGB before encoding)."""
+MAX_FRAMES = 4_000
+"""A bound on the frames of one video: 4,000 drawings of 256 × 256 RGB are 0.8 GB before encoding."""
 TRAIL_EVERY = 10
 """The MCAP path gets a segment every this many steps (50 ms)."""
 
@@ -61,7 +61,7 @@ def play_run(ref: str, store: Store, video: Path, tests: int = 3, starts: np.nda
     from ddrive.learn.policy import ActorPolicy
 
     check_output(video)
-    if not 1 <= tests <= MAX_TESTS:
+    if starts is None and not 1 <= tests <= MAX_TESTS:
         raise ConfigError(f"--tests must be from 1 to {MAX_TESTS}, got {tests}")
     if not (0.1 <= speed <= 100 and 1 <= fps <= 60):
         raise ConfigError(f"--speed must be from 0.1 to 100 and --fps from 1 to 60, got {speed:g} and {fps}")
@@ -94,17 +94,15 @@ def _checked_starts(starts: np.ndarray, params: Any) -> np.ndarray:
 
 
 def _frames(traj: Any, delta: float, params: Any, stride: int) -> list[np.ndarray]:
-    """Every ``stride``-th state of each test (and its last), drawn with the path so far."""
+    """Every ``stride``-th state of each test (and its last), drawn with the path so far; refused
+    before any is drawn if they would be more than MAX_FRAMES."""
     from ddrive.sim.render import draw
 
-    frames = []
-    for i, length in enumerate(traj.lengths):
-        states = traj.states[i, : int(length) + 1]
-        for k in [*range(0, len(states) - 1, stride), len(states) - 1]:
-            frames.append(draw(states[k], states[: k + 1, 1:], delta, params))
-            if len(frames) > MAX_FRAMES:
-                raise ConfigError(f"the video would have more than {MAX_FRAMES:,} frames: raise --speed or lower --tests")
-    return frames
+    picks = [(i, [*range(0, int(length), stride), int(length)]) for i, length in enumerate(traj.lengths)]
+    count = sum(len(ks) for _, ks in picks)
+    if count > MAX_FRAMES:
+        raise ConfigError(f"the video would have {count:,} frames, more than {MAX_FRAMES:,}: raise --speed or play fewer tests")
+    return [draw(traj.states[i, k], traj.states[i, : k + 1, 1:], delta, params) for i, ks in picks for k in ks]
 
 
 def _encode(frames: list[np.ndarray], suffix: str, fps: int) -> bytes:

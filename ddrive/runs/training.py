@@ -276,7 +276,7 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
     if options.tensorboard is not None:
         from ddrive.runs.live import TensorBoardLog
 
-        live = TensorBoardLog(Path(options.tensorboard), [m.config.run_id for m in members])
+        live = TensorBoardLog(Path(options.tensorboard), [m.config.run_id for m in members], [len(rows) for rows in trainer.recorder.rows])
 
     def report(t: PopulationTrainer) -> None:
         if live is not None:

@@ -149,6 +149,9 @@ def trained_actor(folder: Path, record: RunRecord, doing: str) -> tuple[TrainCon
 MAX_TABLE_ROWS = 2_000_000
 """A run's largest table: a suite of 11 scenarios × 100,000 tests."""
 MAX_TABLE_COLUMNS = 200
+MAX_TABLE_CELLS = 64_000_000
+"""Rows × columns: what a table may take once read (≈ 8 bytes a cell), whatever its footer says of
+its encoded size (a column of one repeated value encodes to almost nothing)."""
 MAX_TABLE_BYTES = 1 << 30
 
 
@@ -168,7 +171,7 @@ def table_from_bytes(data: bytes, where: Path, columns: Sequence[str] = (), max_
     try:
         meta = pq.ParquetFile(io.BytesIO(data)).metadata
         unpacked = sum(meta.row_group(i).total_byte_size for i in range(meta.num_row_groups))
-        if meta.num_rows > max_rows or meta.num_columns > MAX_TABLE_COLUMNS or unpacked > MAX_TABLE_BYTES:
+        if meta.num_rows > max_rows or meta.num_columns > MAX_TABLE_COLUMNS or unpacked > MAX_TABLE_BYTES or meta.num_rows * meta.num_columns > MAX_TABLE_CELLS:
             raise CorruptArtifactError(
                 f"{where} holds {meta.num_rows} rows of {meta.num_columns} columns ({unpacked} bytes unpacked), "
                 f"more than a ddrive table ({max_rows} rows, {MAX_TABLE_COLUMNS} columns, {MAX_TABLE_BYTES} bytes); refused"

@@ -200,9 +200,10 @@ def write_steps(
     path = writer.register_channel(topic="/robot/path", message_encoding="json", schema_id=writer.register_schema(
         name="foxglove.SceneUpdate", encoding="jsonschema", data=json.dumps(schemas()["/goal"]).encode())) if trail_every > 0 else None
     last: tuple[float, float, float] | None = None  # the test and point the path was drawn to
+    ends = set(np.flatnonzero(np.r_[np.diff(np.asarray(index)) != 0, True]).tolist()) if path is not None else set()  # each test's last row
     for row, (i, kk, s, theta, x, y, a0, a1, omega, v, r) in enumerate(zip(*columns, strict=True)):
         t = int(round(s * dt * 1e9))
-        if path is not None and (last is None or last[0] != i or int(kk) % trail_every == 0):
+        if path is not None and (last is None or last[0] != i or int(kk) % trail_every == 0 or row in ends):
             add(path, log_time=t, publish_time=t, sequence=row, data=json.dumps(_trail_update(t, int(i), int(kk), last, (x, y))).encode())
             last = (i, x, y)
         stamp = f'{{"sec":{t // 1_000_000_000},"nsec":{t % 1_000_000_000}}}'

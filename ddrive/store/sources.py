@@ -43,10 +43,12 @@ PATHS_TABLE = "paths.parquet"
 MANIFEST = "manifest.json"
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_PACKED_BYTES = 256 << 20
-MAX_PACKED_ROWS = 20_000_000
+MAX_PACKED_ROWS = 1_000_000
+"""A packed table's rows (the largest committed one, the reward study's suite tests, has 320,000)."""
 MAX_RECORD_TEXT = 1 << 20
 _TABLE_NAME = re.compile(r"(train|eval)-[A-Za-z0-9][A-Za-z0-9._+-]{0,99}\.parquet")
-_OPTION_TEXT = re.compile(r"[A-Za-z0-9_.,=+-]{0,200}")
+_OPTION_TEXT = re.compile(r"[A-Za-z0-9_.,=+/-]{0,200}")
+"""An option as the manifest may hold it: a report option or the folder the rebuild command names."""
 
 
 class RunSource(Protocol):
@@ -80,9 +82,13 @@ class StoreSource:
         self.label = str(store.root)
         self.tables_read: set[tuple[str, str]] = set()
         self.paths_read: set[str] = set()
+        self.records_read: set[str] = set()
+        """Every run whose record a report saw: a report may use a record alone (its means)."""
 
     def records(self) -> Iterator[tuple[Path, RunRecord]]:
-        return readable_records(self.store)
+        for folder, record in readable_records(self.store):
+            self.records_read.add(record.run_id)
+            yield folder, record
 
     def record(self, run_id: str) -> tuple[Path, RunRecord]:
         folder = self.store.run_dir(run_id)
@@ -116,7 +122,7 @@ def pack(source: StoreSource, out: Path, report: str, options: dict[str, str], c
 
     if report not in REPORTS:
         raise ValueError(f"unknown report {report!r}")
-    run_ids = sorted({run_id for run_id, _ in source.tables_read} | source.paths_read)
+    run_ids = sorted({run_id for run_id, _ in source.tables_read} | source.paths_read | source.records_read)
     records = {run_id: source.record(run_id) for run_id in run_ids}
     by_kind: dict[str, list[Any]] = {}
     for run_id, relative in sorted(source.tables_read):
@@ -179,9 +185,25 @@ class PackedSource:
         self.tables_dir = folder / "tables"
         self.manifest = read_manifest(self.tables_dir)
         self.label = "tables/"
+        self._check_total_size()
         self._data = {name: self._verified(name) for name in self.manifest["tables"]}  # a damaged pack fails as a whole, before any report
         self._records = self._read_records()
         self._by_kind: dict[str, dict[str, Any]] = {}
+        for name in self._data:  # every table read and split now: a bad one fails the pack, not one run at a time
+            if name != RUNS_TABLE:
+                self._rows_of(name)
+
+    def _check_total_size(self) -> None:
+        """The manifest's tables together within MAX_PACKED_BYTES, before any is read."""
+        total = 0
+        for name in self.manifest["tables"]:
+            path = check_inside(self.folder, self.tables_dir / name)
+            try:
+                total += path.lstat().st_size
+            except FileNotFoundError:
+                raise NotFoundError(f"{path} does not exist") from None
+        if total > MAX_PACKED_BYTES:
+            raise CorruptArtifactError(f"{self.tables_dir} holds {total:,} bytes of tables, more than a pack may ({MAX_PACKED_BYTES:,}); refused")
 
     def _bytes(self, name: str) -> bytes:
         if name not in self._data:
@@ -208,11 +230,21 @@ class PackedSource:
         if table["run_id"].type != pa.string() or table["record"].type != pa.string():
             raise CorruptArtifactError(f"{self.tables_dir / RUNS_TABLE}: run_id and record are not text")
         records: dict[str, RunRecord] = {}
+        from ddrive.errors import ConfigError
+        from ddrive.store.files import check_run_id
+
         for run_id, text in zip(table["run_id"].to_pylist(), table["record"].to_pylist(), strict=True):
+            try:
+                check_run_id(str(run_id))
+            except ConfigError:
+                raise CorruptArtifactError(f"{self.tables_dir / RUNS_TABLE}: {str(run_id)[:80]!r} is not a run id") from None
             where = self.tables_dir / "runs" / str(run_id) / "run.json"  # the record's run id must be this row's
             if not isinstance(text, str) or len(text) > MAX_RECORD_TEXT or run_id in records:
                 raise CorruptArtifactError(f"{self.tables_dir / RUNS_TABLE}: the record of {str(run_id)[:80]!r} is missing, too long or twice")
-            records[run_id] = RunRecord.from_json(parse_json(text.encode(), where), where)
+            record = RunRecord.from_json(parse_json(text.encode(), where), where)
+            if record.run_id != run_id:
+                raise CorruptArtifactError(f"{self.tables_dir / RUNS_TABLE}: the row of {run_id} holds the record of {record.run_id}")
+            records[run_id] = record
         return records
 
     def records(self) -> Iterator[tuple[Path, RunRecord]]:
@@ -287,11 +319,13 @@ def read_manifest(tables: Path) -> dict[str, Any]:
     options, commands, names, read = manifest.get("options"), manifest.get("commands"), manifest.get("tables"), manifest.get("read")
     problems = [
         (manifest.get("report") not in REPORTS, f"report: one of {', '.join(REPORTS)}"),
-        (not isinstance(options, dict) or len(options) > 20 or not all(isinstance(k, str) and isinstance(v, str) and _OPTION_TEXT.fullmatch(k) and _OPTION_TEXT.fullmatch(v) for k, v in options.items()), "options: up to 20 plain texts"),
+        (not plain_options(options), "options: up to 20 plain texts"),
         (not isinstance(commands, list) or len(commands) > 20 or not all(plain_command(c) for c in commands), "commands: up to 20 plain command lines"),
-        (not isinstance(read, dict) or not all(isinstance(n, str) and n in (names or {}) and isinstance(ids, list) and all(isinstance(i, str) for i in ids) for n, ids in read.items()), "read: the runs of each table"),
         (not isinstance(names, dict) or RUNS_TABLE not in names or not all(isinstance(n, str) and (n in (RUNS_TABLE, PATHS_TABLE) or _TABLE_NAME.fullmatch(n)) and isinstance(s, str) and re.fullmatch(r"[0-9a-f]{64}", s) for n, s in names.items()), "tables: each table's name and sha256"),
     ]
+    if isinstance(names, dict):  # only then can "read" name its tables
+        problems.append((not isinstance(read, dict) or len(read) > len(names) or not all(
+            isinstance(n, str) and n in names and isinstance(ids, list) and all(isinstance(i, str) for i in ids) for n, ids in read.items()), "read: the runs of each table"))
     bad = [what for failed, what in problems if failed]
     if bad:
         raise CorruptArtifactError(f"{path} is not a results manifest: {bad[0]}")
@@ -299,6 +333,16 @@ def read_manifest(tables: Path) -> dict[str, Any]:
 
 
 MAX_COMMAND = 500
+
+
+def plain_options(options: Any) -> bool:
+    """A report's options as a manifest may hold them: up to 20 plain texts (the folder the rebuild
+    command names may be any plain command text)."""
+    return isinstance(options, dict) and len(options) <= 20 and all(
+        isinstance(k, str) and isinstance(v, str) and _OPTION_TEXT.fullmatch(k) and (plain_command(v) if k == "folder" else _OPTION_TEXT.fullmatch(v))
+        for k, v in options.items()
+    )
+
 
 
 def plain_command(command: Any) -> bool:
