@@ -71,3 +71,64 @@ def test_a_sweep_writes_each_run_and_its_population(tmp_path):
 def test_tensorboard_never_writes_into_the_runs(tmp_path):
     done = runner.invoke(app, ["train", "--steps", "10", "--store", str(tmp_path), "--tensorboard", str(tmp_path / "runs" / "x")])
     assert done.exit_code == 2 and "inside the store's runs/ folder" in done.output
+
+
+def test_live_serves_foxglove_a_client_on_the_loopback_address(tmp_path):
+    """``ddrive train --live``: a WebSocket client on 127.0.0.1 speaking Foxglove's protocol sees
+    the channels advertised, subscribes, and receives the learning curve and the robot's pose; the
+    test stops by itself (a deadline, and the training process is terminated)."""
+    import socket
+    import struct
+    import subprocess
+    import sys
+    import time
+
+    pytest.importorskip("foxglove", reason="--live needs the Foxglove SDK: pip install 'ddrive[live]' (.ci/run installs it)")
+    client = pytest.importorskip("websockets.sync.client", reason="the test's client needs the websockets package (a dependency of the live extra)")
+    import jsonschema
+
+    from ddrive.runs.live import LEARNING_SCHEMA
+    from ddrive.store import mcap_log
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    command = [sys.executable, "-c", "from ddrive.cli import main; main()", "train", "--steps", "40000", "--store", str(tmp_path), "--live", "--live-port", str(port)]
+    training = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 90
+    try:
+        while True:
+            try:
+                ws = client.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
+                break
+            except OSError:
+                assert time.monotonic() < deadline and training.poll() is None, "the server never came up"
+                time.sleep(0.3)
+        with ws:
+            channels: dict[str, dict] = {}
+            while set(channels) < {"/ddrive/learning", "/tf", "/goal", "/robot/footprint"}:
+                message = ws.recv(timeout=max(1.0, deadline - time.monotonic()))
+                if isinstance(message, str) and json.loads(message).get("op") == "advertise":
+                    channels |= {c["topic"]: c for c in json.loads(message)["channels"]}
+            assert channels["/tf"]["schemaName"] == "foxglove.FrameTransform"
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels["/ddrive/learning"]["id"]}, {"id": 2, "channelId": channels["/tf"]["id"]}]}))
+            received: dict[int, dict] = {}
+            while len(received) < 2:
+                message = ws.recv(timeout=max(1.0, deadline - time.monotonic()))
+                if isinstance(message, bytes) and message[0] == 1:  # message data: opcode, subscription, log time, payload
+                    _, subscription, log_time = struct.unpack("<BIQ", message[:13])
+                    received[subscription] = json.loads(message[13:]) | {"_log_time": log_time}
+    finally:
+        training.terminate()
+        training.wait(timeout=30)
+    learning, pose = received[1], received[2]
+    jsonschema.validate({k: v for k, v in learning.items() if not k.startswith("_")}, LEARNING_SCHEMA)
+    assert learning["step"] % 250 == 0 and learning["runs"] == 1 and learning["q_mean"] == pytest.approx(-learning["actor_loss"])
+    assert learning["_log_time"] == learning["step"] * 5_000_000  # simulated time: 5 ms a transition
+    jsonschema.validate({k: v for k, v in pose.items() if not k.startswith("_")}, mcap_log.schemas()["/tf"])
+    assert pose["parent_frame_id"] == "odom" and pose["child_frame_id"] == "base_link"
+
+
+def test_live_refuses_a_port_out_of_range(tmp_path):
+    done = runner.invoke(app, ["train", "--steps", "10", "--store", str(tmp_path), "--live", "--live-port", "70000"])
+    assert done.exit_code == 2 and "--live-port must be from 1 to 65535" in done.output

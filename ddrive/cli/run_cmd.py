@@ -43,12 +43,14 @@ def train(
     log_every: Annotated[int, typer.Option(help="Log every k-th training episode, step by step, to train/episodes.mcap (k from 1 to 2**63−1).", rich_help_panel=OUTPUT_PANEL)] = 10,
     log_all: Annotated[bool, typer.Option("--log-all", help="Log every training episode to MCAP (same as --log-every 1).", rich_help_panel=OUTPUT_PANEL)] = False,
     tensorboard: TensorBoardOption = None,
+    live: Annotated[bool, typer.Option("--live", help="Serve the training live to Foxglove (Open connection → ws://127.0.0.1:PORT): the robot, its goal and the learning curve at every 250 transitions. Needs pip install 'ddrive[live]'.", rich_help_panel=OUTPUT_PANEL)] = False,
+    live_port: Annotated[int, typer.Option(help="The port of --live's server on 127.0.0.1, from 1 to 65535 (Foxglove's default 8765).", rich_help_panel=OUTPUT_PANEL)] = 8765,
     json_output: JsonOption = False,
     *,
     switches: dict[str, Any],
 ) -> None:
     """Train one DDPG run into the store, resuming it if it was interrupted."""
-    from ddrive.cli.common import options_named, training_progress
+    from ddrive.cli.common import check_int, options_named, stderr_console, training_progress
     from ddrive.learn.config import TrainConfig
     from ddrive.learn.recipes import recipe_cost, recipe_fields
     from ddrive.pipeline import TrainOptions
@@ -64,7 +66,11 @@ def train(
             profile=profile, spawn=spawn, timeout_terminal=timeout_terminal, **(recipe_fields(recipe) | switches),
         )
     check_logged_steps(config.steps, log_every)
-    options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every, tensorboard=live_folder(tensorboard, store))
+    if live:
+        check_int("--live-port", live_port, 1, 65535)
+    options = TrainOptions(checkpoint_every=checkpoint_every, log_every=log_every, tensorboard=live_folder(tensorboard, store), live_port=live_port if live else None)
+    if live:
+        stderr_console.print(f"Serving the training to Foxglove at ws://127.0.0.1:{live_port} (Open connection in Foxglove)", markup=False)
     with training_progress() as on_progress:
         result = train_run(config, Store(store), options, on_progress)
     _report_training(result, json_output)

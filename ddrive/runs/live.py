@@ -87,3 +87,82 @@ class TensorBoardLog:
     def close(self) -> None:
         for writer in [*self.writers, *([self.population] if self.population is not None else [])]:
             writer.close()
+
+
+LEARNING_SCHEMA = {
+    "title": "ddrive.Learning",
+    "description": "A population's training at one progress tick: the means over its runs (ddrive.runs.live).",
+    "type": "object",
+    "properties": {
+        "step": {"type": "integer", "description": "Training transition"},
+        "runs": {"type": "integer", "description": "Runs of the population"},
+        "episode_return": {"type": ["number", "null"], "description": "Mean return of the episodes that ended since the last tick"},
+        "success": {"type": ["number", "null"], "description": "Fraction of those episodes that ended in Q_s"},
+        "critic_loss": {"type": "number"}, "actor_loss": {"type": "number"}, "q_mean": {"type": "number", "description": "−actor loss"},
+        "sigma": {"type": "number", "description": "Exploration σ, mean over the action's components"},
+        "steps_per_second": {"type": "number"},
+    },
+}
+
+
+class FoxgloveLive:
+    """A Foxglove WebSocket server (the ``foxglove-sdk`` package, ``pip install 'ddrive[live]'``)
+    on 127.0.0.1 that shows the first run's robot (``/tf``: odom → base_link; ``/goal`` and
+    ``/robot/footprint`` as in ddrive's MCAP logs) and the population's learning curve
+    (``/ddrive/learning``) at every progress tick. Open it in Foxglove with "Open connection"."""
+
+    def __init__(self, port: int, run_ids: list[str], delta: float, params: Any, episodes_before: list[int] | None = None) -> None:
+        try:
+            import foxglove
+        except ImportError:
+            raise ConfigError("--live needs the Foxglove SDK: pip install 'ddrive[live]'") from None
+        import json
+
+        from ddrive.store import mcap_log
+
+        self.context = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(name="ddrive", host="127.0.0.1", port=port, context=self.context)
+        except Exception as error:  # noqa: BLE001 - the SDK reports a taken port in its own way
+            raise ConfigError(f"--live cannot listen on 127.0.0.1:{port} ({error})") from None
+        schemas = mcap_log.schemas()
+
+        def channel(topic: str, name: str, schema: dict) -> Any:
+            return foxglove.Channel(topic, schema=foxglove.Schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode()), message_encoding="json", context=self.context)
+
+        self.tf = channel("/tf", "foxglove.FrameTransform", schemas["/tf"])
+        self.scenes = {"/goal": channel("/goal", "foxglove.SceneUpdate", schemas["/goal"]), "/robot/footprint": channel("/robot/footprint", "foxglove.SceneUpdate", schemas["/goal"])}
+        self.learning = channel("/ddrive/learning", "ddrive.Learning", LEARNING_SCHEMA)
+        self.goal = mcap_log.goal_scene(delta, params.x_max, params.y_max)
+        self.footprint = mcap_log.footprint_scene(params.half_track, params.wheel_radius)
+        self.dt = params.dt
+        self.metrics = TensorBoardLog.__new__(TensorBoardLog)  # only its episode bookkeeping
+        self.metrics.seen = list(episodes_before or [0] * len(run_ids))
+        self.port = int(self.server.port)
+
+    def write(self, trainer: Any, steps_per_second: float) -> None:
+        import math
+
+        step = int(trainer.step)
+        stamp_ns = int(round(step * self.dt * 1e9))
+        stamp = {"sec": stamp_ns // 1_000_000_000, "nsec": stamp_ns % 1_000_000_000}
+        theta, x, y = (float(v) for v in trainer.env.state[0])
+        self.tf.log({"timestamp": stamp, "parent_frame_id": "odom", "child_frame_id": "base_link",
+                     "translation": {"x": x, "y": y, "z": 0.0}, "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(theta / 2), "w": math.cos(theta / 2)}}, log_time=stamp_ns)
+        self.scenes["/goal"].log(self.goal, log_time=stamp_ns)
+        self.scenes["/robot/footprint"].log(self.footprint, log_time=stamp_ns)
+        critic, actor = (np.asarray(loss.detach().numpy(), dtype=float) for loss in trainer.last_losses)
+        noise = trainer.noise
+        sigma = annealed_sigma(noise.sigma, noise.anneal_steps, step, noise.floor).mean(axis=1)
+        new = []
+        for m, rows in enumerate(trainer.recorder.rows):
+            new += rows[self.metrics.seen[m] :]
+            self.metrics.seen[m] = len(rows)
+        self.learning.log({
+            "step": step, "runs": len(trainer.recorder.rows), "episode_return": float(np.mean([r[3] for r in new])) if new else None,
+            "success": float(np.mean([r[8] for r in new])) if new else None, "critic_loss": float(critic.mean()), "actor_loss": float(actor.mean()),
+            "q_mean": float(-actor.mean()), "sigma": float(sigma.mean()), "steps_per_second": float(steps_per_second),
+        }, log_time=stamp_ns)
+
+    def close(self) -> None:
+        self.server.stop()

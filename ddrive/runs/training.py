@@ -16,7 +16,7 @@ import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -61,6 +61,8 @@ class TrainOptions:
     """torch threads; None leaves torch's default."""
     tensorboard: str | None = None
     """A folder for live TensorBoard scalars (``ddrive.runs.live``); None writes none."""
+    live_port: int | None = None
+    """Serve the training live to Foxglove on 127.0.0.1 at this port (``ddrive.runs.live.FoxgloveLive``); None: no server."""
 
     def __post_init__(self) -> None:
         if self.checkpoint_every < 1:
@@ -272,15 +274,12 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
     started, start_step = time.perf_counter(), trainer.step
     total = trainer.total_steps
 
-    live = None
-    if options.tensorboard is not None:
-        from ddrive.runs.live import TensorBoardLog
-
-        live = TensorBoardLog(Path(options.tensorboard), [m.config.run_id for m in members], [len(rows) for rows in trainer.recorder.rows])
+    watchers = _watchers(members, options, [len(rows) for rows in trainer.recorder.rows])
+    live = bool(watchers)
 
     def report(t: PopulationTrainer) -> None:
-        if live is not None:
-            live.write(t, (t.step - start_step) / max(time.perf_counter() - started, 1e-9))
+        for watcher in watchers:
+            watcher.write(t, (t.step - start_step) / max(time.perf_counter() - started, 1e-9))
         if on_progress is None:
             return
         elapsed = max(time.perf_counter() - started, 1e-9)
@@ -297,8 +296,8 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
                 if trainer.failed[i] is None:
                     _write_checkpoint(member, trainer.step, state)
     finally:
-        if live is not None:
-            live.close()
+        for watcher in watchers:
+            watcher.close()
     step_tables = trainer.recorder.step_tables()
     for i, member in enumerate(members):
         reason = trainer.failed[i]
@@ -306,6 +305,21 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
             _fail(member, reason)
         else:
             _finish(member, trainer, i, step_tables[i])
+
+
+def _watchers(members: list[_Member], options: TrainOptions, episodes_before: list[int]) -> list[Any]:
+    """What watches the population train: TensorBoard scalars, a Foxglove server (``ddrive.runs.live``)."""
+    watchers: list[Any] = []
+    if options.tensorboard is not None:
+        from ddrive.runs.live import TensorBoardLog
+
+        watchers.append(TensorBoardLog(Path(options.tensorboard), [m.config.run_id for m in members], episodes_before))
+    if options.live_port is not None:
+        from ddrive.runs.live import FoxgloveLive
+
+        first = members[0].config
+        watchers.append(FoxgloveLive(options.live_port, [m.config.run_id for m in members], first.delta, first.robot, episodes_before))
+    return watchers
 
 
 def _add_train_seconds(member: _Member) -> float:
