@@ -130,9 +130,9 @@ def live_folder(tensorboard: Path | None, store: Path) -> str | None:
     """``--tensorboard``'s folder, checked (``ddrive.runs.live.check_folder``), or None."""
     if tensorboard is None:
         return None
-    from ddrive.runs.live import _summary_writer, check_folder
+    from ddrive.runs.live import check_folder, summary_writer
 
-    _summary_writer()  # TensorBoard is installed, before any run trains
+    summary_writer()  # TensorBoard is installed, before any run trains
     return check_folder(tensorboard, store)
 
 

@@ -31,7 +31,7 @@ FLUSH_SECONDS = 10
 """Event files are flushed this often, so that TensorBoard sees a run while it trains."""
 
 
-def _summary_writer() -> Any:
+def summary_writer() -> Any:
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
@@ -54,7 +54,7 @@ class TensorBoardLog:
     """One event folder per run and one for the population, written at each progress tick."""
 
     def __init__(self, folder: Path, run_ids: list[str], episodes_before: list[int] | None = None) -> None:
-        writer = _summary_writer()
+        writer = summary_writer()
         self.writers = [writer(str(folder / run_id), flush_secs=FLUSH_SECONDS) for run_id in run_ids]
         population = hashlib.sha256("\n".join(run_ids).encode()).hexdigest()[:8]
         self.population = writer(str(folder / f"population-{len(run_ids)}-{population}"), flush_secs=FLUSH_SECONDS) if len(run_ids) > 1 else None
