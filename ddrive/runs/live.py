@@ -136,8 +136,8 @@ class FoxgloveLive:
         self.goal = mcap_log.goal_scene(delta, params.x_max, params.y_max)
         self.footprint = mcap_log.footprint_scene(params.half_track, params.wheel_radius)
         self.dt = params.dt
-        self.metrics = TensorBoardLog.__new__(TensorBoardLog)  # only its episode bookkeeping
-        self.metrics.seen = list(episodes_before or [0] * len(run_ids))
+        self.seen = list(episodes_before or [0] * len(run_ids))
+        """Each run's episodes already shown (a resumed run's from before its checkpoint count as shown)."""
         self.port = int(self.server.port)
 
     def write(self, trainer: Any, steps_per_second: float) -> None:
@@ -156,8 +156,8 @@ class FoxgloveLive:
         sigma = annealed_sigma(noise.sigma, noise.anneal_steps, step, noise.floor).mean(axis=1)
         new = []
         for m, rows in enumerate(trainer.recorder.rows):
-            new += rows[self.metrics.seen[m] :]
-            self.metrics.seen[m] = len(rows)
+            new += rows[self.seen[m] :]
+            self.seen[m] = len(rows)
         self.learning.log({
             "step": step, "runs": len(trainer.recorder.rows), "episode_return": float(np.mean([r[3] for r in new])) if new else None,
             "success": float(np.mean([r[8] for r in new])) if new else None, "critic_loss": float(critic.mean()), "actor_loss": float(actor.mean()),
