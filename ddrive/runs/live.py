@@ -50,6 +50,19 @@ def check_folder(folder: Path, store_root: Path) -> str:
     return str(absolute)
 
 
+def tick(trainer: Any, seen: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[list[tuple]]]:
+    """Each run's critic and actor loss, its σ now (the mean over the action's components) and the
+    episodes that ended since ``seen`` (updated in place): what both watchers show at a tick."""
+    critic, actor = (np.asarray(loss.detach().numpy(), dtype=float) for loss in trainer.last_losses)
+    noise = trainer.noise
+    sigma = annealed_sigma(noise.sigma, noise.anneal_steps, int(trainer.step), noise.floor).mean(axis=1)
+    new = []
+    for m, rows in enumerate(trainer.recorder.rows):
+        new.append(rows[seen[m] :])
+        seen[m] = len(rows)
+    return critic, actor, sigma, new
+
+
 class TensorBoardLog:
     """One event folder per run and one for the population, written at each progress tick."""
 
@@ -64,14 +77,11 @@ class TensorBoardLog:
     def write(self, trainer: Any, steps_per_second: float) -> None:
         """The scalars of ``trainer`` (a ``PopulationTrainer``) at its current step."""
         step = int(trainer.step)
-        critic, actor = (np.asarray(loss.detach().numpy(), dtype=float) for loss in trainer.last_losses)
-        noise = trainer.noise
-        sigma = annealed_sigma(noise.sigma, noise.anneal_steps, step, noise.floor).mean(axis=1)
+        critic, actor, sigma, ended = tick(trainer, self.seen)
         rows = []
         for m, writer in enumerate(self.writers):
             scalars = {"loss/critic": critic[m], "loss/actor": actor[m], "q/mean": -actor[m], "noise/sigma": sigma[m]}
-            new = trainer.recorder.rows[m][self.seen[m] :]
-            self.seen[m] += len(new)
+            new = ended[m]
             if new:
                 scalars |= {"train/episode_return": np.mean([r[3] for r in new]), "train/success": np.mean([r[8] for r in new]), "train/episode_length": np.mean([r[2] for r in new])}
             for name, value in scalars.items():
@@ -151,13 +161,8 @@ class FoxgloveLive:
                      "translation": {"x": x, "y": y, "z": 0.0}, "rotation": {"x": 0.0, "y": 0.0, "z": math.sin(theta / 2), "w": math.cos(theta / 2)}}, log_time=stamp_ns)
         self.scenes["/goal"].log(self.goal, log_time=stamp_ns)
         self.scenes["/robot/footprint"].log(self.footprint, log_time=stamp_ns)
-        critic, actor = (np.asarray(loss.detach().numpy(), dtype=float) for loss in trainer.last_losses)
-        noise = trainer.noise
-        sigma = annealed_sigma(noise.sigma, noise.anneal_steps, step, noise.floor).mean(axis=1)
-        new = []
-        for m, rows in enumerate(trainer.recorder.rows):
-            new += rows[self.seen[m] :]
-            self.seen[m] = len(rows)
+        critic, actor, sigma, ended = tick(trainer, self.seen)
+        new = [row for rows in ended for row in rows]
         self.learning.log({
             "step": step, "runs": len(trainer.recorder.rows), "episode_return": float(np.mean([r[3] for r in new])) if new else None,
             "success": float(np.mean([r[8] for r in new])) if new else None, "critic_loss": float(critic.mean()), "actor_loss": float(actor.mean()),
