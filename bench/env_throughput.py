@@ -13,8 +13,8 @@ import time
 import gymnasium as gym
 import numpy as np
 
+from ddrive.integrations.gym_env import DiffDriveEnv
 from ddrive.sim.env import BatchedDiffDrive, RobotSpec
-from ddrive.sim.gym_env import DiffDriveEnv
 
 
 def best_rate(step, n_robots: int, seconds: float) -> float:

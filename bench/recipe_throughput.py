@@ -68,7 +68,7 @@ def sb3_worker(steps: int, seed: int, queue) -> None:
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
 
-    from ddrive.sim.gym_env import DiffDriveEnv
+    from ddrive.integrations.gym_env import DiffDriveEnv
 
     class HeldActions(gym.Wrapper):
         """Frame skip: each action held for ``repeat`` steps of ΔT or until the episode ends, rewards summed."""

@@ -18,10 +18,10 @@ import time
 import numpy as np
 import torch
 
+from ddrive.integrations.gym_env import DiffDriveEnv
 from ddrive.learn.config import TrainConfig
 from ddrive.learn.trainer import PopulationTrainer
 from ddrive.sim.env import BatchedDiffDrive
-from ddrive.sim.gym_env import DiffDriveEnv
 
 
 def ddrive_rate(steps: int, engine: str = "torch") -> float:

@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 def _register_gymnasium_env() -> None:
     # gymnasium is a dependency, but the core stays importable without it
     with contextlib.suppress(ImportError):
-        import ddrive.sim.gym_env  # noqa: F401  (registers on import)
+        import ddrive.integrations.gym_env  # noqa: F401  (registers on import)
 
 
 _register_gymnasium_env()

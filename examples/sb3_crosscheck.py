@@ -49,7 +49,7 @@ def train_sb3(cost: str, seed: int, steps: int, out: str, queue) -> None:
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import ActionNoise
 
-    from ddrive.sim.gym_env import DiffDriveEnv
+    from ddrive.integrations.gym_env import DiffDriveEnv
 
     class AnnealedGaussian(ActionNoise):
         """σ·max(0, 1 − n/800) Gaussian noise, n the calls so far (one per environment step)."""

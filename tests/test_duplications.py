@@ -14,12 +14,12 @@ import pytest
 
 import ddrive
 from ddrive.errors import BusyError, ConfigError
+from ddrive.integrations.gym_env import ENV_ID, DiffDriveEnv
+from ddrive.integrations.gym_vector import DiffDriveVectorEnv
 from ddrive.learn.config import ADDED_FROM, FIELD_DEFAULTS, PAPER_DEFAULTS, TrainConfig
 from ddrive.learn.recipes import RECOMMENDED, RECOMMENDED_COST, recipe_fields
 from ddrive.sim.demo import constant_action_rollout
 from ddrive.sim.env import RobotSpec
-from ddrive.sim.gym_env import ENV_ID, DiffDriveEnv
-from ddrive.sim.gym_vector import DiffDriveVectorEnv
 from ddrive.sim.model import DEFAULT_PARAMS, TURTLEBOT3_BURGER, DiffDriveParams
 from ddrive.sim.robot_options import RobotOptions
 from ddrive.store.files import lock_runs, run_lock
@@ -31,6 +31,7 @@ PAPER_DEFAULTS_BEFORE = {
     "twin_critics": False, "policy_delay": 1, "target_noise": 0.0, "target_noise_clip": 0.5, "engine": "torch",
     "robot_preset": "paper", "obs_noise_xy": 0.0, "obs_noise_theta": 0.0, "latency_min": 0.0, "latency_max": 0.0, "last_actions": 0,
     "wheel_radius_spread": 0.0, "half_track_spread": 0.0, "spawn_radius_min": None, "spawn_radius_max": None,
+    "eval_every": 0, "eval_tests": 100,
 }
 """The dict ddrive.learn.config kept by hand until issue 27 (commit e36c579), copied here whole."""
 

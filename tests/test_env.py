@@ -9,8 +9,8 @@ from gymnasium.utils.env_checker import check_env
 
 import ddrive  # noqa: F401  (registers the environment)
 from ddrive.errors import ConfigError
+from ddrive.integrations.gym_env import ENV_ID, DiffDriveEnv
 from ddrive.sim.env import BatchedDiffDrive, RobotSpec
-from ddrive.sim.gym_env import ENV_ID, DiffDriveEnv
 
 MIXED_SPECS = [
     RobotSpec("U", "c1", 0.8, "bounded"),

@@ -12,7 +12,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import ddrive  # noqa: F401  (registers the environment)
-from ddrive.sim.gym_env import ENV_ID, DiffDriveEnv
+from ddrive.integrations.gym_env import ENV_ID, DiffDriveEnv
 from ddrive.sim.render import RENDER_SIZE
 
 
@@ -46,9 +46,9 @@ def test_render_modes_and_the_frame_shows_the_robot_where_it_is():
         DiffDriveEnv(render_mode="human")
 
 
-def test_the_registered_time_limit_and_a_bounded_observation_space_that_holds_every_observation():
+def test_the_environments_own_time_limit_and_a_bounded_observation_space_that_holds_every_observation():
     env = gym.make(ENV_ID, input_type="Omega")
-    assert env.spec.max_episode_steps == 800
+    assert env.spec.max_episode_steps is None  # the environment truncates itself, at its robot's episode length
     space = env.observation_space
     assert np.all(np.isfinite(space.high)) and space.high[1] == pytest.approx(2.505, abs=1e-6) and space.high[0] == np.float32(math.pi)
     gen = np.random.default_rng(0)

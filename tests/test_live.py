@@ -132,3 +132,16 @@ def test_live_serves_foxglove_a_client_on_the_loopback_address(tmp_path):
 def test_live_refuses_a_port_out_of_range(tmp_path):
     done = runner.invoke(app, ["train", "--steps", "10", "--store", str(tmp_path), "--live", "--live-port", "70000"])
     assert done.exit_code == 2 and "--live-port must be from 1 to 65535" in done.output
+
+
+def test_the_evaluation_during_training_goes_to_tensorboard_as_sb3s_eval_scalars(tmp_path):
+    args = ["train", "--steps", str(STEPS), "--seed", "6", "--eval-every", "500", "--eval-tests", "12", "--json"]
+    result = runner.invoke(app, [*args, "--store", str(tmp_path / "store"), "--tensorboard", str(tmp_path / "tb")])
+    assert result.exit_code == 0, result.output
+    run_id = json.loads(result.stdout)["run_id"]
+    scalars = _scalars(tmp_path / "tb" / run_id)
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "store" / "runs" / run_id / "train" / "evaluations.parquet").to_pylist()
+    assert [s for s, _ in scalars["eval/success_rate"]] == [row["step"] for row in table] == [500, 1000, 1200]
+    assert [v for _, v in scalars["eval/mean_J_xy"]] == pytest.approx([np.float32(row["mean_J_xy"]) for row in table])

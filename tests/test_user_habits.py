@@ -106,7 +106,7 @@ def test_a_store_without_the_papers_focus_still_gets_fig5_to_7_and_a_missing_foc
 def test_the_vector_env_renders_and_its_info_says_is_success():
     import gymnasium as gym
 
-    import ddrive.sim.gym_env  # noqa: F401 - registers the environment
+    import ddrive.integrations.gym_env  # noqa: F401 - registers the environment
 
     envs = gym.make_vec("ddrive/DiffDrive-v0", num_envs=3, render_mode="rgb_array")
     envs.reset(seed=4, options={"state": np.array([[0.0, 0.01, 0.0], [0.0, 1.0, 0.0], [0.0, -0.5, 0.5]])})

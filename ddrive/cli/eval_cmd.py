@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from enum import Enum
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -15,23 +16,25 @@ from ddrive.sim.model import InputType
 Controller = Enum("Controller", {name: name for name in CONTROLLERS}, type=str)  # type: ignore[misc]
 SUITE_PANEL = "Scenario suites"
 CONTROLLER_PANEL = "A reference controller instead of runs"
+MODEL_PANEL = "An exported model instead of runs"
 
 
 def evaluate(
-    runs: Annotated[list[str] | None, typer.Argument(help="Run ids, run folders, or 'latest' (the most recently updated run of the store).", metavar="RUN...", show_default=False)] = None,
+    runs: Annotated[list[str] | None, typer.Argument(help="Run ids, run folders, or 'latest' (the most recently updated run of the store); RUN:best takes the run's best actor of its evaluation during training (--eval-every), RUN or RUN:last its last.", metavar="RUN...", show_default=False)] = None,
     tests: Annotated[int | None, typer.Option(help="Tests: of the validation (default 10, the paper's start states; at most 1,309, or 349 on the burger: every test's steps go to eval/tests.mcap, built in memory within 1 GiB), or per scenario of a suite (default 1000; at most 32,000, one batched rollout of about 3 GB).", show_default=False)] = None,
     suite: Annotated[str | None, typer.Option(help="Run a scenario suite instead of the validation: robustness (held-out starts, model mismatch, noise, latency) or region (a grid of starts over the world). See docs/evaluation.md.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     scenario: Annotated[list[str] | None, typer.Option(help="Only this scenario of the suite; repeat it for several.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     suite_seed: Annotated[int | None, typer.Option(help="The seed of the suite's start states and noise, from 0 to 2^63 − 1 (default 20261216, the seed the recipes were chosen on). Another seed gives held-out starts; its results are kept beside the default's, as <suite>-seed<N>.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of runs: aicardi (Aicardi et al., 1995).", rich_help_panel=CONTROLLER_PANEL, show_default=False)] = None,
     input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.", rich_help_panel=CONTROLLER_PANEL)] = InputType.U,
-    delta: Annotated[float, typer.Option(help="With --controller: the goal-vicinity factor δ that defines success: 0.8, 1.0 or 1.2.", rich_help_panel=CONTROLLER_PANEL)] = 0.8,
+    delta: Annotated[float, typer.Option(help="With --controller or --model: the goal-vicinity factor δ that defines success: 0.8, 1.0 or 1.2.", rich_help_panel=CONTROLLER_PANEL)] = 0.8,
     robot: Annotated[Robot, typer.Option(help="With --controller: the robot it drives (runs use their own).", rich_help_panel=CONTROLLER_PANEL)] = Robot["paper"],
+    model: Annotated[Path | None, typer.Option(help="Evaluate an exported actor model instead of runs: an ONNX file of ddrive's contract (ddrive export, or another learner's actor written with ddrive.export.onnx_format, as examples/sb3_recommended.py does), run in onnxruntime at its control period with its last actions fed back; what it drives comes from its metadata. Nothing is written.", rich_help_panel=MODEL_PANEL, show_default=False)] = None,
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:
-    """Validate runs (or a reference controller) on the paper's start states, or run a scenario
-    suite: J_xy, J_q, J_qk, J_a, success and escape, with 95 % intervals."""
+    """Validate runs (or a reference controller, or an exported model) on the paper's start
+    states, or run a scenario suite: J_xy, J_q, J_qk, J_a, success and escape, with 95 % intervals."""
     from ddrive.cli.common import options_named, print_json
     from ddrive.errors import ConfigError
     from ddrive.store.files import Store
@@ -41,8 +44,8 @@ def evaluate(
         raise ConfigError("--scenario picks scenarios of a suite: give --suite too")
     if suite_seed is not None and suite is None:
         raise ConfigError("--suite-seed seeds a suite's start states: give --suite too")
-    if controller is not None and runs:
-        raise ConfigError("give either runs or --controller, not both")
+    if sum(bool(x) for x in (runs, controller is not None, model is not None)) > 1:
+        raise ConfigError("give runs, --controller or --model: one of them")
     if suite is not None:
         from ddrive.evaluate.suites import DEFAULT_SUITE_TESTS, SUITE_SEED, check_suite_seed, scenarios
         from ddrive.runs.suite_runs import MAX_BATCH_TESTS, evaluate_controller_suite, evaluate_suite
@@ -53,13 +56,18 @@ def evaluate(
         if n > MAX_BATCH_TESTS:  # one run's tests of a scenario are one batched rollout, in memory
             raise ConfigError(f"--tests of a suite must be at most {MAX_BATCH_TESTS:,} per scenario (one batched rollout, about 3 GB), got {n}")
         with options_named(TESTS_NAME):
-            if controller is not None:
+            if model is not None:
+                from ddrive.export.model_eval import evaluate_model_suite
+
+                suite_result = evaluate_model_suite(model, delta, suite, n, scenario, seed)
+            elif controller is not None:
                 suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario, robot.value, seed)
             else:
                 from ddrive.cli.common import suite_progress
 
+                folders, actors = _resolve(root, runs)
                 with suite_progress() as on_progress:
-                    suite_result = evaluate_suite([root.resolve(r) for r in runs or ["latest"]], root, suite, n, scenario, on_progress, seed)
+                    suite_result = evaluate_suite(folders, root, suite, n, scenario, on_progress, seed, actors)
         if json_output:
             print_json(suite_result.to_dict())
         else:
@@ -69,13 +77,18 @@ def evaluate(
 
     n = 10 if tests is None else tests
     with options_named(TESTS_NAME):  # the tests' bound is each robot's, checked before any test runs
-        if controller is not None:
+        if model is not None:
+            from ddrive.export.model_eval import evaluate_model
+
+            results = [evaluate_model(model, delta, n)]
+        elif controller is not None:
             from ddrive.runs.validation import check_tests, robot_params
 
             check_tests(n, robot_params(robot.value))
             results = [evaluate_controller(controller.value, input_type.value, delta, root, n, robot.value)]
         else:
-            results = [r for r in evaluate_runs([root.resolve(r) for r in runs or ["latest"]], root, n) if r is not None]
+            folders, actors = _resolve(root, runs)
+            results = [r for r in evaluate_runs(folders, root, n, actors=actors) if r is not None]
     if json_output:
         documents = [{"run_id": r.run_id, "path": str(r.path), "tests": r.rows, "means": r.means} for r in results]
         print_json(documents[0] if len(documents) == 1 else {"runs": documents, "pooled": _pooled(results)})
@@ -87,6 +100,14 @@ def evaluate(
 
 
 TESTS_NAME = {"tests": "--tests"}
+
+
+def _resolve(root: Any, runs: list[str] | None) -> tuple[list[Any], list[str]]:
+    """The folders of the runs given (``latest`` if none) and which actor of each (``RUN:best``)."""
+    from ddrive.store.artifacts import split_actor_ref
+
+    refs = [split_actor_ref(r) for r in runs or ["latest"]]
+    return [root.resolve(name) for name, _ in refs], [actor for _, actor in refs]
 
 
 def _pooled(results: list[Any]) -> dict[str, Any]:

@@ -11,9 +11,9 @@ from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
 
 def export(
-    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run).", metavar="RUN", show_default=False)],
+    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run); RUN:best takes its best actor of the evaluation during training (--eval-every).", metavar="RUN", show_default=False)],
     format: Annotated[list[str] | None, typer.Option("--format", "-f", help="onnx (recommended), torchscript, c, or all; repeat it for several. Default: onnx.", metavar="FORMAT", show_default=False)] = None,
-    out: Annotated[Path | None, typer.Option(help="Output folder: new, empty, or an earlier ddrive export, replaced as a whole when every format passes; never '.', a symlink or the store (default: <store>/exports/<run_id>).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Output folder: new, empty, or an earlier ddrive export, replaced as a whole when every format passes; never '.', a symlink or the store (default: <store>/exports/<run_id>, or <run_id>-best for RUN:best).")] = None,
     store: StoreOption = DEFAULT_STORE,
     json_output: JsonOption = False,
 ) -> None:
@@ -24,13 +24,15 @@ def export(
 
     from ddrive.cli.common import print_json, stderr_console
     from ddrive.export.exporter import export_run
+    from ddrive.store.artifacts import split_actor_ref
     from ddrive.store.files import Store
 
     root = Store(store)
-    folder = root.resolve(run)
-    if run == "latest":
+    name, actor = split_actor_ref(run)
+    folder = root.resolve(name)
+    if name == "latest":
         stderr_console.print(f"latest is run {escape(folder.name)}")
-    result = export_run(str(folder), root, format or ["onnx"], out)
+    result = export_run(f"{folder}:{actor}", root, format or ["onnx"], out)
     if json_output:
         print_json(result.to_dict())
         return

@@ -11,7 +11,7 @@ from ddrive.cli.run_cmd import DEFAULT_STORE, JsonOption, StoreOption
 
 
 def play(
-    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run).", metavar="RUN", show_default=False)],
+    run: Annotated[str, typer.Argument(help="A run id, a run folder, or 'latest' (the most recently updated run); RUN:best takes its best actor of the evaluation during training (--eval-every).", metavar="RUN", show_default=False)],
     out: Annotated[Path, typer.Option(help="The video: .gif (Pillow) or .mp4 (needs pip install 'ddrive[video]'); the MCAP log is written beside it with the suffix .mcap.")] = Path("play.gif"),
     tests: Annotated[int, typer.Option(help="How many of the validation start states to play, from 1 to 50 (ignored with --start).")] = 3,
     start: Annotated[list[str] | None, typer.Option(metavar="THETA,X,Y", help="A start state instead (rad, m, m); repeat it for several.", show_default=False)] = None,

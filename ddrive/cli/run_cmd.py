@@ -124,6 +124,23 @@ def _report_training(result, json_output: bool) -> None:
         stderr_console.print(f"It is validated already: ddrive store show {result.run_id} --store {result.path.parent.parent}")
     else:
         stderr_console.print(f"Validate it with: ddrive eval {result.run_id} --store {result.path.parent.parent}")
+    _report_best(result.path, stderr_console)
+
+
+def _report_best(folder, console) -> None:
+    """The best actor of the evaluation during training, if the run has one."""
+    from ddrive.errors import CorruptArtifactError, NotFoundError
+    from ddrive.store.record import RunRecord
+
+    try:
+        best = RunRecord.read(folder).best
+    except (CorruptArtifactError, NotFoundError):
+        return
+    if best is not None:
+        console.print(
+            f"Its best actor of {best['evaluations']} evaluations on {best['tests']} start states is the one of step {best['step']:,} "
+            f"({best['success_rate']:.0%} parked): {folder.name}:best for eval, export and play.", markup=False,
+        )  # every key read here is one RunRecord.read checks
 
 
 def live_folder(tensorboard: Path | None, store: Path) -> str | None:

@@ -19,7 +19,7 @@ from typing import Annotated, Any
 import typer
 
 from ddrive.errors import ConfigError
-from ddrive.learn.config import ENGINES, FIELD_DEFAULTS, HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX, OBSERVATIONS, STEPS_MAX, TrainConfig, last_actions_bounds
+from ddrive.learn.config import ENGINES, EVAL_TESTS_MAX, FIELD_DEFAULTS, HIDDEN_LAYERS_MAX, HIDDEN_WIDTH_MAX, OBSERVATIONS, STEPS_MAX, TrainConfig, last_actions_bounds
 from ddrive.learn.engines import ENGINES as ENGINE_DECLARATIONS
 from ddrive.learn.recipes import NAMED, RECOMMENDED, RECOMMENDED_COST, SWITCHES
 from ddrive.sim.model import DEFAULT_PARAMS, ROBOT_PRESETS
@@ -27,6 +27,7 @@ from ddrive.sim.model import DEFAULT_PARAMS, ROBOT_PRESETS
 PANEL = "Recipe switches"
 RANDOM_PANEL = "Training-time randomisation"
 ROBOT_PANEL = "The robot"
+EVAL_PANEL = "Evaluation during training"
 
 
 Robot = Enum("Robot", {name: name for name in ROBOT_PRESETS}, type=str)  # type: ignore[misc]
@@ -140,6 +141,13 @@ SWITCH_OPTIONS: tuple[Switch, ...] = (
     Switch("half_track_spread", "Randomise: the same for the half-track, below 1", panel=RANDOM_PANEL),
     Switch("spawn_radius_min", "Randomise: each episode starts at a radius uniform from this (m, at most --spawn-radius-max) …", float, panel=RANDOM_PANEL),
     Switch("spawn_radius_max", f"… to this (m, below the world's half-width, {min(DEFAULT_PARAMS.x_max, DEFAULT_PARAMS.y_max):g} m; with --spawn disk, over the disc of this radius)", float, panel=RANDOM_PANEL),
+    Switch(
+        "eval_every",
+        f"Evaluate the actor every N training steps (and at the last) on a fixed set of start states that neither the validation nor the suites use; "
+        f"keep the best actor beside the last (RUN:best for eval, export and play); 0: never. N at most {STEPS_MAX:,}",
+        panel=EVAL_PANEL,
+    ),
+    Switch("eval_tests", f"The start states of that evaluation, from 1 to {EVAL_TESTS_MAX:,} (needs --eval-every)", panel=EVAL_PANEL),
     Switch("robot_preset", f"The robot: {', '.join(ROBOT_PRESETS)} (wheel radius 0.033 m, wheel separation 0.160 m, |v| <= 0.22 m/s, |ω| <= 2.84 rad/s, episodes of 15 s); part of the run id", Robot, "--robot", panel=ROBOT_PANEL),
 )
 """Every switch, in the order --help lists them."""

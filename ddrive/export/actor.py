@@ -68,6 +68,8 @@ class DeployableActor:
     bounded: bool
     limits: np.ndarray
     """[2] float32: the symmetric action bound (inf for the paper profile)."""
+    best_step: int | None = None
+    """The step of the run's best actor of its evaluation during training, if this is that one (None: its last)."""
 
     @property
     def sincos(self) -> bool:
@@ -101,11 +103,11 @@ class DeployableActor:
         return self.config.robot.dt * self.config.action_repeat
 
     @classmethod
-    def from_arrays(cls, run_id: str, config: TrainConfig, arrays: dict[str, np.ndarray]) -> DeployableActor:
+    def from_arrays(cls, run_id: str, config: TrainConfig, arrays: dict[str, np.ndarray], best_step: int | None = None) -> DeployableActor:
         layout = actor_layout(config)
         weights = [(arrays[f"l{i}.weight"].astype(np.float32), arrays[f"l{i}.bias"].astype(np.float32)) for i in range(layout.n_layers)]
         limits = effective_limits(config.input_type, config.profile, config.robot).astype(np.float32)
-        return cls(run_id, config, weights, config.profile is Profile.BOUNDED, limits)
+        return cls(run_id, config, weights, config.profile is Profile.BOUNDED, limits, best_step)
 
     @property
     def metadata(self) -> dict[str, str]:
@@ -138,6 +140,10 @@ class DeployableActor:
         if self.last_actions:
             extra["last_actions"] = str(self.last_actions)
             extra["input_layout"] = json.dumps(self.input_layout())
+        if c.spawn.value != "circle":
+            extra["spawn"] = c.spawn.value
+        if self.best_step is not None:
+            extra["actor"] = f"best of the evaluation during training, at step {self.best_step}"
         return extra
 
     def contract(self) -> str:
@@ -161,8 +167,9 @@ class DeployableActor:
                 "(the goal is theta = x = y = 0); theta may be any real angle, it is wrapped to [-pi, pi) inside. "
             )
         robot = "" if c.robot_preset == "paper" else f"Trained for the {c.robot_preset} robot. "
+        which = "" if self.best_step is None else f"its best actor of the evaluation during training, at step {self.best_step}; "
         return (
-            f"ddrive actor of run {self.run_id} (recipe {c.recipe}, input type {c.input_type.value}). {robot}"
+            f"ddrive actor of run {self.run_id} ({which}recipe {c.recipe}, input type {c.input_type.value}). {robot}"
             + inputs +
             f"Output 'action': float32 [batch, 2] = [{names}], the physical command; {limits}. "
             f"Call it every {self.control_period:g} s and hold its action until the next call "

@@ -130,27 +130,30 @@ def output_folder(out: Path, store: Store) -> Path:
 
 
 def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None = None) -> ExportResult:
-    """Export a trained run's actor in ``formats`` into ``out`` (default ``<store>/exports/<run_id>``)."""
+    """Export a trained run's actor in ``formats`` into ``out`` (default ``<store>/exports/<run_id>``);
+    ``RUN:best`` exports its best actor of the evaluation during training (default ``<store>/exports/<run_id>-best``)."""
     from ddrive.learn.policy import ActorPolicy
-    from ddrive.store.artifacts import trained_actor
+    from ddrive.store.artifacts import split_actor_ref, trained_actor
     from ddrive.store.inventory import warn_about_damage
     from ddrive.store.record import RunRecord
 
     formats = parse_formats(formats)
-    folder = store.resolve(ref)
+    name, which = split_actor_ref(ref)
+    folder = store.resolve(name)
     record = RunRecord.read(folder)
     try:
         check_run_id(record.run_id)  # it names the default folder and is written into every format
     except ConfigError as error:
         raise CorruptArtifactError(f"{folder / RUN_FILE} is not a valid run record: {error}") from None
-    target = output_folder(Path(out) if out is not None else default_out(store, record.run_id), store)
-    config, arrays = trained_actor(folder, record, "export")
+    config, arrays = trained_actor(folder, record, "export", which)
+    target = output_folder(Path(out) if out is not None else default_out(store, record.run_id + ("" if which == "last" else f"-{which}")), store)
     warn_about_damage(folder, record, "export")
-    actor = DeployableActor.from_arrays(record.run_id, config, arrays)
-    stored_eval = record.eval or {}
+    best_step = int(record.best["step"]) if which == "best" and record.best is not None else None
+    actor = DeployableActor.from_arrays(record.run_id, config, arrays, best_step)
+    stored_eval = (record.eval if which == "last" else (record.best or {}).get("eval")) or {}
     result = ExportResult(record.run_id, target)
     with _staged(target) as staging:
-        verifier = Verifier(actor, ActorPolicy(config, arrays).observe_physical, _validation_tests(record, config))
+        verifier = Verifier(actor, ActorPolicy(config, arrays).observe_physical, _validation_tests(record, config, stored_eval))
         result.summary = verifier.summary() | {"matches_ddrive_eval": verifier.matches_means(stored_eval)}
         for fmt in formats:
             check, written = _WRITERS[fmt](actor, verifier, staging)
@@ -160,12 +163,13 @@ def export_run(ref: str, store: Store, formats: Sequence[str], out: Path | None 
     return result
 
 
-def _validation_tests(record: Any, config: Any) -> int:
-    """The tests the run was validated on, which the closed-loop replay repeats; more than any
-    validation of its robot may hold is a damaged record (CorruptArtifactError)."""
+def _validation_tests(record: Any, config: Any, stored_eval: dict[str, Any]) -> int:
+    """The tests the actor was validated on (``stored_eval``: the last actor's or the best's), which
+    the closed-loop replay repeats; more than any validation of its robot may hold is a damaged
+    record (CorruptArtifactError)."""
     from ddrive.runs.validation import max_tests
 
-    tests = int((record.eval or {}).get("tests", 10))
+    tests = int(stored_eval.get("tests", 10))
     if tests > max_tests(config.robot):
         raise CorruptArtifactError(f"the run record of {record.run_id} claims {tests} validation tests, more than {max_tests(config.robot)} on its robot; refused")
     return tests

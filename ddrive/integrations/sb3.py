@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
-from ddrive.sim.gym_vector import DiffDriveVectorEnv
+from ddrive.integrations.gym_vector import DiffDriveVectorEnv
 
 INFO_KEYS = ("d", "alpha", "in_goal", "is_success")
 """What each robot's info carries: its distance and heading error, whether it is in Q_s, and

@@ -11,6 +11,7 @@ from typing import Any
 from ddrive.errors import ConfigError, choice_error
 from ddrive.learn.engines import ENGINES as ENGINE_DECLARATIONS
 from ddrive.learn.noise import DEFAULT_SIGMA, NoiseKind, NoiseParams
+from ddrive.sim.domain import DomainSpec
 from ddrive.sim.env import RobotSpec
 from ddrive.sim.model import DEFAULT_PARAMS, ROBOT_PRESETS, DiffDriveParams, InputType, Profile, Spawn
 from ddrive.sim.rewards import check_cost, check_delta
@@ -37,6 +38,8 @@ REPLAY_BYTES_MAX = 2**31
 NATIVE_INPUT_MAX = ENGINE_DECLARATIONS["native"].input_max
 """The native kernel's widest layer, its inputs included (``MAXW`` in ``native/ddpg_update.c``):
 the critic's input, the features and the action, must fit in it."""
+EVAL_TESTS_MAX = 1_000
+"""The most start states of the evaluation during training (``eval_tests``)."""
 _OBS_DIM, _ACTION_DIM = 3, 2  # as ddrive.learn.replay (imported by it, so not imported here)
 _FEATURES = {"raw": _OBS_DIM, "sincos": _OBS_DIM + 1}
 
@@ -166,6 +169,12 @@ class TrainConfig:
     """Each episode starts at a radius uniform in [spawn_radius_min, spawn_radius_max] (m) on
     the start circle, or over the disc of radius spawn_radius_max; None: the robot's spawn radius."""
     spawn_radius_max: float | None = None
+    # Evaluation during training (ddrive.evaluate.periodic): it reads the actor, never a training stream.
+    eval_every: int = 0
+    """Evaluate the actor every this many training steps (and at the last one) on a fixed set of
+    ``eval_tests`` start states, keeping the best actor beside the last (0: never, the paper's)."""
+    eval_tests: int = 100
+    """The start states of that evaluation: drawn once from their own seed, the same at every evaluation."""
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731
@@ -232,6 +241,10 @@ class TrainConfig:
             if not sizes or min(sizes) < 1:
                 raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {sizes!r}")
         self._validate_randomisation()
+        _int_within("eval_every", self.eval_every, 0, STEPS_MAX, " (10**9, the most steps of a run)")
+        _int_within("eval_tests", self.eval_tests, 1, EVAL_TESTS_MAX, " (one batched rollout of every member's tests)")
+        if not self.eval_every and self.eval_tests != FIELD_DEFAULTS["eval_tests"]:
+            raise ConfigError("eval_tests sets the evaluation during training: give eval_every too")
         refusal = ENGINE_DECLARATIONS[self.engine].refusal(self)
         if refusal:
             raise ConfigError(refusal)
@@ -337,6 +350,12 @@ class TrainConfig:
             self.actor_lr, self.critic_lr, self.adam_epsilon, self.robot, self.action_repeat, self.observation,
             self.twin_critics, self.policy_delay, self.engine, self.last_actions,
         )
+
+
+def domain_spec(config: TrainConfig) -> DomainSpec:
+    """How a config's training episodes randomise its robot (``ddrive.sim.domain``)."""
+    radii = None if config.spawn_radius_max is None else (float(config.spawn_radius_min or 0.0), float(config.spawn_radius_max))
+    return DomainSpec(config.latency_steps, config.wheel_radius_spread, config.half_track_spread, radii)
 
 
 def _json_value(value: Any) -> Any:

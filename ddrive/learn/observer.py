@@ -19,10 +19,11 @@ import numpy as np
 
 from ddrive import rng
 from ddrive.learn.config import TrainConfig
-from ddrive.learn.replay import ACTION_DIM
 from ddrive.sim.perturbations import OBS_NOISE_STREAM, ObservationNoise, observed
 
 __all__ = ["OBS_NOISE_STREAM", "Observer"]
+
+ACTION_DIM = 2  # as ddrive.learn.replay, which needs torch; the observer does not
 
 
 class Observer:

@@ -22,7 +22,7 @@ import torch
 
 from ddrive import rng
 from ddrive.errors import ConfigError
-from ddrive.learn.config import TrainConfig
+from ddrive.learn.config import TrainConfig, domain_spec
 from ddrive.learn.engines import ENGINES
 from ddrive.learn.networks import forward
 from ddrive.learn.noise import BatchedNoise
@@ -32,7 +32,6 @@ from ddrive.learn.policy import ActorHead, actor_layout, critic_layout, feature_
 from ddrive.learn.recorder import EpisodeRecorder
 from ddrive.learn.replay import ACTION_DIM, ReplayMemory
 from ddrive.learn.update import Networks, UpdateSettings
-from ddrive.sim.domain import DomainSpec
 from ddrive.sim.env import BatchedDiffDrive
 
 CHECKPOINT_FORMAT = 1
@@ -284,8 +283,3 @@ class PopulationTrainer:
             self.observer.last = np.stack([s["last_actions"].numpy() for s in states])
         self.step = states[0]["step"]
 
-
-def domain_spec(config: TrainConfig) -> DomainSpec:
-    """How a config's training episodes randomise its robot (``ddrive.sim.domain``)."""
-    radii = None if config.spawn_radius_max is None else (float(config.spawn_radius_min or 0.0), float(config.spawn_radius_max))
-    return DomainSpec(config.latency_steps, config.wheel_radius_spread, config.half_track_spread, radii)

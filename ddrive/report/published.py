@@ -28,17 +28,22 @@ def publish(store: Store, out: Path, report: str, options: dict[str, str], comma
         raise ConfigError(f"--tables publishes one of the reports {', '.join(REPORTS)}, not {report!r}")
     if not plain_command(command) or not plain_options(options):
         raise ConfigError("--tables writes the report's options and command into its manifest: --out, --focus and --where must be plain text without a backtick")
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     first = check_inside(out, out / FIRST_PASS)
     if first.is_symlink():
         raise CorruptArtifactError(f"{first} is a symbolic link; ddrive never writes through one")
     source = StoreSource(store)
+    packed = False
     try:
         _build(report, source, first, options, rebuild=None)
         pack(source, out, report, options, [command])
+        packed = True
     finally:
         if first.is_dir() and not first.is_symlink():
             shutil.rmtree(first)
+        if not packed and created and out.is_dir() and not any(out.iterdir()):  # a refused report leaves nothing behind
+            out.rmdir()
     return rebuild(out)
 
 

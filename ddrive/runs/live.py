@@ -94,6 +94,14 @@ class TensorBoardLog:
         else:
             self.writers[0].add_scalar("time/steps_per_second", float(steps_per_second), step)
 
+    def write_evaluations(self, step: int, points: dict[int, Any]) -> None:
+        """The evaluation during training of the runs that evaluated at ``step`` (``EvalPoint`` by run index), as SB3's ``eval/`` scalars."""
+        for m, point in points.items():
+            for name in ("success_rate", "escape_rate", "mean_J_xy", "mean_return"):
+                self.writers[m].add_scalar(f"eval/{name}", float(getattr(point, name)), step)
+        if self.population is not None and points:
+            self.population.add_scalar("eval/success_rate", float(np.mean([p.success_rate for p in points.values()])), step)
+
     def close(self) -> None:
         for writer in [*self.writers, *([self.population] if self.population is not None else [])]:
             writer.close()
@@ -168,6 +176,9 @@ class FoxgloveLive:
             "success": float(np.mean([r[8] for r in new])) if new else None, "critic_loss": float(critic.mean()), "actor_loss": float(actor.mean()),
             "q_mean": float(-actor.mean()), "sigma": float(sigma.mean()), "steps_per_second": float(steps_per_second),
         }, log_time=stamp_ns)
+
+    def write_evaluations(self, step: int, points: dict[int, Any]) -> None:
+        """Nothing: the live view shows the learning curve of training episodes."""
 
     def close(self) -> None:
         self.server.stop()

@@ -20,7 +20,7 @@ from ddrive.errors import ConfigError
 from ddrive.evaluate.indicators import EVAL_SEED, evaluation_start_states, validate_starts
 from ddrive.sim.model import wrap_heading
 from ddrive.sim.rollout import held_policy
-from ddrive.store.artifacts import tests_mcap, trained_actor
+from ddrive.store.artifacts import split_actor_ref, tests_mcap, trained_actor
 from ddrive.store.files import Store, atomic_write_bytes
 from ddrive.store.record import RunRecord
 
@@ -66,9 +66,10 @@ def play_run(ref: str, store: Store, video: Path, tests: int = 3, starts: np.nda
     if not (0.1 <= speed <= 100 and 1 <= fps <= 60):
         raise ConfigError(f"--speed must be from 0.1 to 100 and --fps from 1 to 60, got {speed:g} and {fps}")
     torch.set_num_threads(1)
-    folder = store.resolve(ref)
+    name, which = split_actor_ref(ref)
+    folder = store.resolve(name)
     record = RunRecord.read(folder)
-    config, arrays = trained_actor(folder, record, "play")
+    config, arrays = trained_actor(folder, record, "play", which)
     params = config.robot
     if starts is None:
         starts = evaluation_start_states(tests, config.robot_spec.spawn, params)
@@ -82,7 +83,7 @@ def play_run(ref: str, store: Store, video: Path, tests: int = 3, starts: np.nda
     log = tests_mcap(config, validation, EVAL_SEED, trail_every=TRAIL_EVERY)
     atomic_write_bytes(video, data)
     atomic_write_bytes(mcap, log)
-    return PlayResult(record.run_id, video, mcap, len(starts), len(frames), [bool(s) for s in validation.success])
+    return PlayResult(record.run_id if which == "last" else f"{record.run_id}:{which}", video, mcap, len(starts), len(frames), [bool(s) for s in validation.success])
 
 
 def _checked_starts(starts: np.ndarray, params: Any) -> np.ndarray:

@@ -21,7 +21,7 @@ from typing import Any
 from ddrive.errors import ConfigError
 from ddrive.evaluate.indicators import Validation
 from ddrive.evaluate.suites import DEFAULT_SUITE_TESTS, SUITE_SEED, Scenario, check_suite_seed, run_scenario, scenario_rows, scenario_summary, scenarios, suite_key
-from ddrive.store.artifacts import trained_actor, write_artifact
+from ddrive.store.artifacts import eval_file, trained_actor, write_artifact
 from ddrive.store.files import Store, atomic_write_bytes, atomic_write_json, run_lock
 from ddrive.store.inventory import warn_about_damage
 from ddrive.store.record import RunRecord
@@ -61,7 +61,7 @@ def check_suite_tests(n_tests: int) -> int:
     return n_tests
 
 
-def _summaries(chosen: Sequence[Scenario], labels: list[str], results: dict[str, list[tuple[Scenario, Any]]]) -> list[dict[str, Any]]:
+def scenario_summaries(chosen: Sequence[Scenario], labels: list[str], results: dict[str, list[tuple[Scenario, Any]]]) -> list[dict[str, Any]]:
     """Per scenario: every run pooled (intervals resample runs, then tests), and each run alone."""
     out = []
     for scenario in chosen:
@@ -98,32 +98,39 @@ class _Tests:
 
 def evaluate_suite(
     folders: Sequence[Path], store: Store, suite: str, n_tests: int = DEFAULT_SUITE_TESTS, names: Sequence[str] | None = None,
-    on_progress: Callable[[int, int], None] | None = None, seed: int = SUITE_SEED,
+    on_progress: Callable[[int, int], None] | None = None, seed: int = SUITE_SEED, actors: Sequence[str] | None = None,
 ) -> SuiteResult:
     """Run ``suite`` (or the named scenarios of it) for trained runs, from the start states and
-    noise of suite seed ``seed``; write each run's suite table (``suite_file``).
+    noise of suite seed ``seed``; write each run's suite table (``suite_file``). ``actors[i]``:
+    run i's ``last`` actor (the default) or its ``best``, whose table is ``eval/best-suite-…``
+    and whose summary goes to the record's ``best.suites``.
 
     Runs go through in batches of at most ``MAX_BATCH_TESTS`` tests; each batch's tables are
     written before the next starts, and only the indicators are kept. ``on_progress(done,
     total)`` counts run-scenarios."""
     from ddrive.learn.policy import ActorPolicy
+    from ddrive.runs.validation import check_one_actor
     from ddrive.store.tables import factor_values
 
     chosen = scenarios(suite, names)
     check_suite_tests(n_tests)
     check_suite_seed(seed)
     key = suite_key(suite, seed)
+    actors = list(actors or ["last"] * len(folders))
+    check_one_actor(folders, actors)
     import torch
 
     torch.set_num_threads(1)
     with ExitStack() as locks:
         runs = []
-        for folder in folders:
+        which: dict[str, str] = {}
+        for folder, actor in zip(folders, actors, strict=True):
             locks.enter_context(run_lock(folder))
             record = RunRecord.read(folder)
-            config, arrays = trained_actor(folder, record, "a suite")
+            config, arrays = trained_actor(folder, record, "a suite", actor)
             warn_about_damage(folder, record, "a suite")
             runs.append((folder, record, config, arrays))
+            which[record.run_id] = actor
         groups: dict[tuple, list] = {}
         for run in runs:
             c = run[2]
@@ -143,13 +150,26 @@ def evaluate_suite(
                 if on_progress is not None:
                     on_progress(done, total)
             for folder, record, config, _ in batch:
-                write_artifact(folder, record, suite_file(suite, seed), _table_bytes(factor_values(config.to_dict(), record.run_id), tests[record.run_id]))
-                record.suites[key] = _record_summary(n_tests, tests[record.run_id], seed)
+                relative = eval_file(suite_file(suite, seed), which[record.run_id])
+                write_artifact(folder, record, relative, _table_bytes(factor_values(config.to_dict(), record.run_id), tests[record.run_id]))
+                summary = _record_summary(n_tests, tests[record.run_id], seed)
+                if which[record.run_id] == "best":
+                    assert record.best is not None  # trained_actor refused a run without one
+                    record.best.setdefault("suites", {})[key] = summary
+                else:
+                    record.suites[key] = summary
                 record.write(folder)
-                paths[record.run_id] = folder / suite_file(suite, seed)
+                paths[record.run_id] = folder / relative
                 results[record.run_id] = [(s, _Tests(v.indicators, v.success, v.escaped)) for s, v in tests[record.run_id]]
-        labels = [record.run_id for _, record, _, _ in runs]
-        return SuiteResult(suite, labels, n_tests, _summaries(chosen, labels, results), [paths[label] for label in labels], seed)
+        ids = [record.run_id for _, record, _, _ in runs]
+        results = {_label(run_id, which[run_id]): r for run_id, r in results.items()}
+        paths = {_label(run_id, which[run_id]): p for run_id, p in paths.items()}
+        labels = [_label(run_id, which[run_id]) for run_id in ids]
+        return SuiteResult(suite, labels, n_tests, scenario_summaries(chosen, labels, results), [paths[label] for label in labels], seed)
+
+
+def _label(run_id: str, actor: str) -> str:
+    return run_id if actor == "last" else f"{run_id}:{actor}"
 
 
 def evaluate_controller_suite(
@@ -176,4 +196,4 @@ def evaluate_controller_suite(
     record.setdefault("suites", {})[key] = _record_summary(n_tests, results, seed)
     record.setdefault("artifacts", {})[relative] = {"sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)}
     atomic_write_json(folder / "controller.json", record, store.root)
-    return SuiteResult(suite, [label], n_tests, _summaries(chosen, [label], {label: results}), [folder / relative], seed)
+    return SuiteResult(suite, [label], n_tests, scenario_summaries(chosen, [label], {label: results}), [folder / relative], seed)

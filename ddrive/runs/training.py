@@ -25,15 +25,21 @@ from ddrive.errors import ConfigError, CorruptArtifactError
 from ddrive.learn.config import TrainConfig
 from ddrive.store.artifacts import (
     ACTOR_FILE,
+    BEST_ACTOR_FILE,
+    BEST_ARTIFACTS,
+    BEST_PREFIX,
     CHECKPOINT_DIR,
     EPISODES_MCAP,
     EPISODES_PARQUET,
+    EVALUATIONS_PARQUET,
     TRAINING_ARTIFACTS,
     VALIDATION_ARTIFACTS,
     actor_bytes,
     damaged_artifacts,
     episodes_mcap,
     episodes_parquet,
+    evaluations_parquet,
+    training_artifacts,
     write_artifact,
 )
 from ddrive.store.files import RUN_FILE, Store, atomic_write_bytes, lock_runs, planted_links, quarantine, read_verified, remove_temp_files
@@ -41,6 +47,7 @@ from ddrive.store.record import DONE, FAILED, RUNNING, Checkpoint, RunRecord, Se
 from ddrive.store.untrusted import check_inside
 
 if TYPE_CHECKING:
+    from ddrive.evaluate.periodic import EvalPoint
     from ddrive.learn.trainer import PopulationTrainer
 
 log = logging.getLogger("ddrive")
@@ -114,6 +121,10 @@ class _Member:
     resumed_from: int | None = None
     result: RunResult | None = None
     segment_start: float = field(default_factory=time.perf_counter)
+    evaluations: list[EvalPoint] = field(default_factory=list)
+    """The evaluations during training so far (``TrainConfig.eval_every``)."""
+    best_arrays: dict[str, np.ndarray] | None = None
+    """The actor of the best of them."""
 
 
 def train(config: TrainConfig, store: Store, options: TrainOptions = TrainOptions(), on_progress: ProgressFn | None = None) -> RunResult:
@@ -205,7 +216,7 @@ def _reopen_member(config: TrainConfig, folder: Path, record: RunRecord) -> _Mem
         member.result = RunResult(config.run_id, folder, FAILED, reason=record.reason)
         return member
     if record.done:
-        damage = damaged_artifacts(folder, record, TRAINING_ARTIFACTS)
+        damage = damaged_artifacts(folder, record, training_artifacts(config))
         if not damage:
             member.result = RunResult(config.run_id, folder, DONE, already_done=True, train_seconds=record.train_seconds)
             return member
@@ -223,7 +234,8 @@ def _reopen_for_rebuild(record: RunRecord) -> None:
     record.eval = None
     record.summary = None
     record.suites = {}
-    for relative in [*TRAINING_ARTIFACTS, *VALIDATION_ARTIFACTS, *(r for r in record.artifacts if r.startswith("eval/suite-"))]:
+    record.best = None
+    for relative in [*TRAINING_ARTIFACTS, *BEST_ARTIFACTS, *VALIDATION_ARTIFACTS, *(r for r in record.artifacts if r.startswith(("eval/suite-", "eval/" + BEST_PREFIX)))]:
         record.artifacts.pop(relative, None)
 
 
@@ -262,11 +274,14 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
     if members[0].resume_state is not None:
         try:
             trainer.load_member_states([m.resume_state for m in members if m.resume_state is not None])
+            for m in members:
+                _restore_evaluations(m)
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, OverflowError, IndexError) as error:
             # a checkpoint that matches its checksum but not its run (written by something else)
             log.warning("a checkpoint of runs %s does not fit its run (%s); training them again from step 0", ", ".join(m.config.run_id for m in members), repr(error)[:200])
             for m in members:
                 m.resume_state, m.resumed_from = None, None
+                m.evaluations, m.best_arrays = [], None
             _train_group(members, options, on_progress)
             return
     for m in members:
@@ -291,10 +306,13 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
     try:
         while not trainer.done:
             next_checkpoint = min(total, (trainer.step // options.checkpoint_every + 1) * options.checkpoint_every)
-            trainer.run(next_checkpoint, on_progress=report if (on_progress or live) else None)
+            trainer.run(min(next_checkpoint, _next_evaluation(members, trainer.step, total)), on_progress=report if (on_progress or live) else None)
+            _evaluate_due(members, trainer, watchers)
+            if trainer.step < next_checkpoint and not trainer.done:
+                continue
             for i, (member, state) in enumerate(zip(members, trainer.member_states(), strict=True)):
                 if trainer.failed[i] is None:
-                    _write_checkpoint(member, trainer.step, state)
+                    _write_checkpoint(member, trainer.step, state | _evaluation_state(member))
     finally:
         for watcher in watchers:
             watcher.close()
@@ -305,6 +323,73 @@ def _train_group(members: list[_Member], options: TrainOptions, on_progress: Pro
             _fail(member, reason)
         else:
             _finish(member, trainer, i, step_tables[i])
+
+
+def _next_evaluation(members: list[_Member], step: int, total: int) -> int:
+    """The next step after ``step`` at which a member evaluates its actor (``total`` if none does before)."""
+    every = [m.config.eval_every for m in members if m.config.eval_every]
+    return min([total, *((step // e + 1) * e for e in every)])
+
+
+def _evaluate_due(members: list[_Member], trainer: PopulationTrainer, watchers: list[Any]) -> None:
+    """Evaluate the actor of every member that is due at this step (every ``eval_every`` steps and
+    at the last), in one batched rollout, and keep each one's best (``ddrive.evaluate.periodic``)."""
+    step = trainer.step
+    due = [
+        i for i, m in enumerate(members)
+        if m.config.eval_every and trainer.failed[i] is None and (step % m.config.eval_every == 0 or step == trainer.total_steps)
+        and not (m.evaluations and m.evaluations[-1].step == step)
+    ]
+    if not due:
+        return
+    from ddrive.evaluate.periodic import evaluate_actors
+
+    arrays = {i: trainer.actor_arrays(i) for i in due}
+    points = evaluate_actors([members[i].config for i in due], [arrays[i] for i in due], step)
+    for i, point in zip(due, points, strict=True):
+        member = members[i]
+        best = _best_point(member)
+        member.evaluations.append(point)
+        if point.better_than(best):
+            member.best_arrays = arrays[i]
+    for watcher in watchers:
+        watcher.write_evaluations(step, {i: p for i, p in zip(due, points, strict=True)})
+
+
+def _best_point(member: _Member) -> EvalPoint | None:
+    from ddrive.evaluate.periodic import best_of
+
+    best = best_of(member.evaluations)
+    return None if best is None else member.evaluations[best]
+
+
+def _evaluation_state(member: _Member) -> dict[str, Any]:
+    """What a checkpoint keeps of the evaluations: every point so far and the best actor."""
+    if not member.config.eval_every:
+        return {}
+    import torch
+
+    from ddrive.evaluate.periodic import COLUMNS
+
+    points = torch.tensor([p.to_row() for p in member.evaluations], dtype=torch.float64).reshape(-1, len(COLUMNS))
+    best = {name: torch.from_numpy(a.copy()) for name, a in (member.best_arrays or {}).items()}
+    return {"evaluation": {"points": points, "best_actor": best}}
+
+
+def _restore_evaluations(member: _Member) -> None:
+    """The evaluations and the best actor of a resumed member, from its checkpoint."""
+    state = (member.resume_state or {}).get("evaluation")
+    if not member.config.eval_every or state is None:
+        return
+    from ddrive.evaluate.periodic import COLUMNS, EvalPoint
+
+    points = state["points"]
+    if points.ndim != 2 or points.shape[1] != len(COLUMNS):
+        raise ValueError(f"the checkpoint's evaluations have shape {tuple(points.shape)}")
+    member.evaluations = [EvalPoint.from_row(row) for row in points.tolist()]
+    member.best_arrays = {name: t.numpy().copy() for name, t in state["best_actor"].items()} or None
+    if bool(member.evaluations) != (member.best_arrays is not None):
+        raise ValueError("the checkpoint's evaluations and best actor do not fit together")
 
 
 def _watchers(members: list[_Member], options: TrainOptions, episodes_before: list[int]) -> list[Any]:
@@ -344,6 +429,19 @@ def _write_checkpoint(member: _Member, step: int, state: dict) -> None:
             check_inside(member.folder, old).unlink(missing_ok=True)
 
 
+def _write_best(member: _Member) -> None:
+    """The best actor, the table of every evaluation, and the best one's entry in the record."""
+    from ddrive.evaluate.periodic import PERIODIC_SEED, best_of
+
+    config, folder, record = member.config, member.folder, member.record
+    best = best_of(member.evaluations)
+    assert best is not None and member.best_arrays is not None  # the last step is always evaluated
+    write_artifact(folder, record, BEST_ACTOR_FILE, actor_bytes(config, member.best_arrays))
+    write_artifact(folder, record, EVALUATIONS_PARQUET, evaluations_parquet(config, member.evaluations, best))
+    point = {k: (v if np.isfinite(v) else None) for k, v in member.evaluations[best].to_dict().items()}
+    record.best = {"file": BEST_ACTOR_FILE, **point, "evaluations": len(member.evaluations), "tests": config.eval_tests, "seed": PERIODIC_SEED}
+
+
 def _fail(member: _Member, reason: str) -> None:
     member.record.status, member.record.reason = FAILED, reason
     seconds = _add_train_seconds(member)
@@ -359,6 +457,8 @@ def _finish(member: _Member, trainer: PopulationTrainer, index: int, step_table:
     episodes = trainer.recorder.episode_table(index)
     write_artifact(folder, record, EPISODES_PARQUET, episodes_parquet(config, episodes))
     write_artifact(folder, record, EPISODES_MCAP, episodes_mcap(config, step_table))
+    if config.eval_every:
+        _write_best(member)
     record.status = DONE
     record.summary = {"episodes": int(len(episodes["episode"])), "steps": trainer.step}
     seconds = _add_train_seconds(member)

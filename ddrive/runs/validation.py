@@ -22,7 +22,7 @@ from ddrive.evaluate.indicators import DEFAULT_TESTS, EVAL_SEED, Validation, val
 from ddrive.learn.config import TrainConfig
 from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, InputType
 from ddrive.sim.rollout import held_policy
-from ddrive.store.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, tests_mcap, tests_parquet, trained_actor, write_artifact
+from ddrive.store.artifacts import TESTS_MCAP, TESTS_PARQUET, VALIDATION_ARTIFACTS, eval_file, split_actor_ref, tests_mcap, tests_parquet, trained_actor, write_artifact
 from ddrive.store.files import Store, atomic_write_bytes, atomic_write_json, lock_runs
 from ddrive.store.inventory import warn_about_damage
 from ddrive.store.record import RunRecord, controller_record
@@ -63,8 +63,10 @@ def check_tests(n_tests: int, params: DiffDriveParams | None = DEFAULT_PARAMS) -
 
 
 def evaluate_run(ref: str, store: Store, n_tests: int = DEFAULT_TESTS) -> EvalResult:
-    """Validate a trained run on ``n_tests`` fixed start states and write eval/ into its folder."""
-    result = evaluate_runs([store.resolve(ref)], store, n_tests)[0]
+    """Validate a trained run (``RUN``, or ``RUN:best`` for its best actor) on ``n_tests`` fixed
+    start states and write eval/ into its folder."""
+    name, actor = split_actor_ref(ref)
+    result = evaluate_runs([store.resolve(name)], store, n_tests, actors=[actor])[0]
     assert result is not None  # not skipped: skip_busy is off
     return result
 
@@ -76,13 +78,25 @@ class _Run:
     record: RunRecord
     config: TrainConfig
     arrays: dict
+    actor: str = "last"
+    """Which actor is validated: the last, or the best of the evaluation during training."""
+
+    @property
+    def label(self) -> str:
+        return self.record.run_id if self.actor == "last" else f"{self.record.run_id}:{self.actor}"
 
 
-def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_TESTS, skip_busy: bool = False) -> list[EvalResult | None]:
+def evaluate_runs(
+    folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_TESTS, skip_busy: bool = False, actors: Sequence[str] | None = None
+) -> list[EvalResult | None]:
     """Validate many trained runs in one batched rollout per group; each gets its own eval/ artifacts.
 
-    With ``skip_busy`` a run locked by another process is skipped (None in the result).
+    ``actors[i]`` says which actor of run i: ``last`` (the default; ``eval/tests.*`` and the
+    record's ``eval``) or ``best`` (``eval/best-tests.*`` and the record's ``best.eval``). With
+    ``skip_busy`` a run locked by another process is skipped (None in the result).
     """
+    actors = list(actors or ["last"] * len(folders))
+    check_one_actor(folders, actors)
     from ddrive.learn.policy import ActorPolicy
 
     check_tests(n_tests, None)  # and each run's robot's bound below, once the runs are read
@@ -96,9 +110,9 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
             if not held[i]:
                 continue
             record = RunRecord.read(folder)
-            config, arrays = trained_actor(folder, record, "validation")
+            config, arrays = trained_actor(folder, record, "validation", actors[i])
             warn_about_damage(folder, record, "validation")
-            runs.append(_Run(i, folder, record, config, arrays))
+            runs.append(_Run(i, folder, record, config, arrays, actors[i]))
         for robot in dict.fromkeys(run.config.robot for run in runs):  # each robot's bound, before any test runs
             check_tests(n_tests, robot)
         groups: dict[tuple, list[_Run]] = {}
@@ -112,13 +126,26 @@ def evaluate_runs(folders: Sequence[Path], store: Store, n_tests: int = DEFAULT_
             seconds = (time.perf_counter() - started) / len(group)
             faults.point("validation")
             for run, validation in zip(group, validations, strict=True):
-                write_artifact(run.folder, run.record, TESTS_PARQUET, tests_parquet(run.config, validation))
-                write_artifact(run.folder, run.record, TESTS_MCAP, tests_mcap(run.config, validation, EVAL_SEED))
-                run.record.eval_seconds = seconds
-                run.record.eval = validation.means() | {"eval_seed": EVAL_SEED}
+                write_artifact(run.folder, run.record, eval_file(TESTS_PARQUET, run.actor), tests_parquet(run.config, validation))
+                write_artifact(run.folder, run.record, eval_file(TESTS_MCAP, run.actor), tests_mcap(run.config, validation, EVAL_SEED))
+                means = validation.means() | {"eval_seed": EVAL_SEED}
+                if run.actor == "best":
+                    assert run.record.best is not None  # trained_actor refused a run without one
+                    run.record.best["eval"] = means
+                else:
+                    run.record.eval_seconds = seconds
+                    run.record.eval = means
                 run.record.write(run.folder)
-                results[run.index] = EvalResult(run.record.run_id, run.folder, validation.rows(), validation.means(), validation)
+                results[run.index] = EvalResult(run.label, run.folder, validation.rows(), validation.means(), validation)
     return results
+
+
+def check_one_actor(folders: Sequence[Path], actors: Sequence[str]) -> None:
+    """One actor of each run per command: RUN and RUN:best write the same record, so they are two commands."""
+    chosen: dict[Path, str] = {}
+    for folder, actor in zip(folders, actors, strict=True):
+        if chosen.setdefault(folder.resolve(), actor) != actor:
+            raise ConfigError(f"run {folder.name} is given as RUN and as RUN:best: evaluate its two actors in two commands")
 
 
 def is_evaluated(folder: Path, record: RunRecord, n_tests: int = DEFAULT_TESTS) -> bool:

@@ -181,6 +181,18 @@ class BatchedDiffDrive:
         self._begin(np.arange(self.n_robots))
         return self.state.copy()
 
+    def restart(self, robots: np.ndarray, states: np.ndarray | None = None) -> np.ndarray:
+        """Start the next episode of ``robots`` now, before theirs ended (a Gymnasium reset), from
+        its own start state or from ``states`` (len(robots), 3): its own draws, nothing on its way."""
+        robots = np.asarray(robots, dtype=np.int64)
+        self.episode_index[robots] += 1
+        self.episode_step[robots] = 0
+        state = self.state.copy()
+        state[robots] = self.start_states(robots, self.episode_index[robots]) if states is None else states
+        self.state = state
+        self._begin(robots)
+        return state.copy()
+
     def set_state(self, state: np.ndarray, episode_index: np.ndarray, episode_step: np.ndarray, sent: np.ndarray | None = None) -> None:
         """Restore a saved state (for resuming a run); ``sent``: the commands still on their way
         to a randomised robot's wheels (``EpisodeDomains.sent``)."""

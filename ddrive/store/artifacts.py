@@ -20,7 +20,7 @@ import numpy as np
 
 import ddrive
 from ddrive.errors import CorruptArtifactError, NotFoundError
-from ddrive.store.files import atomic_write_bytes
+from ddrive.store.files import BEST_ACTOR_FILE, atomic_write_bytes
 from ddrive.store.record import RunRecord
 
 if TYPE_CHECKING:
@@ -38,6 +38,37 @@ TESTS_MCAP = "eval/tests.mcap"
 CHECKPOINT_DIR = "checkpoints"
 TRAINING_ARTIFACTS = (ACTOR_FILE, EPISODES_PARQUET, EPISODES_MCAP)
 VALIDATION_ARTIFACTS = (TESTS_PARQUET, TESTS_MCAP)
+EVALUATIONS_PARQUET = "train/evaluations.parquet"
+"""Every evaluation during training: its step, success and escape rates, mean J_xy, J_qk and return."""
+BEST_ARTIFACTS = (BEST_ACTOR_FILE, EVALUATIONS_PARQUET)
+ACTORS = ("last", "best")
+"""Which actor of a run a command takes: ``RUN`` or ``RUN:last`` the last, ``RUN:best`` the best
+of the evaluation during training."""
+BEST_PREFIX = "best-"
+"""What the files of an evaluation of the best actor start with in eval/: ``eval/best-tests.parquet``."""
+
+
+def training_artifacts(config: TrainConfig) -> tuple[str, ...]:
+    """The files training writes for this config: the actor, its episodes and, with the evaluation
+    during training, the best actor and the evaluations."""
+    return TRAINING_ARTIFACTS + (BEST_ARTIFACTS if config.eval_every else ())
+
+
+def split_actor_ref(ref: str) -> tuple[str, str]:
+    """``RUN:best`` → (``RUN``, ``best``); ``RUN`` or ``RUN:last`` → (``RUN``, ``last``)."""
+    head, sep, tail = ref.rpartition(":")
+    if sep and tail in ACTORS and head:
+        return head, tail
+    return ref, "last"
+
+
+def eval_file(relative: str, actor: str) -> str:
+    """Where an evaluation of ``actor`` goes: ``eval/tests.parquet`` for the last actor,
+    ``eval/best-tests.parquet`` for the best."""
+    if actor == "last":
+        return relative
+    folder, _, name = relative.rpartition("/")
+    return f"{folder}/{BEST_PREFIX}{name}"
 
 
 def write_artifact(folder: Path, record: RunRecord, relative: str, data: bytes) -> None:
@@ -93,13 +124,15 @@ def safetensors_bytes(arrays: dict[str, np.ndarray], metadata: dict[str, str]) -
     return struct.pack("<Q", len(text)) + text + b"".join(chunks)
 
 
-def load_actor(folder: Path, record: RunRecord) -> dict[str, np.ndarray]:
-    """The run's actor weights, verified against their checksum (never unpickled)."""
+def load_actor(folder: Path, record: RunRecord, actor: str = "last") -> dict[str, np.ndarray]:
+    """The run's actor weights (its last, or its ``best`` of the evaluation during training),
+    verified against their checksum (never unpickled)."""
     from safetensors import SafetensorError
     from safetensors.numpy import load
 
-    data = record.verified_bytes(folder, ACTOR_FILE)
-    path = folder / ACTOR_FILE
+    relative = BEST_ACTOR_FILE if actor == "best" else ACTOR_FILE
+    data = record.verified_bytes(folder, relative)
+    path = folder / relative
     header = struct.unpack("<Q", data[:8])[0] if len(data) >= 8 else -1
     if not 0 < header <= min(len(data) - 8, MAX_ACTOR_HEADER):
         raise CorruptArtifactError(f"{path} is not a valid safetensors file: its header length {header} does not fit the file")
@@ -135,12 +168,14 @@ def check_actor_layout(arrays: dict[str, np.ndarray], config: TrainConfig, path:
             raise CorruptArtifactError(f"{path}: {name} holds values that are not finite")
 
 
-def trained_actor(folder: Path, record: RunRecord, doing: str) -> tuple[TrainConfig, dict[str, np.ndarray]]:
-    """A done run's config and verified actor, for ``doing`` (export, validation); a run that
-    is not done is NotFoundError that says why."""
+def trained_actor(folder: Path, record: RunRecord, doing: str, actor: str = "last") -> tuple[TrainConfig, dict[str, np.ndarray]]:
+    """A done run's config and verified actor (``last`` or ``best``), for ``doing`` (export,
+    validation); a run that is not done, or has no best actor, is NotFoundError that says why."""
     if not record.done:
         raise NotFoundError(f"run {record.run_id} has no trained actor{' to ' + doing if doing == 'export' else ''}: its status is {record.status_text()}")
-    return record.train_config, load_actor(folder, record)
+    if actor == "best" and record.best is None:
+        raise NotFoundError(f"run {record.run_id} has no best actor: it was trained without --eval-every (give {record.run_id} for its last actor)")
+    return record.train_config, load_actor(folder, record, actor)
 
 
 # --- tables ------------------------------------------------------------------------------------
@@ -192,6 +227,16 @@ def episodes_parquet(config: TrainConfig, episodes: dict[str, np.ndarray]) -> by
     from ddrive.store.tables import EPISODES_SCHEMA, build_table, factor_values, table_bytes
 
     return table_bytes(build_table(EPISODES_SCHEMA, episodes, factor_values(config.to_dict(), config.run_id)))
+
+
+def evaluations_parquet(config: TrainConfig, points: Sequence[Any], best: int) -> bytes:
+    """The evaluations during training (``ddrive.evaluate.periodic.EvalPoint``), the best one marked."""
+    from ddrive.evaluate.periodic import COLUMNS
+    from ddrive.store.tables import EVALUATIONS_SCHEMA, build_table, factor_values, table_bytes
+
+    columns: dict[str, list] = {name: [getattr(p, name) for p in points] for name in COLUMNS}
+    columns["best"] = [i == best for i in range(len(points))]
+    return table_bytes(build_table(EVALUATIONS_SCHEMA, columns, factor_values(config.to_dict(), config.run_id)))
 
 
 def episodes_mcap(config: TrainConfig, steps: np.ndarray) -> bytes:

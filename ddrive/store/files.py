@@ -290,6 +290,8 @@ def write_run_json(folder: Path, record: dict[str, Any]) -> None:
 RECORD_CHECKSUM = "record_sha256"
 """The run record's checksum of itself: damage that still parses as JSON (a flipped bit in a
 key or a number) is detected too. Records written before it existed are read without it."""
+BEST_ACTOR_FILE = "train/actor-best.safetensors"
+"""The best actor of the evaluation during training (``TrainConfig.eval_every``), in a run folder."""
 
 
 def record_digest(record: dict[str, Any]) -> str:

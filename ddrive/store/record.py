@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ddrive.errors import CorruptArtifactError, NotFoundError
-from ddrive.store.files import RECORD_CHECKSUM, RUN_FILE, RUN_FORMAT, Store, now_iso, read_run_json, read_verified, write_run_json
+from ddrive.store.files import BEST_ACTOR_FILE, RECORD_CHECKSUM, RUN_FILE, RUN_FORMAT, Store, now_iso, read_run_json, read_verified, write_run_json
 from ddrive.store.untrusted import INT64_MAX, check_inside, read_json
 
 if TYPE_CHECKING:
@@ -92,6 +92,9 @@ class RunRecord:
     """After validation: the means, the success and escape rates (with intervals), ``tests`` and ``eval_seed``."""
     suites: dict[str, Any] = field(default_factory=dict)
     """After ``ddrive eval --suite``: per suite, its seed, tests per scenario and each scenario's summary."""
+    best: dict[str, Any] | None = None
+    """With the evaluation during training: the best actor's ``file``, ``step`` and scores, the
+    evaluation set (``tests``, ``seed``), and the validation (``eval``) and ``suites`` of ``RUN:best``."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Keys of the JSON this version does not know, written back unchanged."""
 
@@ -147,6 +150,7 @@ class RunRecord:
             summary=None if data.get("summary") is None else _plain(_mapping(data["summary"], "summary"), "summary"),
             eval=None if data.get("eval") is None else _evaluation(_mapping(data["eval"], "eval")),
             suites=_suites(_mapping(data.get("suites") or {}, "suites")),
+            best=None if data.get("best") is None else _best(_mapping(data["best"], "best")),
             extra={k: _plain(v, k) for k, v in data.items() if k not in _KNOWN},
         )
 
@@ -194,6 +198,8 @@ class RunRecord:
             data["eval"] = self.eval
         if self.suites:
             data["suites"] = self.suites
+        if self.best is not None:
+            data["best"] = self.best
         if self.updated is not None:
             data["updated"] = self.updated
         return data | self.extra
@@ -263,7 +269,7 @@ def readable_records(store: Store) -> Iterator[tuple[Path, RunRecord]]:
 
 _KNOWN = {
     "format", "run_id", "config_hash", "config", "versions", "status", "reason", "created", "updated", "timings",
-    "progress", "history", "artifacts", "summary", "eval", "suites", RECORD_CHECKSUM,
+    "progress", "history", "artifacts", "summary", "eval", "suites", "best", RECORD_CHECKSUM,
 }
 
 
@@ -394,6 +400,25 @@ def _suites(data: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(scenarios, list) or not all(isinstance(s, dict) for s in scenarios):
             raise ValueError(f"suites.{name}.scenarios must be a list of objects")
     return _plain(data, "suites")
+
+
+def _best(data: dict[str, Any]) -> dict[str, Any]:
+    """The best actor's entry: its file (ddrive's name for it), step, counts and scores as
+    numbers, and its validation and suites checked as the last actor's are."""
+    if data.get("file") != BEST_ACTOR_FILE:
+        raise ValueError(f"best.file must be {BEST_ACTOR_FILE}")
+    for key in ("step", "evaluations", "tests", "seed"):
+        _count(data.get(key), f"best.{key}")
+    for key in ("success_rate", "escape_rate"):
+        if not (_number(data.get(key)) and 0 <= data[key] <= 1):
+            raise ValueError(f"best.{key} must be a number in [0, 1]")
+    for key, value in data.items():
+        if key.startswith("mean_") and value is not None and not _number(value):
+            raise ValueError(f"best.{key[:40]} must be a number or null")
+    if data.get("eval") is not None:
+        _evaluation(_mapping(data["eval"], "best.eval"))
+    _suites(_mapping(data.get("suites") or {}, "best.suites"))
+    return _plain(data, "best")
 
 
 def checked_plain_record(data: Any, path: Path) -> dict[str, Any]:

@@ -49,6 +49,20 @@ EPISODES_SCHEMA = pa.schema(
     ]
 )
 
+EVALUATIONS_SCHEMA = pa.schema(
+    FACTOR_FIELDS
+    + [
+        _field("step", pa.int64(), "transitions", "the training step of the evaluation"),
+        _field("success_rate", pa.float64(), "1", "the fraction of the evaluation set's tests that ended in Q_s"),
+        _field("escape_rate", pa.float64(), "1", "the fraction that left the world"),
+        _field("mean_J_xy", pa.float64(), "m²", "the mean J_xy of the tests"),
+        _field("mean_J_qk", pa.float64(), "(rad² + m²)·step", "the mean J_qk of the tests"),
+        _field("mean_return", pa.float64(), "1", "the mean summed reward of a test, under the run's cost"),
+        _field("best", pa.bool_(), "", "the actor of this evaluation is the run's best (train/actor-best.safetensors)"),
+    ]
+)
+"""One row per evaluation during training (``TrainConfig.eval_every``, ``ddrive.evaluate.periodic``)."""
+
 TEST_FIELDS = [
     _field("test", pa.int64(), "", "test index: test i starts from the same state in every run"),
     _field("start_theta", pa.float64(), "rad", "start heading θ_0"),

@@ -31,7 +31,7 @@ from ddrive.evaluate.indicators import DEFAULT_TESTS
 from ddrive.learn.config import TrainConfig
 from ddrive.runs.training import TrainOptions, train_population
 from ddrive.runs.validation import evaluate_runs, is_evaluated
-from ddrive.store.artifacts import TRAINING_ARTIFACTS, damaged_artifacts
+from ddrive.store.artifacts import damaged_artifacts, training_artifacts
 from ddrive.store.files import Store, atomic_write_json, file_lock, now_iso, read_verified, remove_temp_files, run_lock
 from ddrive.store.inventory import drop_checkpoints
 from ddrive.store.record import DONE, RunRecord
@@ -276,7 +276,7 @@ def _finished(store: Store, config: TrainConfig, n_tests: int) -> bool:
         return False
     if record.failed:
         return True
-    if not record.done or damaged_artifacts(folder, record, TRAINING_ARTIFACTS):
+    if not record.done or damaged_artifacts(folder, record, training_artifacts(config)):
         return False
     return is_evaluated(folder, record, n_tests)
 

@@ -88,7 +88,8 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Episode end
 
     Terminated when the robot reaches or crosses ``|x| = 2.5`` or ``|y| = 2.5``;
-    truncated after 800 steps (a time limit, not a terminal state).
+    truncated after the robot's episode length, 800 steps of ΔT (a time limit, not a terminal
+    state), which the environment applies itself (no ``TimeLimit`` wrapper is registered).
 
     ## Arguments
 
@@ -104,10 +105,29 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
     ``gym.make_vec("ddrive/DiffDrive-v0", num_envs=N)`` builds ``DiffDriveVectorEnv``, the batched
     NumPy environment the trainers use, with Gymnasium's same-step autoreset.
 
+    ## A recipe's environment
+
+    ``robot`` (a preset: ``"paper"`` or ``"turtlebot3-burger"``) picks the robot. The options of a
+    recipe's robot make the environment the one ddrive trains that recipe in
+    (``ddrive.learn.recipe_env``), built from the same ``TrainConfig`` and perturbation objects:
+    ``recipe`` (e.g. ``"recommended"``: its latency, last actions, control period and reward scale;
+    the learner's switches are left to the learner), and each on its own, overriding the recipe:
+    ``action_repeat`` (an action is held for N steps of ΔT: one ``step`` is one control period, its
+    rewards summed), ``reward_scale``, ``latency`` (seconds from an observation to the wheels, one
+    number or a ``(min, max)`` pair drawn per episode; or ``latency_min``/``latency_max``),
+    ``last_actions`` (the observation also holds the last N actions, each over its limit, newest
+    first, zeros at an episode's start), ``obs_noise_xy``/``obs_noise_theta`` (σ of Gaussian noise on
+    what is observed), ``wheel_radius_spread``/``half_track_spread`` (each episode's true wheel
+    radius and half-track off the nominal by up to this fraction) and
+    ``spawn_radius_min``/``spawn_radius_max`` (each episode's start radius). Episodes, latencies,
+    wheels and noise of ``reset(seed=s)`` are those of a ddrive run of seed ``s``.
+
     ## Info
 
     ``d`` and ``alpha`` (distance and \\|θ\\| of the new state), ``in_goal`` (it is in ``Q_s``),
-    ``omega_v`` (the applied action as ``[ω, v]``).
+    ``is_success`` (the same: SB3's name, read at an episode's end), ``omega_v`` (the applied action
+    as ``[ω, v]``); with a recipe's options, ``executed`` (the ``[ω, v]`` the wheels moved with at the
+    period's end: under latency, an earlier command) and ``steps`` (the episode's steps of ΔT so far).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": round(1 / DEFAULT_PARAMS.dt)}
@@ -122,7 +142,10 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         params: DiffDriveParams = DEFAULT_PARAMS,
         render_mode: str | None = None,
         normalize_actions: bool = False,
+        robot: str = "paper",
+        **recipe_options: Any,
     ) -> None:
+        params = preset_params(robot, params)
         self.robot = RobotOptions.parse(params, input_type=input_type, cost=cost, delta=delta, profile=profile, spawn=spawn)
         self.params = params
         if render_mode not in (None, *self.metadata["render_modes"]):
@@ -133,24 +156,68 @@ class DiffDriveEnv(gym.Env[np.ndarray, np.ndarray]):
         self._state = np.zeros(3)
         self._steps = 0
         self._trail: list[tuple[float, float]] = []
+        self.recipe = recipe_robot_config(self.robot, robot, recipe_options)
+        """The ``TrainConfig`` of a recipe's environment (its seed set at each seeded reset), or None: the plain robot."""
+        self._robots: Any = None
+        self._ended = False
+        if self.recipe is not None:
+            self.observation_space = recipe_observation_space(self.robot, self.recipe)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
+        given = None
         if options and "state" in options:
             state = np.asarray(options["state"], dtype=float)
             if state.shape != (3,) or not np.isfinite(state).all():
                 raise ConfigError(f"options['state'] must be 3 finite numbers [θ, x, y], got {options['state']!r}")
-            self._state = wrap_heading(state)  # a θ in [−π, π) keeps its bits
+            given = wrap_heading(state)  # a θ in [−π, π) keeps its bits
+        if self.recipe is not None:
+            observation = self._reset_recipe(seed, given)
         else:
-            self._state = sample_start_states(self.np_random, 1, self.robot.spec.spawn, self.params)[0]
+            self._state = given if given is not None else sample_start_states(self.np_random, 1, self.robot.spec.spawn, self.params)[0]
+            observation = self._observation()
         self._steps = 0
         self._trail = [(float(self._state[1]), float(self._state[2]))]
-        return self._observation(), self._info(np.zeros(2))
+        return observation, self._info(np.zeros(2))
+
+    def _reset_recipe(self, seed: int | None, given: np.ndarray | None) -> np.ndarray:
+        """A recipe's robot: a seed (or the first reset) starts its episodes of that seed afresh;
+        otherwise the next episode, which an ended one has begun already."""
+        from dataclasses import replace
+
+        from ddrive.learn.recipe_env import RecipeRobots
+
+        states = None if given is None else given[None]
+        if seed is not None or self._robots is None:
+            chosen = int(np.random.SeedSequence().generate_state(1)[0]) if seed is None else int(seed)
+            self._robots = RecipeRobots([replace(self.recipe, seed=chosen)])
+            observation = self._robots.reset(states)
+        elif self._ended:
+            observation = self._robots.observe() if states is None else self._robots.place(states)
+        else:
+            observation = self._robots.restart(np.array([0]), states)
+        self._ended = False
+        self._state = self._robots.env.state[0].copy()
+        return observation[0].astype(np.float32)
+
+    def _step_recipe(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._robots is None:
+            raise ConfigError("call reset() before step()")
+        step = self._robots.step(np.reshape(action, (1, 2)))
+        out = step.out
+        self._state = out.final_state[0].copy()
+        self._steps = int(out.episode_step[0])
+        self._trail.append((float(self._state[1]), float(self._state[2])))
+        self._ended = bool(out.terminated[0] or out.truncated[0])
+        info = self._info(out.omega_v[0]) | {"executed": np.asarray(out.executed[0], dtype=float), "steps": int(out.episode_step[0])}
+        return step.observation[0].astype(np.float32), float(step.reward[0]), bool(out.terminated[0]), bool(out.truncated[0]), info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """One step of ΔT. ``action``: real finite numbers of the action space's shape, (2,); anything
         else (another shape, complex numbers, NaN) is a ConfigError (a ValueError)."""
         action = real_actions(action, self.action_space.shape or (2,), "action")
+        if self.recipe is not None:
+            return self._step_recipe(check_actions(np.reshape(action, (1, 2)), 1)[0] * self._action_scale)
         commanded = check_actions(np.reshape(action, (1, 2)), 1)[0] * self._action_scale
         applied = np.clip(commanded, -self._limits, self._limits)
         omega_v = to_body(applied, self.robot.spec.input_type, self.params)
@@ -237,14 +304,54 @@ def robot_spaces(robot: RobotOptions, normalize: bool) -> tuple[np.ndarray, spac
     return action_scale(limits, normalize), action_space(limits, normalize), observation_space(robot)
 
 
+def preset_params(robot: str, params: DiffDriveParams) -> DiffDriveParams:
+    """The parameters of robot preset ``robot`` (``ddrive.sim.model.ROBOT_PRESETS``), or ``params``
+    for ``"paper"`` (any custom robot); a named preset with other parameters is a ConfigError."""
+    from ddrive.sim.model import ROBOT_PRESETS
+
+    if robot not in ROBOT_PRESETS:
+        raise choice_error("robot", robot, ROBOT_PRESETS)
+    if robot == "paper":
+        return params
+    if params not in (DEFAULT_PARAMS, ROBOT_PRESETS[robot]):
+        raise ConfigError(f"robot parameters differ from the {robot} preset's; give the preset or the parameters, not both")
+    return ROBOT_PRESETS[robot]
+
+
+def recipe_robot_config(robot: RobotOptions, preset: str, options: dict[str, Any]) -> Any:
+    """The ``TrainConfig`` of a recipe's environment (``ddrive.learn.recipe_env``) if any of its
+    options is given, else None (the plain robot, as before those options existed)."""
+    if not options:
+        return None
+    from ddrive.learn.recipe_env import recipe_config, recipe_options_given
+
+    if not recipe_options_given(options):
+        recipe_config({}, options)  # unknown names are refused
+        return None
+    s = robot.spec
+    base = {"input_type": s.input_type, "cost": s.cost, "delta": s.delta, "profile": s.profile, "spawn": s.spawn, "params": robot.params}
+    return recipe_config(base, options | {"robot": preset})
+
+
+def recipe_observation_space(robot: RobotOptions, config: Any) -> spaces.Box:
+    """The plain observation space, wider by the observation noise (8 σ) and a faster true wheel
+    (the wheel-radius spread), then the last actions over their limits: [−1, 1] each (unbounded
+    for the paper profile)."""
+    plain = observation_space(robot)
+    reach = (plain.high.astype(np.float64) - np.array([np.pi, robot.params.x_max, robot.params.y_max])) * (1 + config.wheel_radius_spread)
+    high = np.array([np.pi, robot.params.x_max, robot.params.y_max]) + reach + 8 * np.array([config.obs_noise_theta, config.obs_noise_xy, config.obs_noise_xy])
+    last = np.full(2 * config.last_actions, 1.0 if np.isfinite(robot.limits).all() else np.inf)
+    high = np.concatenate([high, last]).astype(np.float32)
+    return spaces.Box(-high, high, dtype=np.float32)
+
+
 def register_envs() -> None:
-    """Register ``ddrive/DiffDrive-v0`` with Gymnasium (idempotent), with its episode length and
-    its vector entry point (``ddrive.sim.gym_vector.DiffDriveVectorEnv``)."""
+    """Register ``ddrive/DiffDrive-v0`` with Gymnasium (idempotent), with its vector entry point
+    (``ddrive.integrations.gym_vector.DiffDriveVectorEnv``). No ``TimeLimit`` is registered: the environment
+    truncates at its robot's episode length itself (800 steps of ΔT on the paper's robot, 3,000 on
+    the burger, in as many control periods as ``action_repeat`` makes of them)."""
     if ENV_ID not in gym.registry:
-        gym.register(
-            id=ENV_ID, entry_point="ddrive.sim.gym_env:DiffDriveEnv", vector_entry_point="ddrive.sim.gym_vector:DiffDriveVectorEnv",
-            max_episode_steps=DEFAULT_PARAMS.max_episode_steps,
-        )
+        gym.register(id=ENV_ID, entry_point="ddrive.integrations.gym_env:DiffDriveEnv", vector_entry_point="ddrive.integrations.gym_vector:DiffDriveVectorEnv")
 
 
 register_envs()
