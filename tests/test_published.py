@@ -220,3 +220,12 @@ def test_tables_takes_a_focus_and_a_folder_as_a_user_types_them(synthetic, tmp_p
     assert done.exit_code == 0, done.output
     assert json.loads((out / "tables" / "manifest.json").read_text())["options"]["focus"] == "U,c8,gaussian,0.8"
     assert _rebuild(out, tmp_path / "again").exit_code == 0
+
+
+def test_a_held_out_report_names_the_folder_its_tables_were_written_to():
+    from ddrive.report.held_out import published_folder
+
+    assert published_folder({"commands": ["ddrive report --held-out --suite-seed 5 --store STORE --out results/mine"]}) == "results/mine"
+    assert published_folder({"commands": ["ddrive report --held-out --suite-seed 5 --store STORE --out STORE/report"]}) == "STORE/report"
+    assert published_folder({"commands": ["ddrive report --held-out --out"]}) == "FOLDER"
+    assert published_folder({}) == "FOLDER"

@@ -277,7 +277,7 @@ def test_a_held_out_report_rebuilds_from_its_tables_alone_byte_for_byte(held_out
     assert (copy / "report.md").read_bytes() == (folder / "report.md").read_bytes()
     assert (copy / "report.json").read_bytes() == (folder / "report.json").read_bytes()
     text = (folder / "report.md").read_text()
-    assert "ddrive report --from docs/results/held-out" in text and str(tmp_path) not in text and "--out OUT" in text
+    assert "ddrive report --from OUT" in text and str(tmp_path) not in text and "--out OUT" in text
 
 
 def _damage(folder, name, change):

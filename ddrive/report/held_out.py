@@ -331,6 +331,12 @@ def _num(x: float | None) -> str:
     return "—" if x is None or not np.isfinite(x) else f"{x:.3g}"
 
 
+def published_folder(manifest: dict[str, Any]) -> str:
+    """The folder the tables were written to, as the command that wrote them names it (``--out``); FOLDER if it names none."""
+    words = str((manifest.get("commands") or [""])[0]).split()
+    return words[words.index("--out") + 1] if "--out" in words[:-1] else "FOLDER"
+
+
 def render(manifest: dict[str, Any], result: dict[str, Any]) -> str:
     """The report as Markdown; nothing in it depends on the machine or the time."""
     seeds = result["seeds"]
@@ -340,7 +346,7 @@ def render(manifest: dict[str, Any], result: dict[str, Any]) -> str:
         f"Training seeds {seed_text} ({len(seeds)} per input and engine) and the robustness suite at suite seed {result['suite_seed']}, "
         f"{manifest.get('tests_per_scenario', '?')} tests per scenario; neither took part in choosing the recipe (seeds 0–3, suite seed {SUITE_SEED}). "
         f"The controller ({manifest.get('controller', '?')}) runs on the same held-out starts.", "",
-        "Rebuild this report from the committed tables alone (no training):", "", "```bash", "ddrive report --from docs/results/held-out", "```", "",
+        "Rebuild this report from the committed tables alone (no training):", "", "```bash", f"ddrive report --from {published_folder(manifest)}", "```", "",
         "The tables came from:", "", "```bash", *manifest["commands"], "```", "",
         "Success in %: the mean of the seeds' rates with its 95 % t-interval over seeds, the worst seed, and Wilson's interval over the "
         "pooled tests (the test noise alone); **met** when the mean reaches the target, **shown** when the interval's lower end does.", "",
