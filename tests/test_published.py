@@ -86,6 +86,7 @@ def test_the_pack_holds_what_the_report_read_and_pandas_reads_it(synthetic, tmp_
     assert sorted(by_run.values()) == [[1.0, 2.0, 3.0], [1.0, 2.0, 4.0], [4.0, 5.0, 6.0]]
     paths = pd.read_parquet(tables / "paths.parquet")
     assert set(paths["run_id"]) == {r for r in runs["run_id"] if r.startswith("U-c8")}  # only the focus runs' paths
+    assert str(pq.read_schema(tables / "paths.parquet").field("x").type) == "float"  # figures only: float32
     manifest = json.loads((tables / "manifest.json").read_text())
     assert manifest["report"] == "paper" and manifest["tables"]["eval-tests.parquet"] == hashlib.sha256((tables / "eval-tests.parquet").read_bytes()).hexdigest()
 
@@ -220,6 +221,19 @@ def test_tables_takes_a_focus_and_a_folder_as_a_user_types_them(synthetic, tmp_p
     assert done.exit_code == 0, done.output
     assert json.loads((out / "tables" / "manifest.json").read_text())["options"]["focus"] == "U,c8,gaussian,0.8"
     assert _rebuild(out, tmp_path / "again").exit_code == 0
+
+
+def test_a_pack_keeps_only_the_columns_the_report_read(trained, tmp_path):
+    """A table read with ``columns`` is packed with those and its run id alone; one read whole stays whole."""
+    from ddrive.store.sources import StoreSource, pack
+
+    source = StoreSource(trained)
+    for folder, record in source.records():
+        source.table(folder, record, "eval/tests.parquet", ["J_xy", "success"])
+        source.table(folder, record, "train/episodes.parquet")
+    tables = pack(source, tmp_path / "packed", "paper", {}, ["ddrive report"])
+    assert pq.read_schema(tables / "eval-tests.parquet").names == ["run_id", "J_xy", "success"]
+    assert "episode_return" in pq.read_schema(tables / "train-episodes.parquet").names and len(pq.read_schema(tables / "train-episodes.parquet").names) > 10
 
 
 def test_a_held_out_report_names_the_folder_its_tables_were_written_to():

@@ -84,6 +84,8 @@ class StoreSource:
         self.paths_read: set[str] = set()
         self.records_read: set[str] = set()
         """Every run whose record a report saw: a report may use a record alone (its means)."""
+        self.columns_read: dict[str, set[str] | None] = {}
+        """Per kind of table, the columns the report asked for (None: all of them); a pack keeps only those."""
 
     def records(self) -> Iterator[tuple[Path, RunRecord]]:
         for folder, record in readable_records(self.store):
@@ -97,6 +99,8 @@ class StoreSource:
     def table(self, folder: Path, record: RunRecord, relative: str, columns: Sequence[str] = ()) -> Any:
         table = read_table(folder, record, relative, columns)
         self.tables_read.add((record.run_id, relative))
+        earlier = self.columns_read.get(relative, set())
+        self.columns_read[relative] = None if earlier is None or not columns else earlier | set(columns)
         return table
 
     def paths(self, folder: Path, record: RunRecord) -> list[dict[str, float]]:
@@ -127,14 +131,18 @@ def pack(source: StoreSource, out: Path, report: str, options: dict[str, str], c
     by_kind: dict[str, list[Any]] = {}
     for run_id, relative in sorted(source.tables_read):
         folder, record = records[run_id]
-        by_kind.setdefault(relative, []).append(read_table(folder, record, relative))
+        table = read_table(folder, record, relative)
+        wanted = source.columns_read.get(relative)
+        if wanted is not None:  # only what the report reads, and the run each row is of
+            table = table.select([c for c in table.column_names if c in wanted or c == "run_id"])
+        by_kind.setdefault(relative, []).append(table)
     files: dict[str, bytes] = {RUNS_TABLE: _runs_table(pa, [record for _, record in records.values()])}
     for relative, of_runs in by_kind.items():
         files[table_name(relative)] = _parquet(pa.concat_tables(of_runs, promote_options="default"))
     path_rows = [p | {"run_id": run_id} for run_id in sorted(source.paths_read) for p in source.paths(*records[run_id])]
     files[PATHS_TABLE] = _parquet(pa.table({
         "run_id": pa.array([r["run_id"] for r in path_rows], pa.string()), "test": pa.array([r["test"] for r in path_rows], pa.int64()),
-        **{k: pa.array([r[k] for r in path_rows], pa.float64()) for k in ("x", "y", "theta")},
+        **{k: pa.array([r[k] for r in path_rows], pa.float32()) for k in ("x", "y", "theta")},  # figures only: float32 is finer than any plot
     }))
     manifest = {
         "format": FORMAT, "report": report, "options": options, "commands": commands,
