@@ -76,6 +76,9 @@ def test_what_is_not_a_ddrive_actor_model_is_refused(exported, tmp_path):
             node.output[:] = ["y" if o == "action" else o for o in node.output]
         m.graph.output[0].name = "y"
 
+    def fixed_batch(m):  # torch.onnx.export without dynamic_axes: a batch of exactly 1
+        m.graph.input[0].type.tensor_type.shape.dim[0].dim_value = 1
+
     def external(m):
         m.graph.initializer[0].data_location = onnx.TensorProto.EXTERNAL
 
@@ -88,6 +91,7 @@ def test_what_is_not_a_ddrive_actor_model_is_refused(exported, tmp_path):
         (variant("period.onnx", set_meta("control_period_s", "inf")), 2, "is not a positive number"),
         (variant("output.onnx", rename_output), 2, "no float32 output 'action'"),
         (variant("spawn.onnx", lambda m: m.metadata_props.add(key="spawn", value="square")), 2, "spawn"),
+        (variant("batch.onnx", fixed_batch), 2, "its batch size free"),
     ]
     not_onnx = tmp_path / "text.onnx"
     not_onnx.write_text("not a model")

@@ -243,3 +243,15 @@ def test_a_held_out_report_names_the_folder_its_tables_were_written_to():
     assert published_folder({"commands": ["ddrive report --held-out --suite-seed 5 --store STORE --out STORE/report"]}) == "STORE/report"
     assert published_folder({"commands": ["ddrive report --held-out --out"]}) == "FOLDER"
     assert published_folder({}) == "FOLDER"
+
+
+def test_a_refused_tables_report_leaves_no_folder_behind(tmp_path):
+    from typer.testing import CliRunner
+
+    from ddrive.cli import app
+
+    empty = tmp_path / "store"
+    (empty / "runs").mkdir(parents=True)
+    result = CliRunner().invoke(app, ["report", "--tables", "--store", str(empty), "--out", str(tmp_path / "a" / "b")])
+    assert result.exit_code != 0 and "Traceback" not in result.output
+    assert not (tmp_path / "a").exists()  # neither OUT nor the parent it made

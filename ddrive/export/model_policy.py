@@ -130,9 +130,9 @@ def check_signature(path: Path, session: Any, last: int) -> None:
     """One float32 input of [batch, 3 + 2·last] and an ``action`` output of [batch, 2]: ddrive's contract."""
     inputs, outputs = session.get_inputs(), session.get_outputs()
     want = 3 + 2 * last
-    if len(inputs) != 1 or inputs[0].type != "tensor(float)" or len(inputs[0].shape) != 2 or inputs[0].shape[1] != want:
+    if len(inputs) != 1 or inputs[0].type != "tensor(float)" or len(inputs[0].shape) != 2 or inputs[0].shape[1] != want or isinstance(inputs[0].shape[0], int):
         shown = [(i.name, i.type, i.shape) for i in inputs][:3]
-        raise ConfigError(f"{path} takes {shown}; ddrive's contract with {last} last actions is one float32 input of [batch, {want}]")
+        raise ConfigError(f"{path} takes {shown}; ddrive's contract with {last} last actions is one float32 input of [batch, {want}], its batch size free")
     action = [o for o in outputs if o.name == "action"]
     if not action or action[0].type != "tensor(float)" or len(action[0].shape) != 2 or action[0].shape[1] != 2:
         raise ConfigError(f"{path} has no float32 output 'action' of [batch, 2] (its outputs: {[o.name for o in outputs][:5]})")

@@ -333,8 +333,11 @@ def _num(x: float | None) -> str:
 
 def published_folder(manifest: dict[str, Any]) -> str:
     """The folder the tables were written to, as the command that wrote them names it (``--out``); FOLDER if it names none."""
-    words = str((manifest.get("commands") or [""])[0]).split()
-    return words[words.index("--out") + 1] if "--out" in words[:-1] else "FOLDER"
+    import shlex
+
+    command = str((manifest.get("commands") or [""])[0])
+    folder = command.split(" --out ", 1)[1].strip() if " --out " in command else ""  # --out comes last in the command that wrote the tables
+    return shlex.quote(folder) if folder else "FOLDER"
 
 
 def render(manifest: dict[str, Any], result: dict[str, Any]) -> str:

@@ -28,7 +28,8 @@ def publish(store: Store, out: Path, report: str, options: dict[str, str], comma
         raise ConfigError(f"--tables publishes one of the reports {', '.join(REPORTS)}, not {report!r}")
     if not plain_command(command) or not plain_options(options):
         raise ConfigError("--tables writes the report's options and command into its manifest: --out, --focus and --where must be plain text without a backtick")
-    created = not out.exists()
+    created = next((p for p in [*reversed(out.parents), out] if not p.exists()), None)
+    """The outermost folder this call creates, which a refusal removes again if it stays empty."""
     out.mkdir(parents=True, exist_ok=True)
     first = check_inside(out, out / FIRST_PASS)
     if first.is_symlink():
@@ -42,9 +43,19 @@ def publish(store: Store, out: Path, report: str, options: dict[str, str], comma
     finally:
         if first.is_dir() and not first.is_symlink():
             shutil.rmtree(first)
-        if not packed and created and out.is_dir() and not any(out.iterdir()):  # a refused report leaves nothing behind
-            out.rmdir()
+        if not packed and created is not None:  # a refused report leaves nothing behind
+            _remove_empty(out, created)
     return rebuild(out)
+
+
+def _remove_empty(out: Path, outermost: Path) -> None:
+    """Remove ``out`` and its parents up to ``outermost`` while they are empty folders."""
+    for folder in [out, *out.parents]:
+        if not folder.is_dir() or folder.is_symlink() or any(folder.iterdir()):
+            return
+        folder.rmdir()
+        if folder == outermost:
+            return
 
 
 def rebuild(folder: Path, out: Path | None = None) -> dict[str, Any]:

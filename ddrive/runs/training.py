@@ -390,6 +390,13 @@ def _restore_evaluations(member: _Member) -> None:
     member.best_arrays = {name: t.numpy().copy() for name, t in state["best_actor"].items()} or None
     if bool(member.evaluations) != (member.best_arrays is not None):
         raise ValueError("the checkpoint's evaluations and best actor do not fit together")
+    if member.best_arrays is not None:
+        from ddrive.store.artifacts import check_actor_layout
+
+        try:
+            check_actor_layout(member.best_arrays, member.config, member.folder / CHECKPOINT_DIR)
+        except CorruptArtifactError as error:  # the fallback trains the run again from step 0
+            raise ValueError(str(error)) from None
 
 
 def _watchers(members: list[_Member], options: TrainOptions, episodes_before: list[int]) -> list[Any]:
