@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -48,4 +49,7 @@ def main(path: str, seed: int = 0) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "artifacts/export/actor.onnx")
+    model = sys.argv[1] if len(sys.argv) > 1 else "artifacts/export/actor.onnx"
+    if not Path(model).is_file():
+        sys.exit(f"error: no model at {model}: give the actor.onnx of a ddrive export (ddrive export RUN writes <store>/exports/<run_id>/actor.onnx)")
+    main(model)
