@@ -90,7 +90,6 @@ def evaluate_actors(configs: Sequence[TrainConfig], arrays: Sequence[dict[str, n
     per_batch = max(1, MAX_BATCH_TESTS // first.eval_tests)
     if len({c.eval_tests for c in configs}) == 1 and len(configs) > per_batch:  # at most MAX_BATCH_TESTS tests in memory at once
         return [p for i in range(0, len(configs), per_batch) for p in evaluate_actors(configs[i : i + per_batch], arrays[i : i + per_batch], step)]
-    starts = np.concatenate([periodic_start_states(c.eval_tests, c.spawn, c.robot) for c in configs])
     if len({c.eval_tests for c in configs}) > 1:  # one batch of equal-sized blocks: evaluate each size alone
         points: dict[int, EvalPoint] = {}
         for n in dict.fromkeys(c.eval_tests for c in configs):
@@ -98,6 +97,7 @@ def evaluate_actors(configs: Sequence[TrainConfig], arrays: Sequence[dict[str, n
             for i, point in zip(members, evaluate_actors([configs[i] for i in members], [arrays[i] for i in members], step), strict=True):
                 points[i] = point
         return [points[i] for i in range(len(configs))]
+    starts = np.concatenate([periodic_start_states(c.eval_tests, c.spawn, c.robot) for c in configs])
     policy = held_policy(ActorPolicy(list(configs), list(arrays)), first.action_repeat)
     validations = validate_starts(policy, [c.robot_spec for c in configs], starts, first.robot)
     out = []

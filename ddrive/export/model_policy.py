@@ -49,12 +49,6 @@ class ModelPolicy:
     """States (n, 3) → actions (n, 2), one call per control period; the last actions fed back."""
     metadata: dict[str, str]
 
-    def factors(self, delta: float) -> dict[str, Any]:
-        """The config columns of its tables (``ddrive.store.tables``)."""
-        from ddrive.store.tables import controller_factors
-
-        return controller_factors(self.label, self.input_type.value, delta, self.robot) | {"recipe": self.metadata.get("recipe", ""), "action_repeat": self.repeat}
-
 
 def load_model(path: Path) -> ModelPolicy:
     """The ONNX actor at ``path`` as a ``ModelPolicy``; a file that is not one is ConfigError or

@@ -105,16 +105,7 @@ class DiffDriveVectorEnv(VectorEnv):
         out = self._env.step(np.asarray(actions, dtype=float) * self._scale)
         ended = out.terminated | out.truncated
         self._remember(out.state, ended)
-        # as SyncVectorEnv's same-step autoreset: a restarted robot's info is its reset's, the step's goes to final_info
-        info = self._info(out.state, np.where(ended[:, None], 0.0, out.omega_v))
-        if ended.any():
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            for i in np.flatnonzero(ended):
-                final_obs[i] = out.final_state[i].astype(np.float32)
-            final_info = self._info(out.final_state, out.omega_v)
-            for key in [k for k in final_info if k.startswith("_")]:
-                final_info[key] = ended.copy()
-            info |= {"final_obs": final_obs, "_final_obs": ended.copy(), "final_info": final_info, "_final_info": ended.copy()}
+        info = self._autoreset_info(out, ended, out.final_state, {})
         return out.state.astype(np.float32), out.reward.astype(np.float64), out.terminated.copy(), out.truncated.copy(), info
 
     def _step_recipe(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -123,17 +114,23 @@ class DiffDriveVectorEnv(VectorEnv):
         out = step.out
         ended = out.terminated | out.truncated
         self._remember(out.state, ended)
-        every = np.ones(self.num_envs, dtype=bool)
-        info = self._info(out.state, np.where(ended[:, None], 0.0, out.omega_v)) | {"executed": out.executed.copy(), "_executed": every}
+        extra = {"executed": out.executed.copy(), "_executed": np.ones(self.num_envs, dtype=bool)}
+        info = self._autoreset_info(out, ended, step.observation, extra)
+        return step.next_observation.astype(np.float32), step.reward.astype(np.float64), out.terminated.copy(), out.truncated.copy(), info
+
+    def _autoreset_info(self, out: Any, ended: np.ndarray, final_obs: np.ndarray, extra: dict[str, Any]) -> dict[str, Any]:
+        """The step's info as SyncVectorEnv's same-step autoreset gives it: a restarted robot's info is
+        its reset's, the step's goes to ``final_info`` and its last observation (``final_obs``) to ``final_obs``."""
+        info = self._info(out.state, np.where(ended[:, None], 0.0, out.omega_v)) | extra
         if ended.any():
-            final_obs = np.full(self.num_envs, None, dtype=object)
+            last = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(ended):
-                final_obs[i] = step.observation[i].astype(np.float32)
-            final_info = self._info(out.final_state, out.omega_v) | {"executed": out.executed.copy(), "_executed": every}
+                last[i] = final_obs[i].astype(np.float32)
+            final_info = self._info(out.final_state, out.omega_v) | extra
             for key in [k for k in final_info if k.startswith("_")]:
                 final_info[key] = ended.copy()
-            info |= {"final_obs": final_obs, "_final_obs": ended.copy(), "final_info": final_info, "_final_info": ended.copy()}
-        return step.next_observation.astype(np.float32), step.reward.astype(np.float64), out.terminated.copy(), out.truncated.copy(), info
+            info |= {"final_obs": last, "_final_obs": ended.copy(), "final_info": final_info, "_final_info": ended.copy()}
+        return info
 
     def render(self) -> tuple[np.ndarray, ...] | None:
         """Each robot's top-down drawing with its path since its episode began (``render_mode="rgb_array"``)."""
