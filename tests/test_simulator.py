@@ -17,7 +17,7 @@ from ddrive.sim.perturbations import Latency, ModelMismatch, Perturbations
 from ddrive.sim.simulator import KINEMATIC, SIMULATORS, BatchStep, Simulator, make_simulator, simulator_factory
 
 PACKAGE = Path(ddrive.__file__).parent
-CALLERS = ("sim/rollout.py", "evaluate/indicators.py", "evaluate/suites.py", "evaluate/controllers.py", "runs/suite_runs.py")
+CALLERS = ("sim/rollout.py", "evaluate/indicators.py", "evaluate/suites.py", "evaluate/controllers/aicardi.py", "evaluate/controllers/graceful.py", "evaluate/controllers/mppi.py", "evaluate/controllers/nmpc.py", "runs/suite_runs.py")
 
 
 def _conforms(sim: Simulator) -> Simulator:

@@ -33,7 +33,8 @@ def evaluate(
     suite: Annotated[str | None, typer.Option(help="Run a scenario suite instead of the validation: robustness (held-out starts, model mismatch, noise, latency), actuators (the wheels' motors: a lag, acceleration limits, a deadband) or region (a grid of starts over the world). See docs/evaluation.md.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     scenario: Annotated[list[str] | None, typer.Option(help="Only this scenario of the suite; repeat it for several.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
     suite_seed: Annotated[int | None, typer.Option(help="The seed of the suite's start states and noise, from 0 to 2^63 − 1 (default 20261216, the seed the recipes were chosen on). Another seed gives held-out starts; its results are kept beside the default's, as <suite>-seed<N>.", rich_help_panel=SUITE_PANEL, show_default=False)] = None,
-    controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of runs: aicardi (Aicardi et al., 1995).", rich_help_panel=CONTROLLER_PANEL, show_default=False)] = None,
+    controller: Annotated[Controller | None, typer.Option(help="Evaluate a classical reference controller instead of runs: aicardi (Aicardi et al., 1995), graceful (Park and Kuipers' law as Nav2's Graceful Controller parks), mppi (Williams et al., 2017, as Nav2's MPPI) or nmpc (nonlinear MPC with CasADi and IPOPT: pip install 'ddrive[mpc]'). See docs/league.md.", rich_help_panel=CONTROLLER_PANEL, show_default=False)] = None,
+    controller_option: Annotated[list[str] | None, typer.Option("--controller-option", "-O", metavar="KEY=VALUE", help="With --controller: one of its options (docs/league.md lists them with their defaults), e.g. -O samples=256 -O goal.xy=0.02; repeat it. Options that differ from the defaults give the controller a folder of its own.", rich_help_panel=CONTROLLER_PANEL, show_default=False)] = None,
     input_type: Annotated[InputType, typer.Option("--input", help="With --controller: the input type it drives.", rich_help_panel=CONTROLLER_PANEL)] = InputType.U,
     delta: Annotated[float, typer.Option(help="With --controller or --model: the goal-vicinity factor δ that defines success: 0.8, 1.0 or 1.2.", rich_help_panel=CONTROLLER_PANEL)] = 0.8,
     robot: Annotated[Robot, typer.Option(help="With --controller: the robot it drives (runs use their own).", rich_help_panel=CONTROLLER_PANEL)] = Robot["paper"],
@@ -58,6 +59,13 @@ def evaluate(
         raise ConfigError("--suite-seed seeds a suite's start states: give --suite too")
     if sum(bool(x) for x in (runs, controller is not None, model is not None)) > 1:
         raise ConfigError("give runs, --controller or --model: one of them")
+    if controller_option and controller is None:
+        raise ConfigError("--controller-option sets an option of --controller: give --controller too")
+    settings = parse_settings(controller_option or [])
+    if controller is not None:
+        from ddrive.evaluate.controllers import controller_options
+
+        controller_options(controller.value, settings)  # a bad option fails before anything runs
     if suite is not None:
         from ddrive.evaluate.suites import DEFAULT_SUITE_TESTS, SUITE_SEED, check_suite_seed, scenarios
         from ddrive.runs.suite_runs import MAX_BATCH_TESTS, evaluate_controller_suite, evaluate_suite
@@ -73,7 +81,7 @@ def evaluate(
 
                 suite_result = evaluate_model_suite(model, delta, suite, n, scenario, seed, sim.value)
             elif controller is not None:
-                suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario, robot.value, seed, sim.value)
+                suite_result = evaluate_controller_suite(controller.value, input_type.value, delta, root, suite, n, scenario, robot.value, seed, sim.value, settings)
             else:
                 from ddrive.cli.common import suite_progress
 
@@ -97,7 +105,7 @@ def evaluate(
             from ddrive.runs.validation import check_tests, robot_params
 
             check_tests(n, robot_params(robot.value))
-            results = [evaluate_controller(controller.value, input_type.value, delta, root, n, robot.value, sim.value)]
+            results = [evaluate_controller(controller.value, input_type.value, delta, root, n, robot.value, sim.value, settings)]
         else:
             folders, actors = _resolve(root, runs)
             results = [r for r in evaluate_runs(folders, root, n, actors=actors, sim=sim.value) if r is not None]
@@ -112,6 +120,21 @@ def evaluate(
 
 
 TESTS_NAME = {"tests": "--tests"}
+
+
+def parse_settings(items: list[str]) -> dict[str, str]:
+    """``KEY=VALUE`` texts as a mapping; a malformed or repeated one is a ConfigError."""
+    from ddrive.errors import ConfigError
+
+    settings: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise ConfigError(f"--controller-option takes KEY=VALUE, got {item!r}")
+        if key.strip() in settings:
+            raise ConfigError(f"--controller-option {key.strip()} is given twice")
+        settings[key.strip()] = value.strip()
+    return settings
 
 
 def _resolve(root: Any, runs: list[str] | None) -> tuple[list[Any], list[str]]:

@@ -19,6 +19,12 @@ def report(
     recipes: Annotated[bool, typer.Option("--recipes", help="Compare recipes instead: recipes.md with success, indicators and training cost per recipe beside the reference controller, learning curves and the best trajectories.")] = False,
     rewards: Annotated[bool, typer.Option("--rewards", help="A reward study instead: rewards.md ranks the costs of each recipe by the IQM of their runs' success (held-out nominal starts where every run has a robustness suite, else validation), with bootstrap intervals and P(A beats B) for every pair of costs.")] = False,
     sim_gap: Annotated[bool, typer.Option("--sim-gap", help="The sim-to-sim gap instead: sim-gap.md with each robustness scenario's success and J̄_xy in the kinematic simulator and in MuJoCo, of every run that ran the suite in both (ddrive eval RUN --suite robustness, and again with --sim mujoco), the gap paired seed by seed with Holm's correction, beside the controller in both.")] = False,
+    league: Annotated[bool, typer.Option("--league", help="The parking league instead: the store's runs of --recipe on --robot, judged as their ONNX export, against the controllers aicardi, graceful, mppi and nmpc on every robustness scenario from the same starts and noise; success, time to goal, final errors, J̄_xy, J̄_qk, action smoothness and the compute per decision (ONNX, C export, controllers). Writes <out>/tables and league.md from them (docs/league.md).")] = False,
+    robot: Annotated[str, typer.Option(help="With --league: the robot preset (paper or turtlebot3-burger).")] = "paper",
+    recipe: Annotated[str, typer.Option(help="With --league: the recipe whose runs play (its seeds and input types as the store has them).")] = "recommended",
+    tests: Annotated[int, typer.Option(help="With --league: tests per scenario of each competitor, from 1 to 32,000 (each one batched rollout in memory, about 3 GB at most).")] = 1000,
+    controller_tests: Annotated[list[str] | None, typer.Option(metavar="NAME=N", help="With --league: another test count for one controller, e.g. nmpc=200 (an NLP per test per decision); repeat it. The report shows every row's count.", show_default=False)] = None,
+    sim: Annotated[str, typer.Option(help="With --league: the simulator, kinematic or mujoco.")] = "kinematic",
     held_out: Annotated[bool, typer.Option("--held-out", help="Judge the store's recipe on held-out starts instead: needs --suite-seed (the robustness suite run with ddrive eval --suite-seed); writes <out>/tables (the tests, Parquet) and report.md from them, per engine, beside the controller.")] = False,
     suite_seed: Annotated[int | None, typer.Option(help="With --held-out: the suite seed of the held-out starts, from 0 to 2^63 − 1 and not the default 20261216.", show_default=False)] = None,
     tables: Annotated[bool, typer.Option("--tables", help="Commit what the report rests on: write <out>/tables (every run's record, the tables and validation paths the report reads, Parquet with zstd, and a manifest with their checksums), then build the report from those tables alone, so that ddrive report --from <out> rebuilds it byte for byte. For the paper's report, --recipes, --rewards and --sim-gap (--held-out always writes its tables).")] = False,
@@ -31,19 +37,26 @@ def report(
     from ddrive.report.build import build_report
     from ddrive.store.files import Store
 
-    if sum((recipes, rewards, sim_gap, held_out, from_folder is not None)) > 1:
-        raise ConfigError("--recipes, --rewards, --sim-gap, --held-out and --from are different reports; choose one")
+    if sum((recipes, rewards, sim_gap, held_out, league, from_folder is not None)) > 1:
+        raise ConfigError("--recipes, --rewards, --sim-gap, --held-out, --league and --from are different reports; choose one")
+    if league:
+        _league(store, out, robot, recipe, tests, controller_tests or [], sim, suite_seed, json_output)
+        return
     if tables and (held_out or from_folder is not None):
         raise ConfigError("--tables publishes a report built from a store; --held-out writes its tables anyway and --from reads them")
     if (held_out or from_folder is not None) and where:
         raise ConfigError("--where filters the paper's report; --held-out and --from take every test of their tables")
-    if suite_seed is not None and not held_out:
-        raise ConfigError("--suite-seed picks the held-out starts of --held-out: give --held-out too")
+    if suite_seed is not None and not (held_out or league):
+        raise ConfigError("--suite-seed picks the held-out starts of --held-out (or the league's starts): give --held-out or --league too")
     if from_folder is not None:
+        from ddrive.report import league as league_report
         from ddrive.report.held_out import build_from, is_held_out
         from ddrive.report.published import rebuild
 
-        if is_held_out(from_folder):
+        if league_report.is_league(from_folder):
+            rebuilt = league_report.build_from(from_folder, out)
+            what = f"The league of the {rebuilt['robot']} robot"
+        elif is_held_out(from_folder):
             rebuilt = build_from(from_folder, out)
             what = f"Held-out report of {', '.join(rebuilt['recipes'])}"
         else:
@@ -138,3 +151,32 @@ def report(
     verdicts = Counter(c.verdict for c in result.claims)
     tally = ", ".join(f"{n} {v}" for v, n in sorted(verdicts.items()))
     stderr_console.print(f"Report of {result.n_runs} runs ({result.n_tests} tests), {len(result.claims)} claims: {tally} → {result.markdown}, {result.html}")
+
+
+def _league(store: Path, out: Path | None, robot: str, recipe: str, tests: int, controller_tests: list[str], sim: str, suite_seed: int | None, json_output: bool) -> None:
+    """``ddrive report --league``: run the league into ``out/tables`` and build league.md from them."""
+    from ddrive.cli.common import print_json, stderr_console
+    from ddrive.cli.eval_cmd import parse_settings
+    from ddrive.errors import ConfigError
+    from ddrive.evaluate.suites import SUITE_SEED, check_suite_seed
+    from ddrive.report.league import build_from, export_tables
+    from ddrive.store.files import Store
+
+    counts = {}
+    for name, text in parse_settings(controller_tests).items():
+        if not text.isdigit():
+            raise ConfigError(f"--controller-tests {name} takes a whole number of tests, got {text!r}")
+        counts[name] = int(text)
+    if out is None:
+        raise ConfigError("--league writes a folder of tables and its report: give it with --out")
+    seed = SUITE_SEED if suite_seed is None else check_suite_seed(suite_seed)
+    shown_out = str(out) if not out.is_absolute() else "OUT"  # no machine paths in a report
+    command = (f"ddrive report --league --robot {robot}" + (f" --recipe {recipe}" if recipe != "recommended" else "") + f" --tests {tests}" + "".join(f" --controller-tests {k}={v}" for k, v in counts.items())
+               + (f" --sim {sim}" if sim != "kinematic" else "") + (f" --suite-seed {seed}" if seed != SUITE_SEED else "") + f" --store STORE --out {shown_out}")
+    with stderr_console.status("the league") as status:
+        export_tables(Store(store), out, robot, 1.0, tests, counts, recipe=recipe, sim=sim, seed=seed, commands=[command], progress=lambda text: status.update(f"the league: {text}"))
+    result = build_from(out)
+    if json_output:
+        print_json(result)
+    else:
+        stderr_console.print(f"The league of the {robot} robot → {out / 'league.md'} (tables in {out / 'tables'}; rebuild it with ddrive report --from {shown_out})", markup=False)

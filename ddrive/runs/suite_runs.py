@@ -12,7 +12,7 @@ in the run record) and a summary in its record under ``suites`` (``<suite>`` or 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -189,10 +189,11 @@ def _label(run_id: str, actor: str) -> str:
 
 def evaluate_controller_suite(
     name: str, input_type: str, delta: float, store: Store, suite: str, n_tests: int = DEFAULT_SUITE_TESTS, names: Sequence[str] | None = None, robot: str = "paper",
-    seed: int = SUITE_SEED, sim: str = KINEMATIC,
+    seed: int = SUITE_SEED, sim: str = KINEMATIC, settings: Mapping[str, str] | None = None,
 ) -> SuiteResult:
-    """Run a suite for a classical reference controller, on the same start states and noise (of
-    suite seed ``seed``) as runs get, in simulator ``sim``."""
+    """Run a suite for a classical reference controller (with ``settings``, its ``key=value``
+    options), on the same start states and noise (of suite seed ``seed``) as runs get, in
+    simulator ``sim``."""
     import hashlib
 
     from ddrive.runs.validation import controller_setup
@@ -202,9 +203,9 @@ def evaluate_controller_suite(
     check_suite_seed(seed)
     simulator = simulator_factory(sim)
     key = suite_key(suite, seed, sim)
-    setup = controller_setup(name, input_type, delta, store, robot)
+    setup = controller_setup(name, input_type, delta, store, robot, settings)
     label, folder = setup.label, setup.folder
-    results = [(scenario, run_scenario(setup.policy, scenario, [setup.spec], n_tests, 1, setup.params, seed, simulator)[1][0]) for scenario in chosen]
+    results = [(scenario, run_scenario(setup.decider, scenario, [setup.spec], n_tests, setup.repeat, setup.params, seed, simulator)[1][0]) for scenario in chosen]
     data = _table_bytes(setup.factors, results)
     relative = f"suite-{key}.parquet"
     atomic_write_bytes(folder / relative, data, store.root)

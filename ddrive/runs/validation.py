@@ -9,10 +9,11 @@ validated in one batched rollout.
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -179,11 +180,21 @@ class ControllerSetup:
     """The ``RobotSpec`` it is tested as (its cost is irrelevant)."""
     params: Any
     """The robot's ``DiffDriveParams``."""
-    policy: Any
+    decider: Any
+    """The controller, one decision per call."""
+    repeat: int
+    """Its decision period in steps of ΔT."""
     label: str
     folder: Path
     factors: dict[str, Any]
     """The config columns of its tables."""
+    options: dict[str, Any] = field(default_factory=dict)
+    """The options it runs with that differ from its defaults."""
+
+    @property
+    def policy(self) -> Any:
+        """The controller as a rollout calls it every ΔT step, held for its period."""
+        return held_policy(self.decider, self.repeat)
 
     def record(self) -> dict[str, Any]:
         """``controller.json`` as it is (its validation and suites), with what the controller is."""
@@ -191,6 +202,8 @@ class ControllerSetup:
         record |= {"controller": self.name, "input_type": self.spec.input_type.value, "delta": self.spec.delta}
         if self.robot != "paper":
             record["robot"] = self.robot
+        if self.options:
+            record["options"] = self.options
         return record
 
 
@@ -209,23 +222,27 @@ def read_controller_record(folder: Path) -> dict[str, Any]:
 
 
 
-def controller_setup(name: str, input_type: str, delta: float, store: Store, robot: str = "paper") -> ControllerSetup:
-    """The controller ``name`` for ``input_type`` and δ on the robot preset ``robot``, in ``store``."""
-    from ddrive.evaluate.controllers import make_controller
+def controller_setup(name: str, input_type: str, delta: float, store: Store, robot: str = "paper", settings: Mapping[str, str] | None = None) -> ControllerSetup:
+    """The controller ``name`` for ``input_type`` and δ on the robot preset ``robot``, with ``settings``
+    (``key=value`` options; changed ones give it a label of its own), in ``store``."""
+    from ddrive.evaluate.controllers import changed_options, controller_policy
     from ddrive.sim.env import RobotSpec
     from ddrive.store.tables import controller_factors
 
     spec = RobotSpec(InputType.parse(input_type), "c1", delta)
     params = robot_params(robot)
-    policy = make_controller(name, spec.input_type, params)
+    decider, repeat = controller_policy(name, spec.input_type, params, settings)
+    changed = changed_options(name, settings)
     store.ensure_writable()
-    label = controller_label(name, spec.input_type.value, spec.delta, robot)
+    named = name if not changed else f"{name}-{hashlib.sha256(json.dumps(changed, sort_keys=True).encode()).hexdigest()[:8]}"
+    label = controller_label(named, spec.input_type.value, spec.delta, robot)
     factors = controller_factors(label, spec.input_type.value, spec.delta, robot)
-    return ControllerSetup(name, robot, spec, params, policy, label, store.root / "controllers" / label, factors)
+    return ControllerSetup(name, robot, spec, params, decider, repeat, label, store.root / "controllers" / label, factors, changed)
 
 
 def evaluate_controller(
-    name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS, robot: str = "paper", sim: str = KINEMATIC
+    name: str, input_type: str, delta: float, store: Store, n_tests: int = DEFAULT_TESTS, robot: str = "paper", sim: str = KINEMATIC,
+    settings: Mapping[str, str] | None = None,
 ) -> EvalResult:
     """Validate a classical reference controller like a run, into ``<store>/controllers/<name>-<input>-d<δ>/``
     (in another simulator than the kinematic one, ``sim``: nothing is written)."""
@@ -233,7 +250,7 @@ def evaluate_controller(
 
     check_tests(n_tests, robot_params(robot))
     simulator = simulator_factory(sim)
-    setup = controller_setup(name, input_type, delta, store, robot)
+    setup = controller_setup(name, input_type, delta, store, robot, settings)
     validation = validate_many(setup.policy, [setup.spec], n_tests, setup.params, simulator)[0]
     if sim != KINEMATIC:
         return EvalResult(setup.label, setup.folder, validation.rows(), validation.means(), validation)

@@ -1,6 +1,4 @@
-"""Classical reference controllers, behind the same interface as a trained actor.
-
-``aicardi`` is the polar-coordinate Lyapunov law of Aicardi, Casalino, Bicchi and Balestrino,
+"""``aicardi``: the polar-coordinate Lyapunov law of Aicardi, Casalino, Bicchi and Balestrino,
 "Closed loop steering of unicycle-like vehicles via Lyapunov techniques" (IEEE Robotics &
 Automation Magazine, 1995). With ``e`` the distance to the goal, ``α`` the angle between the
 heading and the direction to the goal, and ``ψ`` the angle of that direction in the goal
@@ -10,7 +8,8 @@ frame:
     v = γ·e·cos α,   ω = k·α + γ·(cos α · sin α / α)·(α + h·ψ)
 
 makes ``V = ½(e² + α² + h·ψ²)`` decrease to 0, so the robot parks at the origin with θ = ψ − α = 0.
-The command is saturated to the action limits without changing its curvature ω/v.
+The command is saturated to the action limits without changing its curvature ω/v
+(``shared.saturate``).
 """
 
 from __future__ import annotations
@@ -19,15 +18,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddrive.errors import choice_error
-from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, InputType, body_to_wheels, wrap_angle
+from ddrive.evaluate.controllers.shared import saturate
+from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, InputType, wrap_angle
 
 
 @dataclass(frozen=True)
 class AicardiGains:
+    """The law's gains, as ddrive has always used them."""
+
     gamma: float = 3.0
+    """γ, the speed gain (1/s)."""
     k: float = 6.0
+    """k, the heading gain (1/s)."""
     h: float = 1.0
+    """h, the weight of the goal-frame angle ψ."""
 
 
 class AicardiController:
@@ -53,22 +57,4 @@ class AicardiController:
         return np.stack([omega, v], axis=1)
 
     def __call__(self, states: np.ndarray) -> np.ndarray:
-        command = self.body_command(np.asarray(states, dtype=float))
-        if self.input_type is InputType.U:
-            limits = self.params.action_limits(InputType.U)
-            scale = np.max(np.abs(command) / limits, axis=1, keepdims=True)
-            return command / np.maximum(scale, 1.0)
-        wheels = body_to_wheels(command, self.params)
-        limits = self.params.action_limits(InputType.OMEGA)
-        scale = np.max(np.abs(wheels) / limits, axis=1, keepdims=True)
-        return wheels / np.maximum(scale, 1.0)
-
-
-CONTROLLERS = {"aicardi": AicardiController}
-
-
-def make_controller(name: str, input_type: InputType, params: DiffDriveParams = DEFAULT_PARAMS):
-    """A reference controller by name."""
-    if name not in CONTROLLERS:
-        raise choice_error("controller", name, list(CONTROLLERS))
-    return CONTROLLERS[name](input_type, params)
+        return saturate(self.body_command(np.asarray(states, dtype=float)), self.input_type, self.params)
