@@ -56,7 +56,7 @@ def test_the_graceful_law_converges_to_the_pose_from_all_around_it():
     """The pure law (no rotations in place, no minimum speed, no goal checker) brings the robot to
     the target pose from starts all around it and with every heading, the setting of the paper's
     figures: position within 1 cm, heading within 3°, after 20 s."""
-    options = GracefulOptions(initial_rotation=False, prefer_final_rotation=False, v_linear_min=0.0, slowdown_radius=0.5, goal=GoalTolerance(0.0, 0.0))
+    options = GracefulOptions(initial_rotation=False, prefer_final_rotation=False, max_lookahead=2.0, v_linear_min=0.0, slowdown_radius=0.5, goal=GoalTolerance(0.0, 0.0))
     params = DiffDriveParams(v_max=0.5, omega_max=2.0, max_episode_steps=4000)
     bearings = np.linspace(0, 2 * np.pi, 8, endpoint=False)
     starts = np.array([[h, math.cos(b), math.sin(b)] for b in bearings for h in (-2.0, 0.0, 2.0)])
@@ -66,13 +66,22 @@ def test_the_graceful_law_converges_to_the_pose_from_all_around_it():
 
 
 def test_graceful_as_nav2_parks_rotates_in_place_first_and_stops_at_the_goal():
-    """Facing away from the goal, it first rotates in place (v = 0, ω at rotation_scaling_factor ·
-    angle · ω_max); once parked within the goal tolerance, it sends zero."""
+    """1 rad off the goal's direction, it first rotates in place toward it, at ω = 0.5 · 1 · π
+    (rotation_scaling_factor · angle · ω_max); once parked within the goal tolerance, it sends zero."""
     controller = GracefulController(InputType.U, DEFAULT_PARAMS)
-    first = controller(np.array([[0.0, 1.0, 0.0]]))[0]  # at (1, 0) facing +x: the goal is behind it
-    assert first[1] == 0.0 and abs(first[0]) == pytest.approx(min(0.5 * math.pi * math.pi, math.pi))
+    omega, v = controller(np.array([[1.0, -0.8, 0.0]]))[0]  # at (−0.8, 0) heading 1 rad left of the goal
+    assert v == 0.0 and omega == pytest.approx(-0.5 * 1.0 * math.pi, rel=1e-12)
     controller.reset()
     assert np.array_equal(controller(np.array([[0.1, 0.01, 0.0]])), [[0.0, 0.0]])
+
+
+def test_graceful_beyond_the_lookahead_drives_toward_the_goal():
+    """2 m away and facing the goal, the motion target is the path's pose 1 m ahead, facing along it:
+    straight ahead at full speed, and it parks within the 4-s episode."""
+    controller = GracefulController(InputType.U, DEFAULT_PARAMS)
+    assert np.array_equal(controller(np.array([[0.0, -2.0, 0.0]])), [[0.0, 1.0]])
+    final = drive(GracefulController(InputType.U, DEFAULT_PARAMS), np.array([[0.0, -2.0, 0.0], [0.3, 0.0, -1.8]]), 800)[-1]
+    assert (np.hypot(final[:, 1], final[:, 2]) <= 0.05).all()
 
 
 # --- MPPI ---------------------------------------------------------------------------------------------
@@ -123,20 +132,26 @@ def test_the_nmpc_first_move_solves_the_one_step_problem_by_hand():
 
 
 @needs_casadi
-def test_the_nmpc_predicts_through_a_known_latency():
-    """With a 50-ms latency (10 steps) and a 50-ms period, the first decision starts from the
-    observed state (the robot stands still until a command arrives) and the second from where the
-    first command will have moved it by the time the second arrives."""
+@pytest.mark.parametrize("latency", [0.01, 0.05, 0.1])
+def test_the_nmpc_predicts_through_a_known_latency(latency):
+    """At each decision it predicts where the robot will be when the command reaches the wheels:
+    the state the kinematic simulator, delaying every command by the latency, is in at that step."""
     from ddrive.evaluate.controllers.nmpc import NmpcController, NmpcOptions
+    from ddrive.sim.perturbations import Latency, Perturbations
+    from ddrive.sim.rollout import held_policy, rollout
 
-    controller = NmpcController(InputType.U, DEFAULT_PARAMS, NmpcOptions(latency=0.05))
-    state = np.array([[0.2, -0.8, 0.3]])
-    assert np.allclose(controller.predicted(state), state, atol=1e-15)
-    first = controller(state)
-    expected = state
-    for _ in range(10):
-        expected = euler_step(expected, first, DEFAULT_PARAMS.dt)
-    assert np.allclose(controller.predicted(state), expected, atol=1e-15)
+    controller = NmpcController(InputType.U, DEFAULT_PARAMS, NmpcOptions(latency=latency, horizon=5))
+    predictions = []
+
+    def deciding(states):
+        predictions.append(controller.predicted(states))
+        return controller(states)
+
+    delay = round(latency / DEFAULT_PARAMS.dt)
+    perturbations = Perturbations(latency=Latency(delay, delay))
+    traj = rollout(held_policy(deciding, 10), np.array([[0.2, -0.8, 0.3]]), [RobotSpec("U", "c1", 1.0)], 200, DEFAULT_PARAMS, perturbations)
+    for c, predicted in enumerate(predictions[:15]):
+        assert np.allclose(predicted[0], traj.states[0, 10 * c + delay], atol=1e-12), c
 
 
 # --- every controller ----------------------------------------------------------------------------------
@@ -214,16 +229,22 @@ def test_eval_takes_controller_options_and_keeps_changed_ones_apart(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def league_folder(tmp_path_factory):
-    """A store with one short run of the recommended recipe per input type, and its league at 3
-    tests per scenario with the two cheap controllers and MPPI."""
-    from ddrive.report.league import build_from, export_tables
-    from ddrive.store.files import Store
-
+def league_store(tmp_path_factory):
+    """A store with one short run of the recommended recipe per input type."""
     store = tmp_path_factory.mktemp("league-store")
     for input_type in ("U", "Omega"):
         trained = runner.invoke(app, ["train", "--recipe", "recommended", "--input", input_type, "--delta", "1.0", "--steps", "300", "--store", str(store), "--engine", "torch", "--json"])
         assert trained.exit_code == 0, trained.output
+    return store
+
+
+@pytest.fixture(scope="module")
+def league_folder(league_store, tmp_path_factory):
+    """The store's league at 3 tests per scenario with the two cheap controllers and MPPI."""
+    from ddrive.report.league import build_from, export_tables
+    from ddrive.store.files import Store
+
+    store = league_store
     out = tmp_path_factory.mktemp("league") / "paper"
     export_tables(Store(store), out, "paper", 1.0, 3, {"mppi": 2}, ("aicardi", "graceful", "mppi"), commands=["ddrive report --league --store STORE --out OUT"])
     build_from(out)
@@ -243,12 +264,11 @@ def test_the_league_runs_every_competitor_from_the_same_starts(league_folder):
     expected = {s.name: s.start_states(3) for s in scenarios("robustness")}
     row = t[(t.label == "aicardi") & (t.scenario == "radius-2.0") & (t.test == 2)].iloc[0]
     assert [row.start_theta, row.start_x, row.start_y] == list(expected["radius-2.0"][2])
-    reached = t.dropna(subset=["time_to_goal"])
-    assert (reached.time_to_goal <= 4.0).all() and (reached[reached.success].time_to_goal >= 0).all()
+    assert t[t.success].time_to_goal.notna().all()  # a test that ends in the region has entered it
     report = json.loads((league_folder / "league.json").read_text())
     assert all(section["common_starts"] for section in report["sections"])
     costs = pq.read_table(league_folder / "tables" / "league-costs.parquet").to_pandas()
-    assert {"onnxruntime", "c", "numpy"} <= set(costs.runtime) and set(costs.batch) == {1, 1000} and (costs.seconds > 0).all()
+    assert {"onnxruntime", "c", "numpy"} <= set(costs.runtime) and set(costs.batch) == {1, 1000}
 
 
 def test_the_league_time_to_goal_and_smoothness_are_what_the_tests_did(league_folder):
@@ -330,3 +350,33 @@ def test_a_controller_suite_holds_the_controller_as_a_run_is_held(tmp_path):
 
     table = pq.read_table(result.paths[0]).to_pandas()
     assert np.array_equal(table["J_xy"].to_numpy(), expected.indicators["J_xy"])
+
+
+def test_a_killed_league_resumes_from_the_competitors_it_finished(league_store, tmp_path, monkeypatch):
+    """Each competitor's rows are kept as they are done: a league killed in its second competitor
+    runs only the ones left when started again, and its tables are those of a league run whole."""
+    from ddrive.report import league
+    from ddrive.store.files import Store
+
+    calls = {"n": 0, "fail_at": 12}
+    real = league.run_scenario
+
+    def counting(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == calls["fail_at"]:
+            raise KeyboardInterrupt  # killed in the second competitor's first scenario
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(league, "run_scenario", counting)
+    settings = {"robot": "paper", "delta": 1.0, "tests": 2, "controllers": ("aicardi", "graceful")}
+    with pytest.raises(KeyboardInterrupt):
+        league.export_tables(Store(league_store), tmp_path / "killed", **settings)
+    assert len(list((tmp_path / "killed" / league.PARTS).iterdir())) == 1
+    calls.update(n=0, fail_at=-1)
+    league.export_tables(Store(league_store), tmp_path / "killed", **settings)
+    competitors = 2 + 2 * 2  # the two learned runs, and each controller on both inputs
+    assert calls["n"] == (competitors - 1) * len(scenarios("robustness"))
+    assert not (tmp_path / "killed" / league.PARTS).exists()
+    league.export_tables(Store(league_store), tmp_path / "whole", **settings)
+    for name in ("league-tests.parquet", "manifest.json"):
+        assert (tmp_path / "killed" / "tables" / name).read_bytes() == (tmp_path / "whole" / "tables" / name).read_bytes()

@@ -24,6 +24,22 @@ def test_the_held_out_report_rebuilds_from_its_tables(tmp_path):
         assert (tmp_path / name).read_bytes() == (RESULTS / "held-out" / name).read_bytes(), f"{name}: rebuild it with ddrive report --from docs/results/held-out"
 
 
+LEAGUES = sorted(p.parent.parent for p in RESULTS.glob("league/*/tables/manifest.json"))
+
+
+@pytest.mark.parametrize("folder", LEAGUES, ids=lambda p: p.name)
+def test_each_league_rebuilds_from_its_tables(folder, tmp_path):
+    shutil.copytree(folder / "tables", tmp_path / "tables")
+    out = CliRunner().invoke(app, ["report", "--from", str(tmp_path)])
+    assert out.exit_code == 0, out.output
+    for name in ("league.md", "league.json"):
+        assert (tmp_path / name).read_bytes() == (folder / name).read_bytes(), f"{name}: rebuild it with ddrive report --from docs/results/league/{folder.name}"
+
+
+def test_the_three_leagues_are_committed():
+    assert [p.name for p in LEAGUES] == ["paper", "paper-mujoco", "turtlebot3-burger"]
+
+
 def test_the_sb3_crosscheck_rebuilds_from_its_results(tmp_path):
     shutil.copy(RESULTS / "sb3-crosscheck" / "results.json", tmp_path / "results.json")
     done = subprocess.run([sys.executable, str(ROOT / "examples" / "sb3_crosscheck.py"), "--out", str(tmp_path), "--from-results"], capture_output=True, text=True, cwd=ROOT)

@@ -40,8 +40,12 @@ def report(
     if sum((recipes, rewards, sim_gap, held_out, league, from_folder is not None)) > 1:
         raise ConfigError("--recipes, --rewards, --sim-gap, --held-out, --league and --from are different reports; choose one")
     if league:
+        if tables or where or focus or controller != "aicardi":
+            raise ConfigError("--league plays every controller and writes its tables anyway; --tables, --where, --focus and --controller are for the other reports")
         _league(store, out, robot, recipe, tests, controller_tests or [], sim, suite_seed, json_output)
         return
+    if (robot, recipe, tests, sim) != ("paper", "recommended", 1000, "kinematic") or controller_tests:
+        raise ConfigError("--robot, --recipe, --tests, --controller-tests and --sim set up the league: give --league too")
     if tables and (held_out or from_folder is not None):
         raise ConfigError("--tables publishes a report built from a store; --held-out writes its tables anyway and --from reads them")
     if (held_out or from_folder is not None) and where:
@@ -164,11 +168,14 @@ def _league(store: Path, out: Path | None, robot: str, recipe: str, tests: int, 
 
     counts = {}
     for name, text in parse_settings(controller_tests).items():
-        if not text.isdigit():
+        if not (text.isascii() and text.isdigit()):
             raise ConfigError(f"--controller-tests {name} takes a whole number of tests, got {text!r}")
         counts[name] = int(text)
     if out is None:
         raise ConfigError("--league writes a folder of tables and its report: give it with --out")
+    from ddrive.report.league import check_recipe
+
+    check_recipe(recipe)
     seed = SUITE_SEED if suite_seed is None else check_suite_seed(suite_seed)
     shown_out = str(out) if not out.is_absolute() else "OUT"  # no machine paths in a report
     command = (f"ddrive report --league --robot {robot}" + (f" --recipe {recipe}" if recipe != "recommended" else "") + f" --tests {tests}" + "".join(f" --controller-tests {k}={v}" for k, v in counts.items())

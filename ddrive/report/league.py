@@ -28,12 +28,16 @@ model in onnxruntime and as their C export compiled with gcc.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import logging
 import re
+import shutil
+import sys
 import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -41,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ddrive.errors import ConfigError, CorruptArtifactError, NotFoundError, choice_error
-from ddrive.evaluate.controllers import CONTROLLERS, controller_policy
+from ddrive.evaluate.controllers import CONTROLLERS, controller_options, controller_policy
 from ddrive.evaluate.stats import rate_interval, unit_interval, wilson_interval
 from ddrive.evaluate.suites import MAX_SUITE_SEED, SUITE_SEED, run_scenario, scenarios
 from ddrive.runs.suite_runs import MAX_BATCH_TESTS
@@ -67,6 +71,12 @@ MAX_TESTS = MAX_BATCH_TESTS
 """Tests per scenario: one batched rollout each, in memory (as ``ddrive eval --suite`` bounds them)."""
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_TABLE_FILE_BYTES = 256 << 20
+MAX_LABELS = 64
+"""Competitors a league's tables may hold (a table with more is refused, not analysed)."""
+PARTS = ".league-parts"
+"""The folder below OUT where each competitor's rows are kept as they are done, so that a killed
+league resumes; removed once the tables are written."""
+log = logging.getLogger("ddrive")
 NOMINAL_TARGET = 0.99
 """What each model-based controller must park of the nominal tests before its row is published (issue 30)."""
 
@@ -88,6 +98,9 @@ class Competitor:
     make: Callable[[], Any]
     """A fresh policy (states (n, 3) → actions (n, 2)), one per scenario."""
     tests: int
+    identity: str
+    """What its rows depend on beside the league's settings: a learned run's ONNX digest, a
+    controller's revision and options (a saved part of another identity is computed again)."""
 
 
 # --- 1. the tables, from a store and the controllers ------------------------------------------------
@@ -120,6 +133,7 @@ def learned_competitors(store: Store, robot: str, recipe: str, delta: float, fol
     ``folder`` (one per input type and seed); and each one's export folder by label, input and seed."""
     from ddrive.export.exporter import export_run
     from ddrive.export.model_policy import load_model
+    from ddrive.learn.engines import label_suffix
     from ddrive.learn.recipes import canonical_name
     from ddrive.store.sources import as_source
 
@@ -133,11 +147,13 @@ def learned_competitors(store: Store, robot: str, recipe: str, delta: float, fol
         target = folder / record.run_id
         export_run(record.run_id, store, ["onnx", "c"], target)
         model = load_model(target / "actor.onnx")
-        label = recipe if record.engine == "torch" else f"{recipe}-{record.engine}"
+        label = recipe + label_suffix(record.engine)  # recommended@native, labelled recommended-native
         key = f"{model.input_type.value}/{int(c['seed'])}"
-        if any(f"{x.input_type.value}/{x.seed}" == key for x in found):
-            continue  # one run per input type and seed
-        found.append(Competitor("learned", _label(label), model.input_type, int(c["seed"]), model.repeat, model.repeat * model.params.dt, partial(_model_policy, model), tests))
+        if any(f"{x.label}/{x.input_type.value}/{x.seed}" == f"{_label(label)}/{key}" for x in found):
+            log.warning("%s: another run of %s with input %s and seed %s plays already; this one is left out", record.run_id, label, model.input_type.value, c["seed"])
+            continue  # one run per engine, input type and seed
+        digest = hashlib.sha256((target / "actor.onnx").read_bytes()).hexdigest()
+        found.append(Competitor("learned", _label(label), model.input_type, int(c["seed"]), model.repeat, model.repeat * model.params.dt, partial(_model_policy, model), tests, digest))
         exports[f"{_label(label)}/{key}"] = target
     if not found:
         raise NotFoundError(f"no done run of recipe {recipe} on robot {robot} at δ {delta} in {store.root}: train it first (ddrive sweep --recipes {recipe} --robot {robot} --deltas {delta})")
@@ -163,7 +179,9 @@ def controller_competitors(names: Sequence[str], input_types: Sequence[InputType
             raise choice_error("controller", name, list(CONTROLLERS))
         for kind in input_types:
             repeat = controller_policy(name, kind, params)[1]
-            out.append(Competitor("controller", name, kind, -1, repeat, repeat * params.dt, partial(_unheld, name, kind, params), tests[name]))
+            revision = getattr(sys.modules[type(controller_policy(name, kind, params)[0]).__module__], "REVISION", 0)
+            identity = json.dumps({"revision": revision, "options": asdict(controller_options(name))}, sort_keys=True)
+            out.append(Competitor("controller", name, kind, -1, repeat, repeat * params.dt, partial(_unheld, name, kind, params), tests[name], identity))
     return out
 
 
@@ -220,19 +238,21 @@ def export_tables(
     unknown = set(per_controller) - set(controllers)
     if unknown:
         raise ConfigError(f"test counts given for controllers not in the league: {sorted(unknown)}")
+    for name, count in per_controller.items():
+        if not 1 <= count <= MAX_TESTS:
+            raise ConfigError(f"tests of {name} must be from 1 to {MAX_TESTS:,}, got {count}")
+    check_recipe(recipe)
     params, simulator = ROBOT_PRESETS[robot], simulator_factory(sim)
+    out.mkdir(parents=True, exist_ok=True)
     columns: dict[str, list[np.ndarray]] = {name: [] for name in TEST_COLUMNS}
     with tempfile.TemporaryDirectory(prefix="ddrive-league-") as folder:
         learned, exports = learned_competitors(store, robot, recipe, delta, Path(folder), tests)
         kinds = sorted({c.input_type for c in learned}, key=lambda k: k.value)
         competitors = learned + controller_competitors(controllers, kinds, robot, per_controller)
+        parts = check_inside(out, out / PARTS)
         for c in competitors:
-            for scenario in scenarios(SUITE):
-                if progress is not None:
-                    progress(f"{c.label} {c.input_type.value}{'' if c.seed < 0 else f' seed {c.seed}'}: {scenario.name}")
-                _, (validation,) = run_scenario(c.make(), scenario, [RobotSpec(c.input_type, "c1", delta)], c.tests, c.repeat, params, seed, simulator)
-                for name, values in test_rows(c, scenario, validation, params, delta).items():
-                    columns[name].append(values)
+            for name, values in _competitor_rows(c, parts, {"robot": robot, "sim": sim, "seed": seed, "delta": delta}, params, simulator, progress).items():
+                columns[name].append(values)
         if progress is not None:
             progress("compute per decision")
         costs = decision_costs(competitors, exports, robot)
@@ -246,9 +266,57 @@ def export_tables(
     tables.mkdir(exist_ok=True)
     atomic_write_bytes(tables / "league-tests.parquet", _parquet(tests_table), root=out)
     atomic_write_bytes(tables / "league-costs.parquet", _parquet(costs_table), root=out)
-    manifest = {"format": FORMAT, "suite": SUITE, "suite_seed": seed, "robot": robot, "delta": delta, "sim": sim, "recipe": recipe, "commands": list(commands)}
+    manifest = {"format": FORMAT, "suite": SUITE, "suite_seed": seed, "robot": robot, "delta": delta, "sim": sim, "recipe": recipe, "tests": tests, "commands": list(commands)}
     atomic_write_bytes(tables / "manifest.json", (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode(), root=out)
+    if parts.is_dir() and not parts.is_symlink():
+        shutil.rmtree(parts)
     return tables
+
+
+def check_recipe(recipe: str) -> str:
+    """``recipe`` if it names a recipe the tables can hold (ConfigError otherwise)."""
+    from ddrive.learn.recipes import canonical_name
+
+    canonical_name(recipe)  # an unknown recipe is a ConfigError that lists the known ones
+    if not LABEL.fullmatch(recipe):
+        raise ConfigError(f"--recipe must be a recipe's name in lower case without spaces, e.g. recommended, got {recipe!r}")
+    return recipe
+
+
+def part_path(c: Competitor, parts: Path, league: dict[str, Any]) -> Path:
+    """Where ``c``'s rows are kept while a league runs: named by everything they depend on."""
+    key = json.dumps(league | {"kind": c.kind, "label": c.label, "input": c.input_type.value, "seed": c.seed, "tests": c.tests, "repeat": c.repeat, "identity": c.identity}, sort_keys=True)
+    return parts / f"{hashlib.sha256(key.encode()).hexdigest()[:32]}.parquet"
+
+
+def _competitor_rows(c: Competitor, parts: Path, league: dict[str, Any], params: Any, simulator: Any, progress: Callable[[str], None] | None) -> dict[str, np.ndarray]:
+    """Every scenario's test rows of ``c``: from its saved part when one of the same identity and
+    league settings is there (a killed league resumes), else run and saved."""
+    import pyarrow as pa
+
+    path = part_path(c, parts, league)
+    test_types, _ = _types()
+    if path.is_file() and not path.is_symlink():
+        try:
+            from ddrive.store.artifacts import table_from_bytes
+
+            table = table_from_bytes(read_regular(path, MAX_TABLE_FILE_BYTES), path, TEST_COLUMNS)
+            if all(table[n].type == test_types[n] for n in TEST_COLUMNS):
+                return {n: np.asarray(table[n].to_numpy(zero_copy_only=False)) for n in TEST_COLUMNS}
+        except (CorruptArtifactError, OSError) as error:
+            log.warning("%s is damaged (%s); its rows are computed again", path, error)
+    columns: dict[str, list[np.ndarray]] = {name: [] for name in TEST_COLUMNS}
+    for scenario in scenarios(SUITE):
+        if progress is not None:
+            progress(f"{c.label} {c.input_type.value}{'' if c.seed < 0 else f' seed {c.seed}'}: {scenario.name}")
+        _, (validation,) = run_scenario(c.make(), scenario, [RobotSpec(c.input_type, "c1", league["delta"])], c.tests, c.repeat, params, league["seed"], simulator)
+        for name, values in test_rows(c, scenario, validation, params, league["delta"]).items():
+            columns[name].append(values)
+    rows = {name: np.concatenate(values) for name, values in columns.items()}
+    parts.mkdir(parents=True, exist_ok=True)
+    table = pa.table({name: pa.array(values.tolist(), type=test_types[name]) for name, values in rows.items()})
+    atomic_write_bytes(path, _parquet(table), root=parts.parent)
+    return {n: np.asarray(table[n].to_numpy(zero_copy_only=False)) for n in TEST_COLUMNS}
 
 
 def _types() -> tuple[dict[str, Any], dict[str, Any]]:
@@ -320,13 +388,17 @@ def _check_tests(t: dict[str, np.ndarray], path: Path) -> None:
     for name, values in allowed.items():
         if set(t[name].tolist()) - values:
             raise CorruptArtifactError(f"{path}: column {name!r} holds a value that is not one of ddrive's")
+    if len(set(t["label"].tolist())) > MAX_LABELS:
+        raise CorruptArtifactError(f"{path} holds more than {MAX_LABELS} competitors")
+    if (t["seed"] < -1).any() or (t["test"] >= MAX_TESTS).any():
+        raise CorruptArtifactError(f"{path} holds a seed below −1 or a test index beyond {MAX_TESTS:,}")
     if not all(LABEL.fullmatch(label) for label in set(t["label"].tolist())):
         raise CorruptArtifactError(f"{path}: column 'label' holds a name that is not a recipe's or a controller's")
     controllers = set(t["label"][t["kind"] == "controller"].tolist())
     if controllers - set(CONTROLLERS):
         raise CorruptArtifactError(f"{path}: a controller row names no controller of ddrive")
     finite = [n for n in ("period", "start_theta", "start_x", "start_y", "final_d", "final_alpha", "J_xy", "J_qk", "smoothness") if not np.isfinite(t[n]).all()]
-    if finite or (t["period"] <= 0).any() or (t["test"] < 0).any() or not (np.isnan(t["time_to_goal"]) | (t["time_to_goal"] >= 0)).all():
+    if finite or (t["period"] <= 0).any() or (t["test"] < 0).any() or not (np.isnan(t["time_to_goal"]) | (np.isfinite(t["time_to_goal"]) & (t["time_to_goal"] >= 0))).all():
         raise CorruptArtifactError(f"{path} holds a value that is not finite (or negative) where it must be")
     keys = np.rec.fromarrays([t["kind"], t["label"], t["input_type"], t["seed"], t["scenario"], t["test"]])
     if len(np.unique(keys)) != len(keys):
@@ -334,6 +406,8 @@ def _check_tests(t: dict[str, np.ndarray], path: Path) -> None:
 
 
 def _check_costs(c: dict[str, np.ndarray], path: Path) -> None:
+    if len(set(c["label"].tolist())) > MAX_LABELS or len(c["label"]) > 4 * MAX_LABELS * len(RUNTIMES):
+        raise CorruptArtifactError(f"{path} holds more rows than {MAX_LABELS} competitors have")
     if set(c["runtime"].tolist()) - set(RUNTIMES) or set(c["input_type"].tolist()) - {"U", "Omega"} or not all(LABEL.fullmatch(x) for x in set(c["label"].tolist())):
         raise CorruptArtifactError(f"{path} holds a runtime, input type or label that is not one of ddrive's")
     if not (np.isfinite(c["seconds"]) & (c["seconds"] > 0)).all() or not np.isin(c["batch"], [1, COST_BATCH]).all():
@@ -442,7 +516,7 @@ def render(result: dict[str, Any]) -> str:
     for section in result["sections"]:
         lines += [f"## Input {section['input_type']}", ""]
         if section["below_nominal_target"]:
-            lines += [f"**Below {100 * NOMINAL_TARGET:.0f} % nominal:** {', '.join(section['below_nominal_target'])} (see the README for why).", ""]
+            lines += [f"**Below {100 * NOMINAL_TARGET:.0f} % nominal:** {', '.join(section['below_nominal_target'])} (docs/league.md says why).", ""]
         lines += [f"Every competitor started each test from the same state: {'yes' if section['common_starts'] else '**no**'}.", ""]
         lines += ["| scenario | competitor | tests | period | success | time to goal (s) | final d (mm) | final α (°) | J̄_xy | J̄_qk | Δa (%) |",
                   "|---|---|---:|---:|---|---:|---:|---:|---:|---:|---:|"]
@@ -452,6 +526,9 @@ def render(result: dict[str, Any]) -> str:
                 f"| {r['scenario']} | {who} | {r['tests']:,} | {r['period'] * 1000:g} ms | {_pct(r['success'], r['success_ci95'])} | {_num(r['time_to_goal'])} | "
                 f"{_num(r['final_d'], 1000)} | {_num(r['final_alpha'], 180 / np.pi)} | {_num(r['J_xy'])} | {_num(r['J_qk'])} | {_num(r['smoothness'], 100)} |"
             )
+        fewer = sorted({f"{r['label']} ({r['tests']:,})" for r in section["rows"] if r["kind"] == "controller" and r["tests"] < max(x["tests"] for x in section["rows"] if x["kind"] == "controller")})
+        if fewer:
+            lines += ["", f"Fewer tests per scenario, what their compute affords: {', '.join(fewer)}."]
         lines += ["", "Compute per decision on this CPU (batch 1; and one call for 1,000 tests):", "",
                   "| competitor | runtime | batch 1 | batch 1,000 | batch 1 vs C export |", "|---|---|---:|---:|---:|"]
         for entry in section["costs"]:

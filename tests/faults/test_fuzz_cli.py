@@ -120,7 +120,8 @@ def test_bad_command_lines_get_one_line_errors(stubbed, argv):
     assert "Traceback" not in result.output, (argv, result.output)
     assert result.exception is None or isinstance(result.exception, SystemExit), (argv, repr(result.exception))
     if result.exit_code != 0:
-        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        # train --live announces its server before it starts training: a status line, not the error
+        lines = [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("Serving the training to Foxglove at ")]
         assert len(lines) == 1 and lines[0].startswith("error: "), (argv, result.stderr)
     else:  # only the store commands and the rollout can succeed, and on nothing
         assert argv[0] in ("store", "env"), (argv, result.output)

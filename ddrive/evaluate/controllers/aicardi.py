@@ -18,9 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddrive.evaluate.controllers.shared import saturate
+from ddrive.evaluate.controllers.shared import check_positive, saturate
 from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, InputType, wrap_angle
 
+REVISION = 1
+"""Bumped whenever the commands change for the same options (see ``graceful.REVISION``)."""
 
 @dataclass(frozen=True)
 class AicardiGains:
@@ -32,6 +34,9 @@ class AicardiGains:
     """k, the heading gain (1/s)."""
     h: float = 1.0
     """h, the weight of the goal-frame angle ψ."""
+
+    def __post_init__(self) -> None:
+        check_positive(self, ("gamma", "k", "h"))
 
 
 class AicardiController:

@@ -16,16 +16,17 @@ what this module does too, with its documented defaults:
 - **initial rotation**: while the direction to the target is more than
   ``initial_rotation_tolerance`` from the heading, rotate in place first, at
   ω = rotation_scaling_factor · angle · ω_max, at least ``v_angular_min_in_place``;
-- **final rotation** (``prefer_final_rotation``): within ``max_lookahead`` of the goal, the target's
-  heading is the line of sight, so the robot drives straight to the goal position, and once it is
-  within the goal tolerance it rotates in place to the goal heading;
+- ``prefer_final_rotation``: within ``max_lookahead`` of the goal, the target's heading is the line
+  of sight, so the robot drives straight to the goal position;
+- **final rotation**: once within the goal tolerance, it rotates in place to the goal heading;
 - **the goal checker**: once position and heading are both within tolerance, zero velocity
   (``shared.GoalLatch``).
 
-A parking task has no path, so the motion target is the goal itself (Nav2 picks a pose of the
-path at most ``max_lookahead`` away, which for a straight path in free space gives the same
-commands). Backward motion is off, as in Nav2's defaults. v_max and ω_max are the robot preset's
-limits; the command is then saturated to the input type's limits, curvature kept.
+A parking task has no path: the path is taken as the straight line from the robot to the goal
+(what a planner gives in free space), so beyond ``max_lookahead`` the motion target is the pose on
+it ``max_lookahead`` away, facing along it (φ = 0, r = max_lookahead), and within it the goal.
+Backward motion is off, as in Nav2's defaults. v_max and ω_max are the robot preset's limits; the
+command is then saturated to the input type's limits, curvature kept.
 """
 
 from __future__ import annotations
@@ -38,11 +39,16 @@ from ddrive.errors import ConfigError
 from ddrive.evaluate.controllers.shared import GoalLatch, GoalTolerance, check_positive, saturate
 from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, InputType, wrap_angle
 
+REVISION = 2
+"""Bumped whenever the commands change for the same options (a league's saved rows of an older
+revision are computed again): 2, the motion target beyond the lookahead (2026-12-22)."""
+
 
 @dataclass(frozen=True)
 class GracefulOptions:
-    """The law's constants and Nav2's wrapping of it; defaults are Nav2's documented ones, but for
-    ``slowdown_radius`` and the goal tolerance (``shared.GoalTolerance``)."""
+    """The law's constants and Nav2's wrapping of it. The defaults are those of docs.nav2.org's
+    Graceful Controller page (k_φ 3.0, k_δ 2.0, β 0.2, λ 2.0; Nav2's example parameter file has
+    2.0, 1.0, 0.4, 2.0), but for ``slowdown_radius`` and the goal tolerance (``shared.GoalTolerance``)."""
 
     k_phi: float = 3.0
     """k_φ: how fast φ converges relative to r (0: a pure waypoint follower)."""
@@ -132,10 +138,13 @@ class GracefulController:
             self.rotating = np.full(len(states), o.initial_rotation)
             self.final = np.zeros(len(states), dtype=bool)
         r, phi, delta = egocentric(states, np.zeros(len(states)))
-        phi = np.where(o.prefer_final_rotation & (r < o.max_lookahead), 0.0, phi)  # the target faces along the line of sight
+        far = r > o.max_lookahead
+        # beyond the lookahead the motion target is the path's pose max_lookahead away, facing along
+        # the path; within it the goal, facing along the line of sight with prefer_final_rotation
+        phi = np.where(far | o.prefer_final_rotation, 0.0, phi)
         self.rotating &= np.abs(delta) >= o.initial_rotation_tolerance
-        self.final |= o.prefer_final_rotation & (r <= o.goal.xy)
-        command = regular_velocity(r, phi, delta, p.v_max, p.omega_max, o)
+        self.final |= r <= o.goal.xy
+        command = regular_velocity(np.where(far, o.max_lookahead, r), phi, delta, p.v_max, p.omega_max, o)
         command = np.where(self.rotating[:, None], rotate_to(-delta, p.omega_max, o), command)
         command = np.where(self.final[:, None], rotate_to(wrap_angle(-states[:, 0]), p.omega_max, o), command)
         return np.where(self.goal.update(states)[:, None], 0.0, command)

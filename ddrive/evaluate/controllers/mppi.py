@@ -40,11 +40,15 @@ from ddrive.errors import ConfigError
 from ddrive.evaluate.controllers.shared import GoalLatch, GoalTolerance, check_positive, saturate
 from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, InputType
 
-
 MAX_SAMPLES = 4096
 """Samples per decision: 1,000 tests × 4,096 samples × the horizon are already gigabytes."""
 MAX_HORIZON = 500
+MAX_SAMPLE_STEPS = 65_536
+"""samples × horizon: half a megabyte of float32 actions per test, half a gigabyte for 1,000 tests."""
 
+
+REVISION = 1
+"""Bumped whenever the commands change for the same options (see ``graceful.REVISION``)."""
 
 @dataclass(frozen=True)
 class MppiOptions:
@@ -81,6 +85,12 @@ class MppiOptions:
 
     def __post_init__(self) -> None:
         check_positive(self, ("period", "temperature", "noise_std", "heading_time"), ("gamma", "goal_weight", "heading_weight", "terminal_weight", "terminal_heading"))
+        for name, low, high in (("temperature", 1e-6, 1e6), ("noise_std", 1e-6, 10.0), ("gamma", 0.0, 1e6), ("goal_weight", 0.0, 1e6), ("heading_weight", 0.0, 1e6),
+                                ("terminal_weight", 0.0, 1e6), ("terminal_heading", 0.0, 1e6)):
+            if not low <= getattr(self, name) <= high:
+                raise ConfigError(f"{name} must be from {low:g} to {high:g} (float32 costs), got {getattr(self, name)!r}")
+        if self.samples * self.horizon > MAX_SAMPLE_STEPS:
+            raise ConfigError(f"samples × horizon must be at most {MAX_SAMPLE_STEPS:,} (memory per test), got {self.samples * self.horizon:,}")
         for name, most in (("samples", MAX_SAMPLES), ("horizon", MAX_HORIZON)):
             if not 1 <= getattr(self, name) <= most:
                 raise ConfigError(f"{name} must be from 1 to {most:,}, got {getattr(self, name)!r}")
@@ -159,6 +169,8 @@ class MppiController:
         if len(self.nominal) != len(states):
             self._start(len(states))
         plan = self.plan(states)
+        broken = ~np.isfinite(plan).all(axis=(1, 2))  # a non-finite state: start that test's plan afresh, and stop
+        plan[broken] = 0.0
         command = plan[:, 0].astype(float)
         self.nominal = np.concatenate([plan[:, 1:], plan[:, -1:]], axis=1)
         return saturate(np.where(self.goal.update(states)[:, None], 0.0, command), self.input_type, self.params)

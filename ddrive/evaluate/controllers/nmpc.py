@@ -28,12 +28,15 @@ from typing import Any
 import numpy as np
 
 from ddrive.errors import ConfigError
-from ddrive.evaluate.controllers.shared import GoalLatch, GoalTolerance, check_positive
+from ddrive.evaluate.controllers.shared import GoalLatch, GoalTolerance, check_positive, decision_steps
 from ddrive.sim.model import DEFAULT_PARAMS, DiffDriveParams, InputType, body_to_wheels, euler_step
 
 THREADS = 2
 """CasADi threads that solve a batch's problems (this project's machines have 2 cores)."""
 
+
+REVISION = 1
+"""Bumped whenever the commands change for the same options (see ``graceful.REVISION``)."""
 
 @dataclass(frozen=True)
 class NmpcOptions:
@@ -54,7 +57,7 @@ class NmpcOptions:
     terminal_heading_weight: float = 1.0
     """P_θ, the weight of the last state's 1 − cos θ."""
     latency: float = 0.0
-    """A known latency from the observation to the wheels (s), predicted through; 0: none."""
+    """A known latency from the observation to the wheels (s, whole steps of ΔT, at most 1 s), predicted through; 0: none."""
     tol: float = 1e-6
     """IPOPT's convergence tolerance."""
     max_iter: int = 100
@@ -64,6 +67,8 @@ class NmpcOptions:
 
     def __post_init__(self) -> None:
         check_positive(self, ("period", "tol"), ("position_weight", "heading_weight", "control_weight", "terminal_position_weight", "terminal_heading_weight", "latency"))
+        if self.latency > 1.0:
+            raise ConfigError(f"latency must be at most 1 s, got {self.latency!r}")
         for name, most in (("horizon", 200), ("max_iter", 10_000)):
             if not 1 <= getattr(self, name) <= most:
                 raise ConfigError(f"{name} must be from 1 to {most:,}, got {getattr(self, name)!r}")
@@ -124,8 +129,8 @@ class NmpcController:
     def __init__(self, input_type: InputType = InputType.U, params: DiffDriveParams = DEFAULT_PARAMS, options: NmpcOptions = NmpcOptions()) -> None:
         self.input_type, self.params, self.options = InputType.parse(input_type), params, options
         self.solver, self.lbx, self.ubx, self.lbg, self.ubg = build_solver(self.input_type, params, options)
-        self.repeat = max(1, round(options.period / params.dt))
-        self.delay = round(options.latency / params.dt)
+        self.repeat = decision_steps(options.period, params)
+        self.delay = decision_steps(options.latency, params, "latency") if options.latency > 0 else 0
         self.goal = GoalLatch(options.goal)
         self.batches: dict[int, Any] = {}
         self.reset()
@@ -134,7 +139,6 @@ class NmpcController:
         self.goal.reset()
         self.guess = np.zeros((0, 2 * self.options.horizon))
         self.sent: list[np.ndarray] = []
-        self.iterations: list[int] = []
 
     def predicted(self, states: np.ndarray) -> np.ndarray:
         """Where each robot will be when this decision's command reaches its wheels: ``delay`` ΔT

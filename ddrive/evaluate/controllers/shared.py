@@ -124,11 +124,11 @@ def check_positive(options: object, names: tuple[str, ...], allow_zero: tuple[st
             raise ConfigError(f"{name} must be a finite number {'>= 0' if name in allow_zero else '> 0'}, got {value!r}")
 
 
-def decision_steps(period: float | None, params: DiffDriveParams) -> int:
-    """A decision period (s; None: every step) as whole steps of ΔT, or ConfigError."""
+def decision_steps(period: float | None, params: DiffDriveParams, name: str = "period") -> int:
+    """A decision period (s; None: every step) as whole steps of ΔT, or ConfigError naming ``name``."""
     if period is None:
         return 1
     steps = round(period / params.dt)
     if steps < 1 or abs(steps * params.dt - period) > 1e-9 * max(1.0, period):
-        raise ConfigError(f"period must be a whole number of the robot's {params.dt * 1000:g} ms steps, got {period!r} s")
+        raise ConfigError(f"{name} must be a whole number of the robot's {params.dt * 1000:g} ms steps, got {period!r} s")
     return steps
