@@ -29,7 +29,6 @@ model in onnxruntime and as their C export compiled with gcc.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import logging
 import re
@@ -53,7 +52,7 @@ from ddrive.sim.model import ROBOT_PRESETS, InputType
 from ddrive.sim.rewards import in_goal
 from ddrive.sim.simulator import KINEMATIC, SIMULATORS, RobotSpec, simulator_factory
 from ddrive.store.files import Store, atomic_write_bytes, plain_numbers
-from ddrive.store.sources import manifest_of, plain_command
+from ddrive.store.sources import manifest_of, parquet_bytes, plain_command
 from ddrive.store.untrusted import check_inside, read_json, read_regular
 
 SUITE = "robustness"
@@ -115,8 +114,7 @@ def test_rows(competitor: Competitor, scenario: Any, validation: Any, params: An
     time_to_goal = np.where(first >= 0, first * params.dt, np.nan)
     limits = params.action_limits(competitor.input_type)
     changes = np.abs(np.diff(traj.actions, axis=1)) / limits  # zero within a held period
-    period_steps = max(1, round(competitor.period / params.dt))
-    decisions = np.maximum(traj.lengths / period_steps, 1.0)
+    decisions = np.maximum(traj.lengths / competitor.repeat, 1.0)
     smoothness = np.nansum(changes.mean(axis=2), axis=1) / decisions
     return {
         "kind": np.full(n, competitor.kind), "label": np.full(n, competitor.label), "input_type": np.full(n, competitor.input_type.value),
@@ -178,8 +176,8 @@ def controller_competitors(names: Sequence[str], input_types: Sequence[InputType
         if name not in CONTROLLERS:
             raise choice_error("controller", name, list(CONTROLLERS))
         for kind in input_types:
-            repeat = controller_policy(name, kind, params)[1]
-            revision = getattr(sys.modules[type(controller_policy(name, kind, params)[0]).__module__], "REVISION", 0)
+            controller, repeat = controller_policy(name, kind, params)
+            revision = getattr(sys.modules[type(controller).__module__], "REVISION", 0)
             identity = json.dumps({"revision": revision, "options": asdict(controller_options(name))}, sort_keys=True)
             out.append(Competitor("controller", name, kind, -1, repeat, repeat * params.dt, partial(_unheld, name, kind, params), tests[name], identity))
     return out
@@ -187,11 +185,10 @@ def controller_competitors(names: Sequence[str], input_types: Sequence[InputType
 
 def decision_costs(competitors: Sequence[Competitor], exports: dict[str, Path], robot: str) -> list[dict[str, Any]]:
     """The compute per decision of every competitor on this CPU (one row per runtime and batch)."""
-    from ddrive.evaluate.suites import scenarios as all_scenarios
     from ddrive.export.timing import c_export_seconds, onnx_seconds, policy_seconds
 
     params = ROBOT_PRESETS[robot]
-    states = all_scenarios(SUITE, ["nominal"])[0].start_states(COST_BATCH)
+    states = scenarios(SUITE, ["nominal"])[0].start_states(COST_BATCH)
     rows = []
     for c in competitors:
         if c.kind == "controller":
@@ -264,8 +261,8 @@ def export_tables(
     if tables.is_symlink():
         raise CorruptArtifactError(f"{tables} is a symbolic link; ddrive never writes through one")
     tables.mkdir(exist_ok=True)
-    atomic_write_bytes(tables / "league-tests.parquet", _parquet(tests_table), root=out)
-    atomic_write_bytes(tables / "league-costs.parquet", _parquet(costs_table), root=out)
+    atomic_write_bytes(tables / "league-tests.parquet", parquet_bytes(tests_table), root=out)
+    atomic_write_bytes(tables / "league-costs.parquet", parquet_bytes(costs_table), root=out)
     manifest = {"format": FORMAT, "suite": SUITE, "suite_seed": seed, "robot": robot, "delta": delta, "sim": sim, "recipe": recipe, "tests": tests, "commands": list(commands)}
     atomic_write_bytes(tables / "manifest.json", (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode(), root=out)
     if parts.is_dir() and not parts.is_symlink():
@@ -315,7 +312,7 @@ def _competitor_rows(c: Competitor, parts: Path, league: dict[str, Any], params:
     rows = {name: np.concatenate(values) for name, values in columns.items()}
     parts.mkdir(parents=True, exist_ok=True)
     table = pa.table({name: pa.array(values.tolist(), type=test_types[name]) for name, values in rows.items()})
-    atomic_write_bytes(path, _parquet(table), root=parts.parent)
+    atomic_write_bytes(path, parquet_bytes(table), root=parts.parent)
     return {n: np.asarray(table[n].to_numpy(zero_copy_only=False)) for n in TEST_COLUMNS}
 
 
@@ -326,14 +323,6 @@ def _types() -> tuple[dict[str, Any], dict[str, Any]]:
              "success": pa.bool_(), "escaped": pa.bool_()} | {name: pa.float64() for name in ("period", "start_theta", "start_x", "start_y", *METRICS)}
     costs = {"label": pa.string(), "input_type": pa.string(), "runtime": pa.string(), "batch": pa.int64(), "seconds": pa.float64()}
     return tests, costs
-
-
-def _parquet(table: Any) -> bytes:
-    import pyarrow.parquet as pq
-
-    sink = io.BytesIO()
-    pq.write_table(table, sink, compression="zstd")
-    return sink.getvalue()
 
 
 # --- 2. the report, from the tables alone ------------------------------------------------------------
